@@ -1,0 +1,556 @@
+//! Run configuration: one TOML document, parsed with serde.
+//!
+//! Every field has a default (given in its doc comment and in `assets/default.toml`, which a
+//! test keeps identical to [`SimConfig::default`]). Unknown keys are an error, so a typo in a
+//! config never silently falls back to a default. Values are checked once, by
+//! [`SimConfig::validate`], and the rest of the engine trusts them.
+
+use crate::error::{EngineError, Result};
+use chrono::NaiveDateTime;
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+/// The whole configuration of one simulation run.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SimConfig {
+    /// Root seed of every random stream in the run (default 1). `--seed` overrides it.
+    pub seed: u64,
+    /// Clock, duration and warm-up.
+    pub sim: ClockConfig,
+    /// Fleet size and initial placement.
+    pub fleet: FleetConfig,
+    /// The matching rule.
+    pub matching: MatchingConfig,
+    /// Which dispatch policy runs, and its shared parameters.
+    pub dispatch: DispatchConfig,
+    /// Demand maps and forecast.
+    pub demand: DemandConfig,
+    /// The built-in synthetic city (used when no scenario directory is given).
+    pub synthetic: SyntheticConfig,
+    /// What is written to the output directory.
+    pub output: OutputConfig,
+}
+
+/// Clock settings.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ClockConfig {
+    /// Local date and time the simulation starts, `YYYY-MM-DDTHH:MM:SS`
+    /// (default `2016-06-06T04:00:00`, the Monday 4 a.m. that opens the paper's test week).
+    pub start: String,
+    /// Simulated duration in minutes (default 1440: one day, 4 a.m. to 4 a.m.).
+    pub duration_min: u32,
+    /// Simulation step Δt in seconds (default 60).
+    pub step_s: u32,
+    /// Minutes at the start that run without dispatch and are excluded from every metric
+    /// (default 30).
+    pub warmup_min: u32,
+    /// Hour of day at which a "day" begins, for per-day reporting (default 4).
+    pub day_start_hour: u32,
+}
+
+/// Fleet settings.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct FleetConfig {
+    /// Number of vehicles (default 600).
+    pub size: u32,
+    /// Initial placement (default `first_requests`: at the pickup points of the first `size`
+    /// requests, as the paper does).
+    pub initial: InitialPlacement,
+}
+
+/// Where vehicles start.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum InitialPlacement {
+    /// At the pickup locations of the first `size` requests of the run.
+    FirstRequests,
+    /// Uniformly at random over the road network's nodes (seeded).
+    UniformNodes,
+}
+
+/// A vehicle state, as used by configuration and outputs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum VehicleStateKind {
+    /// Parked, empty, available.
+    Idle,
+    /// Driving empty to a dispatch target.
+    Dispatched,
+    /// Assigned to a request, driving empty to its pickup.
+    EnRoute,
+    /// Carrying a passenger to the drop-off.
+    Occupied,
+}
+
+impl VehicleStateKind {
+    /// All states, in output order.
+    pub const ALL: [VehicleStateKind; 4] = [
+        VehicleStateKind::Idle,
+        VehicleStateKind::Dispatched,
+        VehicleStateKind::EnRoute,
+        VehicleStateKind::Occupied,
+    ];
+
+    /// The snake_case name used in configs and outputs.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            VehicleStateKind::Idle => "idle",
+            VehicleStateKind::Dispatched => "dispatched",
+            VehicleStateKind::EnRoute => "en_route",
+            VehicleStateKind::Occupied => "occupied",
+        }
+    }
+
+    /// Index into per-state arrays.
+    pub fn index(self) -> usize {
+        self as usize
+    }
+}
+
+/// Matching settings (the paper's rule: closest matchable vehicle within a radius).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct MatchingConfig {
+    /// Largest straight-line distance from vehicle to pickup, km (default 5.0).
+    pub max_pickup_km: f32,
+    /// If set, a request whose pickup ETA exceeds this many minutes is rejected
+    /// (default unset: the paper has no such limit; the authors' later code used 15).
+    pub max_pickup_eta_min: Option<f32>,
+    /// Vehicle states that may take a request (default `["idle", "dispatched"]`).
+    pub matchable: Vec<VehicleStateKind>,
+}
+
+/// Dispatch settings shared by every policy.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct DispatchConfig {
+    /// Policy name (default `none`). `--policy` overrides it.
+    pub policy: String,
+    /// Reject penalty λ in the policy's reward (default 20, the paper's RHC value).
+    pub lambda: f32,
+    /// Planning horizon T in dispatch cycles (default 3).
+    pub horizon: u32,
+    /// Dispatch cycle in minutes: how often the policy is asked (default 15).
+    pub cycle_min: u32,
+    /// Side of a dispatch region in service-grid cells (default 5, i.e. 750 m on 150 m
+    /// cells; the paper's DQN regions are about 800 m).
+    pub region_cells: u32,
+}
+
+/// Demand inference settings.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct DemandConfig {
+    /// Forecast horizon in minutes: the forecast is requests per cell in the next this many
+    /// minutes (default 30, as the paper's demand model).
+    pub horizon_min: u32,
+    /// Minutes between forecast updates (default 15).
+    pub update_min: u32,
+    /// Days of synthetic history from which the historical-average forecast is built when
+    /// the scenario has no training trips of its own (default 7).
+    pub history_days: u32,
+}
+
+/// The synthetic city generator's parameters. The generator and its defaults are described
+/// in [`crate::synthetic`].
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SyntheticConfig {
+    /// Number of north–south avenues (default 14).
+    pub avenues: u32,
+    /// Number of east–west streets (default 90).
+    pub streets: u32,
+    /// Spacing between avenues in metres (default 280).
+    pub avenue_spacing_m: f32,
+    /// Spacing between streets in metres (default 140).
+    pub street_spacing_m: f32,
+    /// Every n-th avenue is a two-way arterial (default 3); the others are one-way,
+    /// alternating direction.
+    pub arterial_every_avenues: u32,
+    /// Every n-th street is a two-way crosstown arterial (default 6).
+    pub arterial_every_streets: u32,
+    /// Free-flow speed on local streets, km/h (default 25).
+    pub local_speed_kmh: f32,
+    /// Free-flow speed on arterials, km/h (default 40).
+    pub arterial_speed_kmh: f32,
+    /// Requests on an average weekday (default 40000).
+    pub weekday_requests: f32,
+    /// Number of demand hotspots (default 8).
+    pub hotspots: u32,
+    /// Share of trip ends drawn from the hotspots rather than uniformly (default 0.75).
+    pub hotspot_share: f32,
+    /// Median trip length in km (default 2.6).
+    pub median_trip_km: f32,
+    /// Latitude of the city's south-west corner, for lon/lat outputs (default 40.70).
+    pub origin_lat: f64,
+    /// Longitude of the city's south-west corner (default -74.02).
+    pub origin_lon: f64,
+    /// Seed of the city's layout (hotspot places and sizes), fixed apart from the run's
+    /// seed so that every seed is another day in the same city (default 2016).
+    pub layout_seed: u64,
+}
+
+/// Output settings.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct OutputConfig {
+    /// Width of a `timeseries.parquet` bin in minutes (default 1: one row per tick).
+    pub timeseries_bin_min: u32,
+    /// Write `requests.parquet`, one row per request (default true).
+    pub requests: bool,
+    /// Write `vehicles.parquet`, one row per vehicle (default true).
+    pub vehicles: bool,
+}
+
+impl Default for SimConfig {
+    fn default() -> Self {
+        SimConfig {
+            seed: 1,
+            sim: ClockConfig::default(),
+            fleet: FleetConfig::default(),
+            matching: MatchingConfig::default(),
+            dispatch: DispatchConfig::default(),
+            demand: DemandConfig::default(),
+            synthetic: SyntheticConfig::default(),
+            output: OutputConfig::default(),
+        }
+    }
+}
+
+impl Default for ClockConfig {
+    fn default() -> Self {
+        ClockConfig {
+            start: "2016-06-06T04:00:00".into(),
+            duration_min: 1440,
+            step_s: 60,
+            warmup_min: 30,
+            day_start_hour: 4,
+        }
+    }
+}
+
+impl Default for FleetConfig {
+    fn default() -> Self {
+        FleetConfig {
+            size: 600,
+            initial: InitialPlacement::FirstRequests,
+        }
+    }
+}
+
+impl Default for MatchingConfig {
+    fn default() -> Self {
+        MatchingConfig {
+            max_pickup_km: 5.0,
+            max_pickup_eta_min: None,
+            matchable: vec![VehicleStateKind::Idle, VehicleStateKind::Dispatched],
+        }
+    }
+}
+
+impl Default for DispatchConfig {
+    fn default() -> Self {
+        DispatchConfig {
+            policy: "none".into(),
+            lambda: 20.0,
+            horizon: 3,
+            cycle_min: 15,
+            region_cells: 5,
+        }
+    }
+}
+
+impl Default for DemandConfig {
+    fn default() -> Self {
+        DemandConfig {
+            horizon_min: 30,
+            update_min: 15,
+            history_days: 7,
+        }
+    }
+}
+
+impl Default for SyntheticConfig {
+    fn default() -> Self {
+        SyntheticConfig {
+            avenues: 14,
+            streets: 90,
+            avenue_spacing_m: 280.0,
+            street_spacing_m: 140.0,
+            arterial_every_avenues: 3,
+            arterial_every_streets: 6,
+            local_speed_kmh: 25.0,
+            arterial_speed_kmh: 40.0,
+            weekday_requests: 40_000.0,
+            hotspots: 8,
+            hotspot_share: 0.75,
+            median_trip_km: 2.6,
+            origin_lat: 40.70,
+            origin_lon: -74.02,
+            layout_seed: 2016,
+        }
+    }
+}
+
+impl Default for OutputConfig {
+    fn default() -> Self {
+        OutputConfig {
+            timeseries_bin_min: 1,
+            requests: true,
+            vehicles: true,
+        }
+    }
+}
+
+impl SimConfig {
+    /// Parses a TOML document; `origin` names it in error messages.
+    pub fn from_toml_str(text: &str, origin: &str) -> Result<Self> {
+        let config: SimConfig = toml::from_str(text).map_err(|e| EngineError::ConfigParse {
+            origin: origin.to_string(),
+            message: e.to_string(),
+        })?;
+        config.validate()?;
+        Ok(config)
+    }
+
+    /// Reads and validates a TOML file.
+    pub fn from_file(path: &Path) -> Result<Self> {
+        let text = std::fs::read_to_string(path).map_err(|source| EngineError::ConfigRead {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        Self::from_toml_str(&text, &path.display().to_string())
+    }
+
+    /// The configuration as TOML (the resolved form written into every manifest).
+    pub fn to_toml_string(&self) -> String {
+        toml::to_string(self).expect("SimConfig always serialises: it holds only plain values")
+    }
+
+    /// Applies a `section.key=value` override, the value in TOML syntax (bare words are
+    /// taken as strings), and validates the result.
+    pub fn apply_override(&mut self, assignment: &str) -> Result<()> {
+        let (key, raw) = assignment
+            .split_once('=')
+            .ok_or_else(|| EngineError::ConfigValue {
+                field: assignment.to_string(),
+                value: String::new(),
+                expected: "an override of the form section.key=value".into(),
+            })?;
+        let key = key.trim();
+        let raw = raw.trim();
+        let value: toml::Value = toml::from_str(&format!("v = {raw}"))
+            .map(|t: toml::Table| t["v"].clone())
+            .unwrap_or_else(|_| toml::Value::String(raw.to_string()));
+        let mut doc = toml::Value::try_from(&*self).expect("SimConfig serialises to a table");
+        let mut node = &mut doc;
+        let parts: Vec<&str> = key.split('.').collect();
+        for (i, part) in parts.iter().enumerate() {
+            let table = node
+                .as_table_mut()
+                .ok_or_else(|| EngineError::ConfigValue {
+                    field: key.to_string(),
+                    value: raw.to_string(),
+                    expected: format!("`{}` is not a section", parts[..i].join(".")),
+                })?;
+            if i + 1 == parts.len() {
+                table.insert(part.to_string(), value.clone());
+                break;
+            }
+            node = table
+                .entry(part.to_string())
+                .or_insert_with(|| toml::Value::Table(Default::default()));
+        }
+        let text = toml::to_string(&doc).expect("a toml::Value table serialises");
+        *self = Self::from_toml_str(&text, &format!("override `{assignment}`"))?;
+        Ok(())
+    }
+
+    /// The start time, parsed.
+    pub fn start_time(&self) -> Result<NaiveDateTime> {
+        NaiveDateTime::parse_from_str(&self.sim.start, "%Y-%m-%dT%H:%M:%S").map_err(|e| {
+            EngineError::ConfigValue {
+                field: "sim.start".into(),
+                value: self.sim.start.clone(),
+                expected: format!("a local date-time like 2016-06-06T04:00:00 ({e})"),
+            }
+        })
+    }
+
+    /// Checks every value's range. Called by every constructor of a config.
+    pub fn validate(&self) -> Result<()> {
+        fn bad(field: &str, value: impl ToString, expected: &str) -> Result<()> {
+            Err(EngineError::ConfigValue {
+                field: field.into(),
+                value: value.to_string(),
+                expected: expected.into(),
+            })
+        }
+        self.start_time()?;
+        let s = &self.sim;
+        if s.step_s == 0 || 3600 % s.step_s != 0 {
+            return bad("sim.step_s", s.step_s, "a positive divisor of 3600 seconds");
+        }
+        if s.duration_min == 0 || (s.duration_min * 60) % s.step_s != 0 {
+            return bad(
+                "sim.duration_min",
+                s.duration_min,
+                "a positive whole number of steps",
+            );
+        }
+        if s.warmup_min >= s.duration_min {
+            return bad("sim.warmup_min", s.warmup_min, "less than sim.duration_min");
+        }
+        if s.day_start_hour > 23 {
+            return bad("sim.day_start_hour", s.day_start_hour, "an hour 0..=23");
+        }
+        if self.fleet.size == 0 {
+            return bad("fleet.size", 0, "at least one vehicle");
+        }
+        let m = &self.matching;
+        if !(m.max_pickup_km.is_finite() && m.max_pickup_km > 0.0) {
+            return bad(
+                "matching.max_pickup_km",
+                m.max_pickup_km,
+                "a positive distance",
+            );
+        }
+        if let Some(eta) = m.max_pickup_eta_min
+            && !(eta.is_finite() && eta > 0.0)
+        {
+            return bad(
+                "matching.max_pickup_eta_min",
+                eta,
+                "a positive number of minutes",
+            );
+        }
+        if m.matchable.is_empty() || m.matchable.contains(&VehicleStateKind::Occupied) {
+            return bad(
+                "matching.matchable",
+                format!("{:?}", m.matchable),
+                "a non-empty list of idle, dispatched, en_route (occupied vehicles cannot be matched)",
+            );
+        }
+        if m.matchable.contains(&VehicleStateKind::EnRoute) {
+            return bad(
+                "matching.matchable",
+                "en_route",
+                "idle and/or dispatched: a vehicle already driving to a pickup is taken",
+            );
+        }
+        let d = &self.dispatch;
+        if !(d.lambda.is_finite() && d.lambda >= 0.0) {
+            return bad("dispatch.lambda", d.lambda, "a non-negative penalty");
+        }
+        if d.horizon == 0 {
+            return bad("dispatch.horizon", 0, "at least one cycle");
+        }
+        if d.cycle_min == 0 || (d.cycle_min * 60) % s.step_s != 0 {
+            return bad(
+                "dispatch.cycle_min",
+                d.cycle_min,
+                "a positive whole number of steps",
+            );
+        }
+        if d.region_cells == 0 {
+            return bad("dispatch.region_cells", 0, "at least one cell");
+        }
+        let dm = &self.demand;
+        if dm.horizon_min == 0 || dm.update_min == 0 || (dm.update_min * 60) % s.step_s != 0 {
+            return bad(
+                "demand.update_min",
+                dm.update_min,
+                "positive horizon_min, and update_min a whole number of steps",
+            );
+        }
+        let y = &self.synthetic;
+        if y.avenues < 2 || y.streets < 2 {
+            return bad(
+                "synthetic.avenues",
+                y.avenues,
+                "at least 2 avenues and 2 streets",
+            );
+        }
+        for (field, v) in [
+            ("synthetic.avenue_spacing_m", y.avenue_spacing_m),
+            ("synthetic.street_spacing_m", y.street_spacing_m),
+            ("synthetic.local_speed_kmh", y.local_speed_kmh),
+            ("synthetic.arterial_speed_kmh", y.arterial_speed_kmh),
+            ("synthetic.median_trip_km", y.median_trip_km),
+        ] {
+            if !(v.is_finite() && v > 0.0) {
+                return bad(field, v, "a positive number");
+            }
+        }
+        if y.arterial_every_avenues == 0 || y.arterial_every_streets == 0 {
+            return bad("synthetic.arterial_every_avenues", 0, "at least 1");
+        }
+        if !(y.weekday_requests.is_finite() && y.weekday_requests >= 0.0) {
+            return bad(
+                "synthetic.weekday_requests",
+                y.weekday_requests,
+                "a non-negative count",
+            );
+        }
+        if !(0.0..=1.0).contains(&y.hotspot_share) {
+            return bad(
+                "synthetic.hotspot_share",
+                y.hotspot_share,
+                "a share in 0..=1",
+            );
+        }
+        if self.output.timeseries_bin_min == 0
+            || (self.output.timeseries_bin_min * 60) % s.step_s != 0
+        {
+            return bad(
+                "output.timeseries_bin_min",
+                self.output.timeseries_bin_min,
+                "a positive whole number of steps",
+            );
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn unknown_keys_are_rejected_with_their_name() {
+        let err = SimConfig::from_toml_str("[fleet]\nsise = 3\n", "t.toml").unwrap_err();
+        let msg = err.to_string();
+        assert!(msg.contains("sise") && msg.contains("t.toml"), "{msg}");
+    }
+
+    #[test]
+    fn overrides_reach_nested_fields_and_are_validated() {
+        let mut c = SimConfig::default();
+        c.apply_override("fleet.size=42").unwrap();
+        c.apply_override("dispatch.policy=none").unwrap();
+        c.apply_override("matching.max_pickup_eta_min=15").unwrap();
+        assert_eq!(c.fleet.size, 42);
+        assert_eq!(c.matching.max_pickup_eta_min, Some(15.0));
+        let err = c.apply_override("fleet.size=0").unwrap_err().to_string();
+        assert!(err.contains("fleet.size"), "{err}");
+        assert!(c.apply_override("fleet.nope=1").is_err());
+    }
+
+    #[test]
+    fn bad_start_time_names_the_field() {
+        let err = SimConfig::from_toml_str("[sim]\nstart = \"June 6\"\n", "x")
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("sim.start"), "{err}");
+    }
+
+    #[test]
+    fn round_trips_through_toml() {
+        let c = SimConfig::default();
+        let back = SimConfig::from_toml_str(&c.to_toml_string(), "roundtrip").unwrap();
+        assert_eq!(c, back);
+    }
+}

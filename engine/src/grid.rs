@@ -1,0 +1,180 @@
+//! The service grid and its dispatch regions.
+//!
+//! The paper discretises the city into 212 × 219 cells of 150 m (the "locations" `l` of its
+//! equations) and groups them into regions for RHC and DQN. [`ServiceGrid`] is that grid in
+//! local metres; [`RegionGrid`] groups square blocks of `k × k` cells (the DQN's 43 × 44
+//! regions of about 800 m are blocks of 5 cells). Cells are numbered row-major from the
+//! south-west corner: `id = row * cols + col`.
+
+use glam::Vec2;
+use serde::{Deserialize, Serialize};
+
+/// Index of a service-grid cell.
+pub type CellId = u32;
+/// Index of a dispatch region.
+pub type RegionId = u32;
+
+/// A regular grid over the service area.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct ServiceGrid {
+    /// South-west corner, local metres.
+    pub min: Vec2,
+    /// Side of a cell, metres.
+    pub cell_m: f32,
+    /// Cells west–east.
+    pub cols: u32,
+    /// Cells south–north.
+    pub rows: u32,
+}
+
+impl ServiceGrid {
+    /// The smallest grid of `cell_m` cells that covers the rectangle `min..max`.
+    pub fn covering(min: Vec2, max: Vec2, cell_m: f32) -> Self {
+        assert!(
+            cell_m > 0.0 && max.x > min.x && max.y > min.y,
+            "bad grid extent {min}..{max}"
+        );
+        let cols = ((max.x - min.x) / cell_m).ceil().max(1.0) as u32;
+        let rows = ((max.y - min.y) / cell_m).ceil().max(1.0) as u32;
+        ServiceGrid {
+            min,
+            cell_m,
+            cols,
+            rows,
+        }
+    }
+
+    /// Number of cells.
+    pub fn len(&self) -> usize {
+        (self.cols * self.rows) as usize
+    }
+
+    /// Whether the grid has no cells (never, for a constructed grid).
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// North-east corner.
+    pub fn max(&self) -> Vec2 {
+        self.min + Vec2::new(self.cols as f32, self.rows as f32) * self.cell_m
+    }
+
+    /// Column and row of a point, if inside.
+    pub fn col_row(&self, p: Vec2) -> Option<(u32, u32)> {
+        let q = (p - self.min) / self.cell_m;
+        if q.x < 0.0 || q.y < 0.0 || !q.x.is_finite() || !q.y.is_finite() {
+            return None;
+        }
+        let (c, r) = (q.x as u32, q.y as u32);
+        (c < self.cols && r < self.rows).then_some((c, r))
+    }
+
+    /// The cell containing a point, if inside.
+    pub fn cell_of(&self, p: Vec2) -> Option<CellId> {
+        self.col_row(p).map(|(c, r)| r * self.cols + c)
+    }
+
+    /// The cell containing a point, clamped to the grid's edge for points just outside.
+    pub fn cell_of_clamped(&self, p: Vec2) -> CellId {
+        let q = ((p - self.min) / self.cell_m).floor();
+        let c = (q.x.max(0.0) as u32).min(self.cols - 1);
+        let r = (q.y.max(0.0) as u32).min(self.rows - 1);
+        r * self.cols + c
+    }
+
+    /// Centre of a cell.
+    pub fn center(&self, cell: CellId) -> Vec2 {
+        let (c, r) = (cell % self.cols, cell / self.cols);
+        self.min + (Vec2::new(c as f32, r as f32) + 0.5) * self.cell_m
+    }
+}
+
+/// Square blocks of `k × k` service cells.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct RegionGrid {
+    /// The underlying cells.
+    pub cells: ServiceGrid,
+    /// Cells per region side.
+    pub k: u32,
+    /// Regions west–east.
+    pub cols: u32,
+    /// Regions south–north.
+    pub rows: u32,
+}
+
+impl RegionGrid {
+    /// Blocks of `k × k` cells (the last row and column may be partial).
+    pub fn new(cells: ServiceGrid, k: u32) -> Self {
+        assert!(k > 0, "region side must be at least one cell");
+        RegionGrid {
+            cells,
+            k,
+            cols: cells.cols.div_ceil(k),
+            rows: cells.rows.div_ceil(k),
+        }
+    }
+
+    /// Number of regions.
+    pub fn len(&self) -> usize {
+        (self.cols * self.rows) as usize
+    }
+
+    /// Whether there are no regions (never, for a constructed grid).
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// The region of a cell.
+    pub fn region_of_cell(&self, cell: CellId) -> RegionId {
+        let (c, r) = (cell % self.cells.cols, cell / self.cells.cols);
+        (r / self.k) * self.cols + c / self.k
+    }
+
+    /// The region of a point (clamped to the grid).
+    pub fn region_of(&self, p: Vec2) -> RegionId {
+        self.region_of_cell(self.cells.cell_of_clamped(p))
+    }
+
+    /// The cells of a region, row-major.
+    pub fn cells_of(&self, region: RegionId) -> Vec<CellId> {
+        let (rc, rr) = (region % self.cols, region / self.cols);
+        let mut out = Vec::with_capacity((self.k * self.k) as usize);
+        for r in rr * self.k..((rr + 1) * self.k).min(self.cells.rows) {
+            for c in rc * self.k..((rc + 1) * self.k).min(self.cells.cols) {
+                out.push(r * self.cells.cols + c);
+            }
+        }
+        out
+    }
+
+    /// Centre of a region's bounding square (clipped to the grid).
+    pub fn center(&self, region: RegionId) -> Vec2 {
+        let cells = self.cells_of(region);
+        let a = self.cells.center(cells[0]);
+        let b = self
+            .cells
+            .center(*cells.last().expect("a region has at least one cell"));
+        (a + b) * 0.5
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn cells_and_regions_agree() {
+        let g = ServiceGrid::covering(Vec2::ZERO, Vec2::new(1000.0, 700.0), 150.0);
+        assert_eq!((g.cols, g.rows), (7, 5));
+        assert_eq!(g.cell_of(Vec2::new(160.0, 10.0)), Some(1));
+        assert_eq!(g.cell_of(Vec2::new(-1.0, 10.0)), None);
+        assert_eq!(g.cell_of_clamped(Vec2::new(-1.0, 1e6)), 4 * 7);
+        let r = RegionGrid::new(g, 3);
+        assert_eq!((r.cols, r.rows), (3, 2));
+        let total: usize = (0..r.len() as u32).map(|i| r.cells_of(i).len()).sum();
+        assert_eq!(total, g.len());
+        for cell in 0..g.len() as u32 {
+            assert!(r.cells_of(r.region_of_cell(cell)).contains(&cell));
+        }
+    }
+}

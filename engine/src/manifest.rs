@@ -1,0 +1,105 @@
+//! The run manifest: what a result directory was made from.
+//!
+//! `manifest.json` records the resolved configuration, the seed, checksums of every input
+//! and output, the program version and commit, and what was dropped on the way in. A
+//! sweep treats a point as finished only when its manifest says `complete: true`.
+
+use crate::config::SimConfig;
+use crate::error::{EngineError, Result};
+use crate::road::NetworkReport;
+use serde::Serialize;
+use sha2::{Digest, Sha256};
+use std::collections::BTreeMap;
+use std::io::Read;
+use std::path::Path;
+
+/// A named input and its checksum.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct InputChecksum {
+    /// What it is (`synthetic.trips`, a file path, ...).
+    pub name: String,
+    /// SHA-256, hex.
+    pub sha256: String,
+}
+
+/// An output file and its checksum.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct OutputFile {
+    /// File name in the output directory.
+    pub file: String,
+    /// Rows written.
+    pub rows: u64,
+    /// SHA-256 of the file, hex.
+    pub sha256: String,
+}
+
+/// The manifest.
+#[derive(Debug, Clone, Serialize)]
+pub struct Manifest {
+    /// Always `movi-run/1`.
+    pub format: &'static str,
+    /// movi's version.
+    pub movi_version: String,
+    /// Git commit of the build, if known.
+    pub git_commit: Option<String>,
+    /// Root seed.
+    pub seed: u64,
+    /// Policy name.
+    pub policy: String,
+    /// Scenario name.
+    pub scenario: String,
+    /// The resolved configuration.
+    pub config: SimConfig,
+    /// The same, as TOML (feed it back with `--config`).
+    pub config_toml: String,
+    /// Inputs and their checksums.
+    pub inputs: Vec<InputChecksum>,
+    /// The road network as built.
+    pub network: NetworkReport,
+    /// Requests replayed.
+    pub requests: u64,
+    /// Training trips behind the demand forecast.
+    pub history_trips: u64,
+    /// Trips dropped while building the scenario, by reason.
+    pub dropped_trips: BTreeMap<String, u64>,
+    /// Travel-time provider.
+    pub travel_times: String,
+    /// Demand model.
+    pub demand_model: String,
+    /// Output files.
+    pub outputs: Vec<OutputFile>,
+    /// Wall-clock seconds of the simulation (not part of any result).
+    pub wall_seconds: f64,
+    /// Whether the run finished and every output was written.
+    pub complete: bool,
+}
+
+impl Manifest {
+    /// Writes `dir/manifest.json`.
+    pub fn write(&self, dir: &Path) -> Result<()> {
+        let path = dir.join("manifest.json");
+        let text = serde_json::to_string_pretty(self).expect("a manifest serialises");
+        std::fs::write(&path, text).map_err(|source| EngineError::Io { path, source })
+    }
+}
+
+/// SHA-256 of a file, hex.
+pub fn file_sha256(path: &Path) -> Result<String> {
+    let mut f = std::fs::File::open(path).map_err(|source| EngineError::Io {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    let mut h = Sha256::new();
+    let mut buf = vec![0u8; 1 << 16];
+    loop {
+        let n = f.read(&mut buf).map_err(|source| EngineError::Io {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        if n == 0 {
+            break;
+        }
+        h.update(&buf[..n]);
+    }
+    Ok(format!("{:x}", h.finalize()))
+}

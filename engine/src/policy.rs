@@ -1,0 +1,113 @@
+//! The dispatch-policy interface: the one seam between the environment and a policy.
+//!
+//! Each tick the Dispatch stage asks the configured policy whether it is due; if so, it
+//! builds a [`FleetObservation`] — the clock, every vehicle's state and where it will next
+//! be free, idle supply and forecast demand per service cell — and calls
+//! [`DispatchPolicy::decide`]. The policy answers with [`DispatchCommand`]s (vehicle →
+//! target point); the stage validates them, routes the vehicles and reports what it did.
+//! The environment never asks which policy it runs: no-dispatch, RHC and DQN are all
+//! plug-ins behind this trait, built by name in the systems crate.
+
+use crate::clock::{Calendar, SimClock, SimSeconds};
+use crate::components::VehicleId;
+use crate::config::VehicleStateKind;
+use crate::grid::{CellId, RegionGrid, ServiceGrid};
+use crate::road::RoadNetwork;
+use bevy_ecs::prelude::*;
+use glam::Vec2;
+use rand_chacha::ChaCha8Rng;
+
+/// One vehicle as a policy sees it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct VehicleView {
+    /// Its id.
+    pub id: VehicleId,
+    /// Where it is now.
+    pub pos: Vec2,
+    /// Its current cell (clamped to the grid).
+    pub cell: CellId,
+    /// Its state.
+    pub state: VehicleStateKind,
+    /// When it next becomes idle (now if idle), seconds.
+    pub free_at_s: f64,
+    /// Where it will be then.
+    pub free_at: Vec2,
+    /// When it last received a dispatch order (negative infinity if never).
+    pub last_dispatch_s: f64,
+}
+
+/// Everything a policy may look at when it decides.
+#[derive(Debug)]
+pub struct FleetObservation<'a> {
+    /// The clock.
+    pub clock: &'a SimClock,
+    /// The decision instant, seconds (the end of the current tick: vehicles have moved).
+    pub now_s: SimSeconds,
+    /// Calendar features of now.
+    pub calendar: Calendar,
+    /// The service grid.
+    pub grid: &'a ServiceGrid,
+    /// The dispatch regions (`dispatch.region_cells` cells a side).
+    pub regions: &'a RegionGrid,
+    /// The road network (for policies that route or build travel-time tables).
+    pub network: &'a RoadNetwork,
+    /// Every vehicle, sorted by id.
+    pub vehicles: &'a [VehicleView],
+    /// Idle vehicles per cell.
+    pub idle_per_cell: &'a [u32],
+    /// Requests that arrived per cell during the last forecast horizon.
+    pub recent_requests_per_cell: &'a [u32],
+    /// Forecast requests per cell over the next forecast horizon.
+    pub forecast_per_cell: &'a [f32],
+    /// Length of the forecast horizon, seconds.
+    pub forecast_horizon_s: SimSeconds,
+}
+
+/// Send a vehicle to a point.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DispatchCommand {
+    /// The vehicle (must be idle, or dispatched when re-dispatch is allowed).
+    pub vehicle: VehicleId,
+    /// Target, local metres (snapped to the road network).
+    pub target: Vec2,
+}
+
+/// A policy failure that must stop the run (a solver that merely failed one cycle is not
+/// this: the policy logs it and dispatches nothing that cycle).
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("{0}")]
+pub struct PolicyError(pub String);
+
+/// A dispatch policy.
+pub trait DispatchPolicy: Send + Sync {
+    /// Its name, as in `--policy` and the outputs.
+    fn name(&self) -> &str;
+
+    /// Whether it wants to decide at this tick (default: every tick). Returning false
+    /// spares the environment building an observation.
+    fn is_due(&self, clock: &SimClock) -> bool {
+        let _ = clock;
+        true
+    }
+
+    /// Which vehicle states it may command (default: idle only).
+    fn commandable(&self) -> &[VehicleStateKind] {
+        &[VehicleStateKind::Idle]
+    }
+
+    /// The parameters it runs with, by name (`lambda`, `horizon`, ...), for the summary.
+    fn parameters(&self) -> Vec<(&'static str, f64)> {
+        Vec::new()
+    }
+
+    /// Decides. Commands for vehicles not in a commandable state are dropped and counted.
+    fn decide(
+        &mut self,
+        obs: &FleetObservation<'_>,
+        rng: &mut ChaCha8Rng,
+    ) -> Result<Vec<DispatchCommand>, PolicyError>;
+}
+
+/// The policy a world runs, a resource.
+#[derive(Resource)]
+pub struct Policy(pub Box<dyn DispatchPolicy>);

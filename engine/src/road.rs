@@ -1,0 +1,346 @@
+//! The road network: a directed petgraph graph with travel times, nearest-node snapping
+//! through an R-tree, and A* routes.
+//!
+//! Every leg a vehicle drives — to a pickup, to a drop-off, to a dispatch target — is a
+//! [`Route`]: the snapped start, the node sequence of the fastest path, the snapped end,
+//! with the free-flow time at each point. The movement stage then stretches a route's
+//! times to the leg's duration (the ETA model's answer, or a trip's recorded duration), so
+//! vehicles follow real streets at the pace the simulation decided.
+//!
+//! Only the largest strongly connected component of an input network is kept: outside it
+//! some routes would not exist, and a simulation must never find a vehicle stranded.
+
+use crate::error::{EngineError, Result};
+use glam::Vec2;
+use petgraph::algo::{astar, tarjan_scc};
+use petgraph::graph::{DiGraph, NodeIndex};
+use petgraph::visit::EdgeRef;
+use rstar::RTree;
+use rstar::primitives::GeomWithData;
+use serde::Serialize;
+
+/// Speed assumed on the straight stubs between a point and its nearest node, m/s
+/// (about 20 km/h: manoeuvring in and out of the street network).
+pub const ACCESS_SPEED_MPS: f32 = 5.5;
+
+/// A road intersection or shape point.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RoadNode {
+    /// Position, local metres.
+    pub pos: Vec2,
+    /// Identifier in the source data (an OSM node id, or a generated index).
+    pub source_id: i64,
+}
+
+/// A directed road segment.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RoadEdge {
+    /// Length in metres.
+    pub length_m: f32,
+    /// Free-flow travel time in seconds.
+    pub time_s: f32,
+}
+
+/// What building a network kept and dropped.
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+pub struct NetworkReport {
+    /// Nodes given.
+    pub nodes_in: usize,
+    /// Edges given.
+    pub edges_in: usize,
+    /// Edges dropped because an end was unknown, the length or time was not positive and
+    /// finite, or it was a self-loop.
+    pub edges_invalid: usize,
+    /// Strongly connected components found.
+    pub components: usize,
+    /// Nodes kept (the largest component).
+    pub nodes_kept: usize,
+    /// Edges kept.
+    pub edges_kept: usize,
+    /// Total length of kept edges, km.
+    pub length_km: f64,
+}
+
+/// A fastest path between two points, with the free-flow time at every point.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Route {
+    /// Points from start to end, local metres (at least two).
+    pub points: Vec<Vec2>,
+    /// Free-flow seconds from the start to each point (first is 0, non-decreasing).
+    pub cum_time_s: Vec<f32>,
+    /// Length in metres.
+    pub distance_m: f32,
+}
+
+impl Route {
+    /// Free-flow duration in seconds.
+    pub fn time_s(&self) -> f32 {
+        *self
+            .cum_time_s
+            .last()
+            .expect("a route has at least two points")
+    }
+
+    /// A straight two-point route (used when start and end snap to the same node).
+    pub fn straight(from: Vec2, to: Vec2) -> Self {
+        let d = from.distance(to);
+        Route {
+            points: vec![from, to],
+            cum_time_s: vec![0.0, d / ACCESS_SPEED_MPS],
+            distance_m: d,
+        }
+    }
+}
+
+type NodePoint = GeomWithData<[f32; 2], NodeIndex>;
+
+/// The road graph, a resource of the world.
+#[derive(Debug, Clone)]
+pub struct RoadNetwork {
+    graph: DiGraph<RoadNode, RoadEdge>,
+    index: RTree<NodePoint>,
+    max_speed_mps: f32,
+}
+
+impl RoadNetwork {
+    /// Builds a network from nodes and `(from, to, edge)` triples (indices into `nodes`),
+    /// keeping the largest strongly connected component.
+    pub fn from_parts(
+        nodes: Vec<RoadNode>,
+        edges: impl IntoIterator<Item = (u32, u32, RoadEdge)>,
+    ) -> Result<(Self, NetworkReport)> {
+        let mut report = NetworkReport {
+            nodes_in: nodes.len(),
+            ..Default::default()
+        };
+        let mut full: DiGraph<RoadNode, RoadEdge> = DiGraph::with_capacity(nodes.len(), 0);
+        for n in &nodes {
+            full.add_node(*n);
+        }
+        for (a, b, e) in edges {
+            report.edges_in += 1;
+            let ok = (a as usize) < nodes.len()
+                && (b as usize) < nodes.len()
+                && a != b
+                && e.length_m.is_finite()
+                && e.length_m > 0.0
+                && e.time_s.is_finite()
+                && e.time_s > 0.0;
+            if ok {
+                full.add_edge(NodeIndex::new(a as usize), NodeIndex::new(b as usize), e);
+            } else {
+                report.edges_invalid += 1;
+            }
+        }
+        let components = tarjan_scc(&full);
+        report.components = components.len();
+        let largest = components
+            .into_iter()
+            .max_by_key(|c| c.len())
+            .filter(|c| c.len() >= 2)
+            .ok_or_else(|| {
+                EngineError::Network(format!(
+                    "no two nodes are mutually reachable ({} nodes, {} valid edges given)",
+                    report.nodes_in,
+                    report.edges_in - report.edges_invalid
+                ))
+            })?;
+        let mut keep: Vec<Option<NodeIndex>> = vec![None; full.node_count()];
+        let mut sorted = largest;
+        sorted.sort_unstable();
+        let mut graph = DiGraph::with_capacity(sorted.len(), full.edge_count());
+        for old in &sorted {
+            keep[old.index()] = Some(graph.add_node(full[*old]));
+        }
+        let mut max_speed = 0.0f32;
+        for e in full.edge_references() {
+            if let (Some(a), Some(b)) = (keep[e.source().index()], keep[e.target().index()]) {
+                let w = *e.weight();
+                max_speed = max_speed.max(w.length_m / w.time_s);
+                report.length_km += w.length_m as f64 / 1000.0;
+                graph.add_edge(a, b, w);
+            }
+        }
+        report.nodes_kept = graph.node_count();
+        report.edges_kept = graph.edge_count();
+        let index = RTree::bulk_load(
+            graph
+                .node_indices()
+                .map(|i| NodePoint::new(graph[i].pos.to_array(), i))
+                .collect(),
+        );
+        Ok((
+            RoadNetwork {
+                graph,
+                index,
+                max_speed_mps: max_speed,
+            },
+            report,
+        ))
+    }
+
+    /// The graph.
+    pub fn graph(&self) -> &DiGraph<RoadNode, RoadEdge> {
+        &self.graph
+    }
+
+    /// Number of nodes.
+    pub fn node_count(&self) -> usize {
+        self.graph.node_count()
+    }
+
+    /// Position of a node.
+    pub fn node_pos(&self, n: NodeIndex) -> Vec2 {
+        self.graph[n].pos
+    }
+
+    /// Fastest free-flow speed on any edge, m/s (the A* heuristic divides by it).
+    pub fn max_speed_mps(&self) -> f32 {
+        self.max_speed_mps
+    }
+
+    /// South-west and north-east corners of the nodes' bounding box.
+    pub fn bounds(&self) -> (Vec2, Vec2) {
+        let env = self.index.root().envelope();
+        (Vec2::from(env.lower()), Vec2::from(env.upper()))
+    }
+
+    /// The node nearest to a point.
+    pub fn nearest_node(&self, p: Vec2) -> NodeIndex {
+        self.index
+            .nearest_neighbor(p.to_array())
+            .expect("a built network has at least two nodes")
+            .data
+    }
+
+    /// Fastest node path by A* with the straight-line / top-speed heuristic (admissible,
+    /// so the path is optimal). Returns the free-flow time and the nodes.
+    pub fn shortest_path(&self, from: NodeIndex, to: NodeIndex) -> Option<(f32, Vec<NodeIndex>)> {
+        let goal = self.graph[to].pos;
+        let inv_speed = 1.0 / self.max_speed_mps;
+        astar(
+            &self.graph,
+            from,
+            |n| n == to,
+            |e| e.weight().time_s,
+            |n| self.graph[n].pos.distance(goal) * inv_speed,
+        )
+    }
+
+    /// The fastest route from one point to another, through their nearest nodes.
+    pub fn route(&self, from: Vec2, to: Vec2) -> Route {
+        let a = self.nearest_node(from);
+        let b = self.nearest_node(to);
+        if a == b {
+            return Route::straight(from, to);
+        }
+        let (_, path) = self
+            .shortest_path(a, b)
+            .expect("the network is strongly connected, so every node pair has a path");
+        let mut points = Vec::with_capacity(path.len() + 2);
+        let mut cum = Vec::with_capacity(path.len() + 2);
+        let mut t = 0.0f32;
+        let mut d = 0.0f32;
+        points.push(from);
+        cum.push(0.0);
+        let first = self.graph[path[0]].pos;
+        let stub = from.distance(first);
+        d += stub;
+        t += stub / ACCESS_SPEED_MPS;
+        points.push(first);
+        cum.push(t);
+        for w in path.windows(2) {
+            let e = self
+                .graph
+                .edges_connecting(w[0], w[1])
+                .map(|e| *e.weight())
+                .min_by(|x, y| x.time_s.total_cmp(&y.time_s))
+                .expect("consecutive path nodes share an edge");
+            t += e.time_s;
+            d += e.length_m;
+            points.push(self.graph[w[1]].pos);
+            cum.push(t);
+        }
+        let stub = points.last().expect("non-empty").distance(to);
+        d += stub;
+        t += stub / ACCESS_SPEED_MPS;
+        points.push(to);
+        cum.push(t);
+        Route {
+            points,
+            cum_time_s: cum,
+            distance_m: d,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn node(x: f32, y: f32) -> RoadNode {
+        RoadNode {
+            pos: Vec2::new(x, y),
+            source_id: 0,
+        }
+    }
+    fn edge(len: f32, speed: f32) -> RoadEdge {
+        RoadEdge {
+            length_m: len,
+            time_s: len / speed,
+        }
+    }
+
+    #[test]
+    fn keeps_largest_component_and_reports_drops() {
+        // 0 <-> 1 <-> 2 strongly connected; 3 only reachable (one-way), 4 isolated.
+        let nodes = vec![
+            node(0.0, 0.0),
+            node(100.0, 0.0),
+            node(200.0, 0.0),
+            node(300.0, 0.0),
+            node(0.0, 500.0),
+        ];
+        let e = edge(100.0, 10.0);
+        let edges = vec![
+            (0, 1, e),
+            (1, 0, e),
+            (1, 2, e),
+            (2, 1, e),
+            (2, 3, e),
+            (3, 3, e),
+            (0, 9, e),
+        ];
+        let (net, rep) = RoadNetwork::from_parts(nodes, edges).unwrap();
+        assert_eq!(rep.nodes_kept, 3);
+        assert_eq!(rep.edges_kept, 4);
+        assert_eq!(rep.edges_invalid, 2);
+        assert_eq!(net.node_count(), 3);
+        assert_eq!(net.nearest_node(Vec2::new(290.0, 0.0)).index(), 2);
+    }
+
+    #[test]
+    fn routes_take_the_faster_way_and_are_at_least_straight_line_long() {
+        // A square: direct slow edge 0->2, or fast detour 0->1->2.
+        let nodes = vec![node(0.0, 0.0), node(500.0, 500.0), node(1000.0, 0.0)];
+        let edges = vec![
+            (0, 2, edge(1000.0, 5.0)),
+            (2, 0, edge(1000.0, 5.0)),
+            (0, 1, edge(707.0, 20.0)),
+            (1, 2, edge(707.0, 20.0)),
+        ];
+        let (net, _) = RoadNetwork::from_parts(nodes, edges).unwrap();
+        let r = net.route(Vec2::new(0.0, 10.0), Vec2::new(1000.0, -10.0));
+        assert_eq!(r.points.len(), 5);
+        assert!(r.distance_m >= 1000.0);
+        assert!((r.time_s() - (1414.0 / 20.0 + 20.0 / ACCESS_SPEED_MPS)).abs() < 0.01);
+        assert!(r.cum_time_s.windows(2).all(|w| w[1] >= w[0]));
+    }
+
+    #[test]
+    fn a_network_without_cycles_is_an_error() {
+        let nodes = vec![node(0.0, 0.0), node(1.0, 0.0)];
+        let err = RoadNetwork::from_parts(nodes, vec![(0, 1, edge(1.0, 1.0))]).unwrap_err();
+        assert!(err.to_string().contains("mutually reachable"), "{err}");
+    }
+}

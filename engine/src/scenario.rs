@@ -1,0 +1,110 @@
+//! A scenario: everything a run replays — road network, service grid, requests, training
+//! trips for the forecast, and the travel-time profile.
+//!
+//! [`Scenario::synthetic`] generates the built-in default city (see [`crate::synthetic`]);
+//! prepared real-data scenarios are loaded into the same struct.
+
+use crate::clock::SimSeconds;
+use crate::config::SimConfig;
+use crate::error::Result;
+use crate::geo::Projection;
+use crate::grid::ServiceGrid;
+use crate::manifest::InputChecksum;
+use crate::rng::SimRng;
+use crate::road::{NetworkReport, RoadNetwork};
+use crate::synthetic::SyntheticCity;
+use crate::travel_time::CongestedRoadTimes;
+use crate::trips::{self, Trip};
+use glam::Vec2;
+use std::collections::BTreeMap;
+
+/// Side of a service-grid cell, metres (the paper's 150 m).
+pub const CELL_M: f32 = 150.0;
+
+/// Everything a run needs besides its configuration.
+#[derive(Debug, Clone)]
+pub struct Scenario {
+    /// Name, for outputs.
+    pub name: String,
+    /// Local projection.
+    pub projection: Projection,
+    /// Roads.
+    pub network: RoadNetwork,
+    /// What building the network kept.
+    pub network_report: NetworkReport,
+    /// The service grid.
+    pub grid: ServiceGrid,
+    /// Requests to replay, in replay order, times relative to the run's start.
+    pub trips: Vec<Trip>,
+    /// Training trips (times relative to the run's start; usually negative).
+    pub history: Vec<Trip>,
+    /// Congestion profile of empty legs.
+    pub travel_times: CongestedRoadTimes,
+    /// Inputs and checksums.
+    pub inputs: Vec<InputChecksum>,
+    /// Trips dropped while building, by reason.
+    pub dropped: BTreeMap<String, u64>,
+}
+
+impl Scenario {
+    /// The built-in synthetic city for `config` (its `synthetic` section, clock and seed).
+    pub fn synthetic(config: &SimConfig) -> Result<Self> {
+        let city = SyntheticCity::new(&config.synthetic);
+        let (network, network_report) = city.road_network()?;
+        let (lo, hi) = network.bounds();
+        let grid = ServiceGrid::covering(
+            lo - Vec2::splat(CELL_M / 2.0),
+            hi + Vec2::splat(CELL_M / 2.0),
+            CELL_M,
+        );
+        let start = config.start_time()?;
+        let end: SimSeconds = config.sim.duration_min as SimSeconds * 60;
+        let root = SimRng::new(config.seed);
+        let mut trips = city.generate_trips(start, 0, end, 0, &mut root.stream("synthetic.demand"));
+        trips::sort_for_replay(&mut trips);
+        let history_s = config.demand.history_days as SimSeconds * 86_400;
+        let mut history = city.generate_trips(
+            start,
+            -history_s,
+            0,
+            1 << 40,
+            &mut root.stream("synthetic.history"),
+        );
+        trips::sort_for_replay(&mut history);
+        let inputs = vec![
+            InputChecksum {
+                name: "synthetic.trips".into(),
+                sha256: trips::checksum(&trips),
+            },
+            InputChecksum {
+                name: "synthetic.history".into(),
+                sha256: trips::checksum(&history),
+            },
+        ];
+        Ok(Scenario {
+            name: "synthetic".into(),
+            projection: city.projection,
+            network,
+            network_report,
+            grid,
+            trips,
+            history,
+            travel_times: city.congestion(),
+            inputs,
+            dropped: BTreeMap::new(),
+        })
+    }
+
+    /// Drops trips whose ends fall outside the grid, counting them under
+    /// `outside_grid`, so that every request has a cell.
+    pub fn retain_inside_grid(&mut self) {
+        let grid = self.grid;
+        let before = self.trips.len();
+        self.trips
+            .retain(|t| grid.cell_of(t.origin).is_some() && grid.cell_of(t.dest).is_some());
+        let dropped = (before - self.trips.len()) as u64;
+        if dropped > 0 {
+            *self.dropped.entry("outside_grid".into()).or_default() += dropped;
+        }
+    }
+}

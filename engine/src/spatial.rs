@@ -1,0 +1,190 @@
+//! A bucket grid for nearest-vehicle queries.
+//!
+//! Matching asks, for every request, "which matchable vehicle is closest, within 5 km?".
+//! Scanning the fleet per request is O(requests × vehicles); this index answers in a few
+//! buckets. It is rebuilt each tick from the matchable vehicles (O(fleet)) and edited as
+//! vehicles are taken. Ties in distance are broken by the smaller vehicle id, so the answer
+//! never depends on insertion order.
+
+use glam::Vec2;
+
+/// Uniform buckets of `(id, position)` pairs over a rectangle. Points outside the
+/// rectangle go to the nearest edge bucket (their exact distance is still used).
+#[derive(Debug, Clone)]
+pub struct BucketIndex {
+    min: Vec2,
+    bucket_m: f32,
+    cols: i32,
+    rows: i32,
+    buckets: Vec<Vec<(u32, Vec2)>>,
+    len: usize,
+}
+
+impl BucketIndex {
+    /// An empty index over `min..max` with square buckets of `bucket_m` metres.
+    pub fn new(min: Vec2, max: Vec2, bucket_m: f32) -> Self {
+        assert!(
+            bucket_m > 0.0,
+            "bucket size must be positive, got {bucket_m}"
+        );
+        let cols = (((max.x - min.x) / bucket_m).ceil() as i32).max(1);
+        let rows = (((max.y - min.y) / bucket_m).ceil() as i32).max(1);
+        BucketIndex {
+            min,
+            bucket_m,
+            cols,
+            rows,
+            buckets: vec![Vec::new(); (cols * rows) as usize],
+            len: 0,
+        }
+    }
+
+    /// Number of points held.
+    pub fn len(&self) -> usize {
+        self.len
+    }
+
+    /// Whether no point is held.
+    pub fn is_empty(&self) -> bool {
+        self.len == 0
+    }
+
+    /// Removes every point, keeping the allocation.
+    pub fn clear(&mut self) {
+        for b in &mut self.buckets {
+            b.clear();
+        }
+        self.len = 0;
+    }
+
+    fn bucket_xy(&self, p: Vec2) -> (i32, i32) {
+        let q = ((p - self.min) / self.bucket_m).floor();
+        (
+            (q.x as i32).clamp(0, self.cols - 1),
+            (q.y as i32).clamp(0, self.rows - 1),
+        )
+    }
+
+    /// Adds a point.
+    pub fn insert(&mut self, id: u32, p: Vec2) {
+        let (x, y) = self.bucket_xy(p);
+        self.buckets[(y * self.cols + x) as usize].push((id, p));
+        self.len += 1;
+    }
+
+    /// Removes a point previously inserted at `p`; returns whether it was there.
+    pub fn remove(&mut self, id: u32, p: Vec2) -> bool {
+        let (x, y) = self.bucket_xy(p);
+        let b = &mut self.buckets[(y * self.cols + x) as usize];
+        if let Some(i) = b.iter().position(|(j, _)| *j == id) {
+            b.swap_remove(i);
+            self.len -= 1;
+            true
+        } else {
+            false
+        }
+    }
+
+    /// The nearest point within `radius` metres of `q`, as `(id, distance)`; ties go to the
+    /// smaller id.
+    pub fn nearest_within(&self, q: Vec2, radius: f32) -> Option<(u32, f32)> {
+        if self.len == 0 {
+            return None;
+        }
+        let (cx, cy) = self.bucket_xy(q);
+        let max_ring = (radius / self.bucket_m).ceil() as i32 + 1;
+        let mut best: Option<(u32, f32)> = None;
+        for ring in 0..=max_ring {
+            // Every point in ring r lies at least (r - 1) buckets away from q's bucket edge.
+            let lower = (ring - 1).max(0) as f32 * self.bucket_m;
+            if lower > radius {
+                break;
+            }
+            if let Some((_, d)) = best
+                && lower > d
+            {
+                break;
+            }
+            for (x, y) in ring_cells(cx, cy, ring) {
+                if x < 0 || y < 0 || x >= self.cols || y >= self.rows {
+                    continue;
+                }
+                for &(id, p) in &self.buckets[(y * self.cols + x) as usize] {
+                    let d = p.distance(q);
+                    if d > radius {
+                        continue;
+                    }
+                    let better = match best {
+                        None => true,
+                        Some((bid, bd)) => d < bd || (d == bd && id < bid),
+                    };
+                    if better {
+                        best = Some((id, d));
+                    }
+                }
+            }
+        }
+        best
+    }
+}
+
+/// The bucket coordinates on the square ring at Chebyshev distance `r` around (cx, cy).
+fn ring_cells(cx: i32, cy: i32, r: i32) -> impl Iterator<Item = (i32, i32)> {
+    let side = if r == 0 { 1 } else { 2 * r + 1 };
+    (0..side).flat_map(move |i| {
+        let x = cx - r + i;
+        let edge = i == 0 || i == side - 1;
+        let ys: Vec<i32> = if r == 0 {
+            vec![cy]
+        } else if edge {
+            (cy - r..=cy + r).collect()
+        } else {
+            vec![cy - r, cy + r]
+        };
+        ys.into_iter().map(move |y| (x, y))
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn rings_cover_each_cell_once() {
+        let mut seen = std::collections::HashSet::new();
+        for r in 0..4 {
+            for c in ring_cells(0, 0, r) {
+                assert!(seen.insert(c), "{c:?} twice");
+            }
+        }
+        assert_eq!(seen.len(), 49);
+    }
+
+    #[test]
+    fn agrees_with_a_brute_force_scan() {
+        let mut idx = BucketIndex::new(Vec2::ZERO, Vec2::splat(10_000.0), 500.0);
+        // A deterministic scatter, including points outside the rectangle.
+        let pts: Vec<Vec2> = (0..400u32)
+            .map(|i| {
+                let a = (i as f32 * 2.399_963).sin() * 6_000.0 + 5_000.0;
+                let b = (i as f32 * 1.618_034).cos() * 6_000.0 + 5_000.0;
+                Vec2::new(a, b)
+            })
+            .collect();
+        for (i, p) in pts.iter().enumerate() {
+            idx.insert(i as u32, *p);
+        }
+        assert!(idx.remove(7, pts[7]));
+        for k in 0..200u32 {
+            let q = Vec2::new((k * 53 % 10_000) as f32, (k * 97 % 10_000) as f32);
+            let brute = pts
+                .iter()
+                .enumerate()
+                .filter(|(i, _)| *i != 7)
+                .map(|(i, p)| (i as u32, p.distance(q)))
+                .filter(|(_, d)| *d <= 1_500.0)
+                .min_by(|a, b| a.1.total_cmp(&b.1).then(a.0.cmp(&b.0)));
+            assert_eq!(idx.nearest_within(q, 1_500.0), brute, "query {q}");
+        }
+    }
+}

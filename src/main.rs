@@ -1,0 +1,181 @@
+//! # movi: a fleet-dispatch simulation engine
+//!
+//! A taxi fleet replays trip requests over a road network while a dispatch policy decides
+//! where idle vehicles should wait — the setting of Oda & Joe-Wong, "MOVI: A Model-Free
+//! Approach to Dynamic Fleet Management". Runs are headless batch jobs; results are Parquet
+//! files for pandas or Polars, with a manifest that makes every run reproducible.
+//!
+//! `movi run` simulates one day of the built-in synthetic city with no dispatch:
+//!
+//! ```text
+//! movi run --out out/default
+//! ```
+//!
+//! Every option has a default; `movi config` prints the documented default configuration.
+
+use anyhow::{Context, Result, bail};
+use clap::{Parser, Subcommand};
+use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
+use movi_engine::config::SimConfig;
+use movi_engine::output::SummaryRow;
+use movi_engine::scenario::Scenario;
+use movi_systems::policies::POLICY_NAMES;
+use movi_systems::{BuildInfo, run_to_dir};
+use std::io::IsTerminal;
+use std::path::PathBuf;
+
+/// The documented default configuration (kept equal to `SimConfig::default()` by a test).
+const DEFAULT_CONFIG: &str = include_str!("../assets/default.toml");
+
+/// movi: fleet-dispatch simulation (no dispatch, RHC, DQN) on real or synthetic cities.
+#[derive(Parser, Debug)]
+#[command(name = "movi", version, about, long_about = None)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand, Debug)]
+enum Command {
+    /// Simulate one scenario and write its results (summary, timeseries, requests,
+    /// vehicles as Parquet, and manifest.json) into --out.
+    ///
+    /// Without --config, runs the built-in synthetic city with the defaults that
+    /// `movi config` prints: one Monday, 4 a.m. to 4 a.m., 600 vehicles, about 40 000
+    /// requests, no dispatch.
+    Run(RunArgs),
+    /// Print the default configuration, every field documented, as TOML.
+    Config,
+    /// List the dispatch policies.
+    Policies,
+}
+
+#[derive(clap::Args, Debug)]
+struct RunArgs {
+    /// TOML configuration file (unknown keys are an error). Defaults: `movi config`.
+    #[arg(long, short)]
+    config: Option<PathBuf>,
+    /// Root seed of every random stream; overrides the config's `seed`.
+    #[arg(long)]
+    seed: Option<u64>,
+    /// Dispatch policy; overrides `dispatch.policy`. See `movi policies`.
+    #[arg(long)]
+    policy: Option<String>,
+    /// Fleet size; overrides `fleet.size`.
+    #[arg(long)]
+    fleet: Option<u32>,
+    /// Override any config field: `--set section.key=value` (repeatable; TOML values).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    overrides: Vec<String>,
+    /// Output directory (created if missing; existing result files are replaced).
+    #[arg(long, short, default_value = "out/run")]
+    out: PathBuf,
+    /// No progress bar and no summary on stdout.
+    #[arg(long, short)]
+    quiet: bool,
+}
+
+fn main() -> Result<()> {
+    let cli = Cli::parse();
+    match cli.command {
+        Command::Run(args) => run(args),
+        Command::Config => {
+            print!("{DEFAULT_CONFIG}");
+            Ok(())
+        }
+        Command::Policies => {
+            for p in POLICY_NAMES {
+                println!("{p}");
+            }
+            Ok(())
+        }
+    }
+}
+
+fn resolve_config(args: &RunArgs) -> Result<SimConfig> {
+    let mut config = match &args.config {
+        Some(path) => SimConfig::from_file(path)?,
+        None => SimConfig::default(),
+    };
+    if let Some(seed) = args.seed {
+        config.seed = seed;
+    }
+    if let Some(policy) = &args.policy {
+        config.dispatch.policy = policy.clone();
+    }
+    if let Some(fleet) = args.fleet {
+        config.fleet.size = fleet;
+    }
+    for o in &args.overrides {
+        config.apply_override(o)?;
+    }
+    config.validate()?;
+    if !POLICY_NAMES.contains(&config.dispatch.policy.as_str()) {
+        bail!(
+            "unknown policy `{}`; known policies: {}",
+            config.dispatch.policy,
+            POLICY_NAMES.join(", ")
+        );
+    }
+    Ok(config)
+}
+
+fn run(args: RunArgs) -> Result<()> {
+    let config = resolve_config(&args)?;
+    let scenario = Scenario::synthetic(&config).context("building the synthetic city")?;
+    let ticks = (config.sim.duration_min as u64 * 60).div_ceil(config.sim.step_s as u64);
+    let bar = ProgressBar::new(ticks);
+    if args.quiet || !std::io::stderr().is_terminal() {
+        bar.set_draw_target(ProgressDrawTarget::hidden());
+    }
+    bar.set_style(
+        ProgressStyle::with_template(
+            "{spinner} simulating [{bar:40}] {pos}/{len} ticks, {msg} (eta {eta})",
+        )
+        .expect("the progress template is valid")
+        .progress_chars("=> "),
+    );
+    let build = BuildInfo {
+        version: env!("CARGO_PKG_VERSION").to_string(),
+        git_commit: Some(env!("MOVI_GIT_COMMIT").to_string()).filter(|s| !s.is_empty()),
+    };
+    let report = run_to_dir(&config, &scenario, &args.out, &build, |clock| {
+        bar.inc(1);
+        if clock.tick % 60 == 0 {
+            bar.set_message(clock.datetime(clock.now).format("%a %H:%M").to_string());
+        }
+    })
+    .with_context(|| format!("running into {}", args.out.display()))?;
+    bar.finish_and_clear();
+    if !args.quiet {
+        print_summary(
+            &report.outcome.summary,
+            report.manifest.wall_seconds,
+            &args.out,
+        );
+    }
+    Ok(())
+}
+
+fn print_summary(s: &SummaryRow, wall: f64, out: &std::path::Path) {
+    let pct = |x: Option<f64>| x.map_or("-".to_string(), |v| format!("{:.2} %", v * 100.0));
+    let min = |x: Option<f64>| x.map_or("-".to_string(), |v| format!("{:.2} min", v / 60.0));
+    println!(
+        "movi run: scenario {}, policy {}, seed {}, {} vehicles",
+        s.scenario, s.policy, s.seed, s.fleet_size
+    );
+    println!("  requests          {:>10}", s.requests);
+    println!("  accepted          {:>10}", s.accepted);
+    println!("  rejected          {:>10}", s.rejected);
+    println!("  reject rate       {:>10}", pct(s.reject_rate));
+    println!("  mean wait         {:>10}", min(s.mean_wait_s));
+    println!(
+        "  idle cruising     {:>10}  per accepted request",
+        min(s.idle_cruising_s_per_accepted)
+    );
+    println!("  utilisation mean  {:>10}", pct(Some(s.utilisation_mean)));
+    println!("  utilisation min   {:>10}", pct(Some(s.utilisation_min)));
+    println!("  dispatches        {:>10}", s.dispatches);
+    println!("  wall time         {:>8.2} s", wall);
+    println!("  results in        {}", out.display());
+}

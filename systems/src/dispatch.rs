@@ -1,0 +1,175 @@
+//! Stage Dispatch: ask the policy, carry out its orders.
+//!
+//! After the warm-up, whenever the policy says it is due, this stage builds the
+//! [`FleetObservation`] at the end of the tick (vehicles sorted by id; supply, recent and
+//! forecast demand per cell), calls [`DispatchPolicy::decide`] with the dispatch random
+//! stream, and routes each valid order: the vehicle drives the road route to its target
+//! in the travel-time provider's time (one batched call for all orders), as `dispatched`.
+//! Orders for unknown vehicles, for vehicles the policy may not command, duplicates and
+//! non-finite targets are dropped and counted. The stage never looks at which policy runs.
+//!
+//! [`DispatchPolicy::decide`]: movi_engine::policy::DispatchPolicy::decide
+
+use crate::resources::{Roads, RunFault, Space, VehicleEntities};
+use bevy_ecs::prelude::*;
+use movi_engine::EngineError;
+use movi_engine::clock::SimClock;
+use movi_engine::components::{Motion, Position, Trajectory, Vehicle, VehicleStatus};
+use movi_engine::config::VehicleStateKind;
+use movi_engine::demand::DemandMaps;
+use movi_engine::events::{DispatchCommandsDropped, VehicleDispatched, VehicleStateChanged};
+use movi_engine::policy::{FleetObservation, Policy, VehicleView};
+use movi_engine::rng::DispatchRng;
+use movi_engine::travel_time::{LegQuery, TravelTimes};
+
+/// A dispatch target closer than this to the vehicle is not worth a trip, metres.
+const MIN_DISPATCH_M: f32 = 1.0;
+
+/// Asks the policy and applies its orders.
+#[allow(clippy::too_many_arguments)]
+pub fn dispatch(
+    clock: Res<SimClock>,
+    space: Res<Space>,
+    roads: Res<Roads>,
+    travel: Res<TravelTimes>,
+    maps: Res<DemandMaps>,
+    ids: Res<VehicleEntities>,
+    mut policy: ResMut<Policy>,
+    mut rng: ResMut<DispatchRng>,
+    mut fault: ResMut<RunFault>,
+    mut vehicles: Query<(&Vehicle, &Position, &mut VehicleStatus, &mut Motion)>,
+    mut dispatched: MessageWriter<VehicleDispatched>,
+    mut changed: MessageWriter<VehicleStateChanged>,
+    mut dropped: MessageWriter<DispatchCommandsDropped>,
+) {
+    let now = clock.tick_end();
+    if now < clock.warmup_end || now >= clock.end || !policy.0.is_due(&clock) {
+        return;
+    }
+    let mut views: Vec<VehicleView> = vehicles
+        .iter()
+        .map(|(v, pos, s, _)| VehicleView {
+            id: v.id,
+            pos: pos.0,
+            cell: space.grid.cell_of_clamped(pos.0),
+            state: s.state,
+            free_at_s: s.free_at_s,
+            free_at: s.free_at,
+            last_dispatch_s: s.last_dispatch_s,
+        })
+        .collect();
+    views.sort_by_key(|v| v.id);
+    let obs = FleetObservation {
+        clock: &clock,
+        now_s: now,
+        calendar: clock.calendar(now),
+        grid: &space.grid,
+        regions: &space.regions,
+        network: &roads.0,
+        vehicles: &views,
+        idle_per_cell: &maps.idle,
+        recent_requests_per_cell: &maps.recent,
+        forecast_per_cell: &maps.forecast,
+        forecast_horizon_s: maps.horizon_s,
+    };
+    let orders = match policy.0.decide(&obs, &mut rng.0) {
+        Ok(o) => o,
+        Err(e) => {
+            fault.raise(EngineError::Policy {
+                policy: policy.0.name().to_string(),
+                message: e.0,
+            });
+            return;
+        }
+    };
+    if orders.is_empty() {
+        return;
+    }
+    let commandable = policy.0.commandable().to_vec();
+    let mut seen = vec![false; ids.0.len()];
+    let mut invalid = 0u32;
+    let mut legs = Vec::new();
+    let mut plans = Vec::new();
+    let (lo, hi) = (space.grid.min, space.grid.max());
+    for order in orders {
+        let id = order.vehicle as usize;
+        let valid = id < ids.0.len()
+            && !seen[id]
+            && order.target.is_finite()
+            && commandable.contains(&views[id].state);
+        if !valid {
+            invalid += 1;
+            continue;
+        }
+        seen[id] = true;
+        let from = views[id].pos;
+        let target = order.target.clamp(lo, hi);
+        if from.distance(target) < MIN_DISPATCH_M {
+            continue;
+        }
+        let route = roads.0.route(from, target);
+        legs.push(LegQuery {
+            from,
+            to: target,
+            when: obs.calendar,
+            road_distance_m: route.distance_m,
+            road_time_s: route.time_s(),
+        });
+        plans.push((order.vehicle, route));
+    }
+    if invalid > 0 {
+        dropped.write(DispatchCommandsDropped {
+            at_s: now as f64,
+            count: invalid,
+        });
+    }
+    let times = travel.0.leg_times(&legs);
+    assert_eq!(
+        times.len(),
+        legs.len(),
+        "travel-time provider answered the wrong number of legs"
+    );
+    let at = now as f64;
+    for ((vehicle_id, route), secs) in plans.into_iter().zip(times) {
+        assert!(
+            secs.is_finite() && secs > 0.0,
+            "travel-time provider gave {secs} s for a dispatch of vehicle {vehicle_id}"
+        );
+        let (_, _, mut status, mut motion) = vehicles
+            .get_mut(ids.0[vehicle_id as usize])
+            .expect("vehicle entities are never despawned");
+        let from_state = status.state;
+        let to = *route.points.last().expect("a route has points");
+        let from = route.points[0];
+        let arrive = at + secs as f64;
+        motion.0 = Some(Trajectory::stretched(
+            route.points,
+            &route.cum_time_s,
+            at,
+            secs as f64,
+        ));
+        *status = VehicleStatus {
+            state: VehicleStateKind::Dispatched,
+            since_s: at,
+            job: None,
+            free_at_s: arrive,
+            free_at: to,
+            last_dispatch_s: at,
+        };
+        dispatched.write(VehicleDispatched {
+            vehicle: vehicle_id,
+            at_s: at,
+            from,
+            to,
+            arrive_s: arrive,
+        });
+        if from_state != VehicleStateKind::Dispatched {
+            changed.write(VehicleStateChanged {
+                vehicle: vehicle_id,
+                at_s: at,
+                from: from_state,
+                to: VehicleStateKind::Dispatched,
+            });
+        }
+    }
+}

@@ -1,0 +1,85 @@
+//! Stage InferDemand: the supply and demand maps a policy plans with.
+//!
+//! Every tick: this tick's arrivals slide into the observed-requests window (the last
+//! `demand.horizon_min` minutes per cell), idle vehicles are counted per cell, and the
+//! cell entities' counts are refreshed. Every `demand.update_min` minutes the demand model
+//! forecasts requests per cell over the next horizon from the end of the tick.
+
+use crate::resources::Space;
+use bevy_ecs::prelude::*;
+use movi_engine::clock::SimClock;
+use movi_engine::components::{Cell, CellCounts, Position, VehicleStatus};
+use movi_engine::config::VehicleStateKind;
+use movi_engine::demand::{Demand, DemandInput, DemandMaps};
+
+/// Forecast cadence, seconds.
+#[derive(Resource, Debug, Clone, Copy)]
+pub struct ForecastCadence {
+    /// Seconds between forecast updates.
+    pub update_s: i64,
+}
+
+/// Refreshes the demand and supply maps, and the forecast when due.
+pub fn infer_demand(
+    clock: Res<SimClock>,
+    space: Res<Space>,
+    cadence: Res<ForecastCadence>,
+    mut maps: ResMut<DemandMaps>,
+    mut model: ResMut<Demand>,
+    vehicles: Query<(&Position, &VehicleStatus)>,
+    mut cells: Query<(&Cell, &mut CellCounts)>,
+) {
+    let maps = &mut *maps;
+    let arrivals = std::mem::take(&mut maps.arrivals);
+    for &c in &arrivals {
+        maps.recent[c as usize] += 1;
+    }
+    maps.window.push_back(arrivals);
+    let keep = (maps.horizon_s / clock.dt).max(1) as usize;
+    while maps.window.len() > keep {
+        for c in maps.window.pop_front().expect("non-empty") {
+            maps.recent[c as usize] -= 1;
+        }
+    }
+
+    maps.idle.iter_mut().for_each(|x| *x = 0);
+    for (pos, status) in vehicles.iter() {
+        if status.state == VehicleStateKind::Idle {
+            maps.idle[space.grid.cell_of_clamped(pos.0) as usize] += 1;
+        }
+    }
+
+    let t = clock.tick_end();
+    if maps.forecast_at_s < 0 || t % cadence.update_s == 0 {
+        let forecast = model.0.forecast(&DemandInput {
+            clock: &clock,
+            from_s: t,
+            horizon_s: maps.horizon_s,
+            grid: &space.grid,
+            recent: &maps.recent,
+        });
+        assert_eq!(
+            forecast.len(),
+            space.grid.len(),
+            "demand model `{}` returned {} cells for a grid of {}",
+            model.0.name(),
+            forecast.len(),
+            space.grid.len()
+        );
+        maps.forecast = forecast;
+        maps.forecast_at_s = t;
+    }
+
+    for (cell, mut counts) in cells.iter_mut() {
+        let i = cell.id as usize;
+        let next = CellCounts {
+            idle: maps.idle[i],
+            recent_requests: maps.recent[i],
+            forecast: maps.forecast[i],
+        };
+        // Write only on change, so change detection on cells stays meaningful.
+        if *counts != next {
+            *counts = next;
+        }
+    }
+}

@@ -1,0 +1,182 @@
+//! Stage Match: the paper's matching rule.
+//!
+//! In arrival order (request time, then id), each request goes to the closest matchable
+//! vehicle by straight-line distance; if none lies within `matching.max_pickup_km`, the
+//! request is rejected and disappears. The chosen vehicle drives its road route to the
+//! pickup in the time the travel-time provider predicts (asked once per tick, for all the
+//! tick's pickups together), leaving at the request time.
+//!
+//! With `matching.max_pickup_eta_min` set, a match whose ETA exceeds it is undone and the
+//! request rejected (`pickup_eta_too_long`). Matching picks vehicles before ETAs are known,
+//! so a vehicle freed by such a rejection is not offered to later requests of the same tick.
+//!
+//! Nearest-vehicle search uses a bucket index rebuilt each tick (no scan of the fleet per
+//! request); ties in distance go to the smaller vehicle id.
+
+use crate::resources::{MatchIndex, Roads, Settings, VehicleEntities};
+use bevy_ecs::prelude::*;
+use movi_engine::clock::SimClock;
+use movi_engine::components::{
+    Job, Motion, Position, Request, RequestState, Trajectory, Vehicle, VehicleStatus,
+};
+use movi_engine::config::VehicleStateKind;
+use movi_engine::events::{RejectReason, RequestAssigned, RequestRejected, VehicleStateChanged};
+use movi_engine::road::Route;
+use movi_engine::travel_time::{LegQuery, TravelTimes};
+use movi_engine::trips::Trip;
+
+struct Tentative {
+    request: Entity,
+    trip: Trip,
+    vehicle: Entity,
+    vehicle_id: u32,
+    distance_m: f32,
+    route: Route,
+}
+
+/// Matches this tick's requests to vehicles.
+#[allow(clippy::too_many_arguments)]
+pub fn match_requests(
+    clock: Res<SimClock>,
+    settings: Res<Settings>,
+    roads: Res<Roads>,
+    travel: Res<TravelTimes>,
+    ids: Res<VehicleEntities>,
+    mut index: ResMut<MatchIndex>,
+    mut vehicles: Query<(&Vehicle, &Position, &mut VehicleStatus, &mut Motion)>,
+    mut requests: Query<(Entity, &Request, &mut RequestState)>,
+    mut commands: Commands,
+    mut assigned: MessageWriter<RequestAssigned>,
+    mut rejected: MessageWriter<RequestRejected>,
+    mut changed: MessageWriter<VehicleStateChanged>,
+) {
+    let mut waiting: Vec<(Entity, Trip)> = requests
+        .iter()
+        .filter(|(_, _, s)| matches!(s, RequestState::Waiting))
+        .map(|(e, r, _)| (e, r.trip))
+        .collect();
+    if waiting.is_empty() {
+        return;
+    }
+    waiting.sort_by(|a, b| a.1.request_s.cmp(&b.1.request_s).then(a.1.id.cmp(&b.1.id)));
+
+    let index = &mut index.0;
+    index.clear();
+    for (v, pos, status, _) in vehicles.iter() {
+        if settings.matchable.contains(&status.state) {
+            index.insert(v.id, pos.0);
+        }
+    }
+
+    let mut tentative = Vec::with_capacity(waiting.len());
+    for (request, trip) in waiting {
+        let reject = |rejected: &mut MessageWriter<RequestRejected>, reason| {
+            rejected.write(RequestRejected {
+                request: trip.id,
+                at_s: trip.request_s as f64,
+                reason,
+            });
+        };
+        match index.nearest_within(trip.origin, settings.max_pickup_m) {
+            None => {
+                reject(&mut rejected, RejectReason::NoVehicleInRange);
+                commands.entity(request).despawn();
+            }
+            Some((vehicle_id, distance_m)) => {
+                let vehicle = ids.0[vehicle_id as usize];
+                let (_, pos, _, _) = vehicles
+                    .get(vehicle)
+                    .expect("the index only holds live vehicles");
+                let pos = pos.0;
+                index.remove(vehicle_id, pos);
+                tentative.push(Tentative {
+                    request,
+                    trip,
+                    vehicle,
+                    vehicle_id,
+                    distance_m,
+                    route: roads.0.route(pos, trip.origin),
+                });
+            }
+        }
+    }
+
+    let legs: Vec<LegQuery> = tentative
+        .iter()
+        .map(|t| LegQuery {
+            from: t.route.points[0],
+            to: t.trip.origin,
+            when: clock.calendar(t.trip.request_s),
+            road_distance_m: t.route.distance_m,
+            road_time_s: t.route.time_s(),
+        })
+        .collect();
+    let etas = travel.0.leg_times(&legs);
+    assert_eq!(
+        etas.len(),
+        legs.len(),
+        "travel-time provider answered the wrong number of legs"
+    );
+
+    for (t, eta) in tentative.into_iter().zip(etas) {
+        assert!(
+            eta.is_finite() && eta > 0.0,
+            "travel-time provider gave ETA {eta} s for request {}",
+            t.trip.id
+        );
+        let at = t.trip.request_s as f64;
+        if settings
+            .max_pickup_eta_s
+            .is_some_and(|limit| eta as f64 > limit)
+        {
+            rejected.write(RequestRejected {
+                request: t.trip.id,
+                at_s: at,
+                reason: RejectReason::PickupTooFar,
+            });
+            commands.entity(t.request).despawn();
+            continue;
+        }
+        let pickup_s = at + eta as f64;
+        let (_, _, mut status, mut motion) = vehicles
+            .get_mut(t.vehicle)
+            .expect("tentative vehicles are live");
+        let from = status.state;
+        *status = VehicleStatus {
+            state: VehicleStateKind::EnRoute,
+            since_s: at,
+            job: Some(Job {
+                request: t.request,
+                trip: t.trip,
+            }),
+            free_at_s: pickup_s + t.trip.duration_s as f64,
+            free_at: t.trip.dest,
+            last_dispatch_s: status.last_dispatch_s,
+        };
+        motion.0 = Some(Trajectory::stretched(
+            t.route.points,
+            &t.route.cum_time_s,
+            at,
+            eta as f64,
+        ));
+        if let Ok((_, _, mut state)) = requests.get_mut(t.request) {
+            *state = RequestState::Assigned {
+                vehicle: t.vehicle_id,
+                pickup_s,
+            };
+        }
+        changed.write(VehicleStateChanged {
+            vehicle: t.vehicle_id,
+            at_s: at,
+            from,
+            to: VehicleStateKind::EnRoute,
+        });
+        assigned.write(RequestAssigned {
+            request: t.trip.id,
+            vehicle: t.vehicle_id,
+            at_s: at,
+            pickup_s,
+            pickup_distance_m: t.distance_m,
+        });
+    }
+}

@@ -1,0 +1,103 @@
+//! Stage Move: vehicles advance along their trajectories to the end of the tick.
+//!
+//! A leg that ends within the tick changes the vehicle's state at the leg's exact arrival
+//! time: reaching a pickup boards the passenger and starts the ride (routed on the road
+//! network, lasting the trip's recorded duration); reaching a drop-off or a dispatch
+//! target leaves the vehicle idle there. Several legs can end in one tick (a short pickup
+//! followed by a short ride); they are processed in order.
+
+use crate::resources::Roads;
+use bevy_ecs::prelude::*;
+use movi_engine::clock::SimClock;
+use movi_engine::components::{Motion, Position, RequestState, Trajectory, Vehicle, VehicleStatus};
+use movi_engine::config::VehicleStateKind;
+use movi_engine::events::{PassengerDroppedOff, PassengerPickedUp, VehicleStateChanged};
+
+/// Moves every vehicle to the end of the tick.
+#[allow(clippy::too_many_arguments)]
+pub fn move_vehicles(
+    clock: Res<SimClock>,
+    roads: Res<Roads>,
+    mut vehicles: Query<(&Vehicle, &mut Position, &mut VehicleStatus, &mut Motion)>,
+    mut requests: Query<&mut RequestState>,
+    mut commands: Commands,
+    mut picked_up: MessageWriter<PassengerPickedUp>,
+    mut dropped_off: MessageWriter<PassengerDroppedOff>,
+    mut changed: MessageWriter<VehicleStateChanged>,
+) {
+    let t_end = clock.tick_end() as f64;
+    for (vehicle, mut pos, mut status, mut motion) in vehicles.iter_mut() {
+        loop {
+            let Some(traj) = motion.0.as_mut() else {
+                break;
+            };
+            if traj.arrive_s() > t_end {
+                pos.0 = traj.position_at(t_end);
+                break;
+            }
+            let at = traj.arrive_s();
+            let here = traj.end();
+            pos.0 = here;
+            let from = status.state;
+            match from {
+                VehicleStateKind::EnRoute => {
+                    let job = status
+                        .job
+                        .unwrap_or_else(|| panic!("vehicle {} en route without a job", vehicle.id));
+                    let route = roads.0.route(here, job.trip.dest);
+                    motion.0 = Some(Trajectory::stretched(
+                        route.points,
+                        &route.cum_time_s,
+                        at,
+                        job.trip.duration_s as f64,
+                    ));
+                    status.state = VehicleStateKind::Occupied;
+                    status.since_s = at;
+                    if let Ok(mut state) = requests.get_mut(job.request) {
+                        *state = RequestState::Riding {
+                            vehicle: vehicle.id,
+                        };
+                    }
+                    picked_up.write(PassengerPickedUp {
+                        request: job.trip.id,
+                        vehicle: vehicle.id,
+                        at_s: at,
+                    });
+                }
+                VehicleStateKind::Occupied => {
+                    let job = status
+                        .job
+                        .take()
+                        .unwrap_or_else(|| panic!("vehicle {} occupied without a job", vehicle.id));
+                    commands.entity(job.request).despawn();
+                    dropped_off.write(PassengerDroppedOff {
+                        request: job.trip.id,
+                        vehicle: vehicle.id,
+                        at_s: at,
+                    });
+                    motion.0 = None;
+                    *status = VehicleStatus {
+                        last_dispatch_s: status.last_dispatch_s,
+                        ..VehicleStatus::idle(here, at)
+                    };
+                }
+                VehicleStateKind::Dispatched => {
+                    motion.0 = None;
+                    *status = VehicleStatus {
+                        last_dispatch_s: status.last_dispatch_s,
+                        ..VehicleStatus::idle(here, at)
+                    };
+                }
+                VehicleStateKind::Idle => {
+                    panic!("vehicle {} is idle but has a trajectory", vehicle.id)
+                }
+            }
+            changed.write(VehicleStateChanged {
+                vehicle: vehicle.id,
+                at_s: at,
+                from,
+                to: status.state,
+            });
+        }
+    }
+}

@@ -1,0 +1,532 @@
+//! Stage Record: metrics and output rows, from the tick's messages.
+//!
+//! Record is the only reader of the mechanics' messages and the only writer of result
+//! files. It keeps, per vehicle, a ledger of time spent in each state (intervals clipped to
+//! the measured window, split at tick boundaries so per-bin totals are exact), per request
+//! a row that is written once its fate is sealed, and per time bin the counts behind
+//! `timeseries.parquet`. Messages are sorted by time and id before they are applied, so
+//! the results never depend on the order in which systems happened to write them.
+//!
+//! The paper's metrics, over requests made after the warm-up:
+//! - reject rate = rejected / requests;
+//! - wait = mean time from request to pickup over accepted requests;
+//! - idle cruising = total empty driving time (to pickups and to dispatch targets) in the
+//!   window / accepted requests;
+//! - utilisation = a vehicle's occupied time in the window / the window's length
+//!   (mean and minimum over vehicles).
+
+use crate::resources::{RunFault, Space};
+use bevy_ecs::prelude::*;
+use movi_engine::Result;
+use movi_engine::clock::SimClock;
+use movi_engine::components::{RequestId, VehicleStatus};
+use movi_engine::config::VehicleStateKind;
+use movi_engine::events::{
+    DispatchCommandsDropped, PassengerDroppedOff, PassengerPickedUp, RejectReason, RequestArrived,
+    RequestAssigned, RequestRejected, VehicleDispatched, VehicleStateChanged,
+};
+use movi_engine::output::{RequestRow, SummaryRow, Table, TableWriter, TimeseriesRow, VehicleRow};
+use std::collections::BTreeMap;
+use std::path::Path;
+
+/// The open output files.
+pub struct Writers {
+    timeseries: TableWriter<TimeseriesRow>,
+    requests: Option<TableWriter<RequestRow>>,
+}
+
+impl Writers {
+    /// Opens the streaming tables in `dir`.
+    pub fn create(dir: &Path, requests: bool) -> Result<Self> {
+        Ok(Writers {
+            timeseries: TableWriter::create(dir)?,
+            requests: if requests {
+                Some(TableWriter::create(dir)?)
+            } else {
+                None
+            },
+        })
+    }
+}
+
+#[derive(Debug, Clone, Default)]
+struct Bin {
+    start_s: i64,
+    requests: u64,
+    accepted: u64,
+    rejected: u64,
+    wait_sum_s: f64,
+    cruising_s: f64,
+    dispatches: u64,
+}
+
+/// Totals over the measured window.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Totals {
+    /// Requests made in the window.
+    pub requests: u64,
+    /// Of which matched.
+    pub accepted: u64,
+    /// Rejected, no vehicle in range.
+    pub rejected_no_vehicle: u64,
+    /// Rejected, pickup ETA too long.
+    pub rejected_pickup_eta: u64,
+    /// Sum of waits of accepted requests, s.
+    pub wait_sum_s: f64,
+    /// Dispatch orders carried out.
+    pub dispatches: u64,
+    /// Policy commands dropped.
+    pub invalid_commands: u64,
+}
+
+/// The recorder's state, a resource.
+#[derive(Resource)]
+pub struct Recorder {
+    window: (f64, f64),
+    bin_s: i64,
+    start_ms: i64,
+    state: Vec<VehicleStateKind>,
+    since: Vec<f64>,
+    time_in: Vec<[f64; 4]>,
+    trips: Vec<u64>,
+    dispatches: Vec<u64>,
+    pending: BTreeMap<RequestId, RequestRow>,
+    totals: Totals,
+    bin: Bin,
+    // A Mutex only to make the resource Sync (Parquet writers are Send, not Sync); every
+    // access goes through `get_mut`, which never locks.
+    writers: Option<std::sync::Mutex<Writers>>,
+    requests_written: u64,
+    timeseries_written: u64,
+}
+
+impl Recorder {
+    /// A recorder for `fleet` vehicles, all idle at time 0.
+    pub fn new(clock: &SimClock, fleet: usize, bin_s: i64, writers: Option<Writers>) -> Self {
+        Recorder {
+            window: (clock.warmup_end as f64, clock.end as f64),
+            bin_s,
+            start_ms: clock.start.and_utc().timestamp_millis(),
+            state: vec![VehicleStateKind::Idle; fleet],
+            since: vec![0.0; fleet],
+            time_in: vec![[0.0; 4]; fleet],
+            trips: vec![0; fleet],
+            dispatches: vec![0; fleet],
+            pending: BTreeMap::new(),
+            totals: Totals::default(),
+            bin: Bin::default(),
+            writers: writers.map(std::sync::Mutex::new),
+            requests_written: 0,
+            timeseries_written: 0,
+        }
+    }
+
+    /// Totals so far.
+    pub fn totals(&self) -> &Totals {
+        &self.totals
+    }
+
+    fn writers_mut(&mut self) -> Option<&mut Writers> {
+        self.writers.as_mut().map(|m| {
+            m.get_mut()
+                .expect("the writers' mutex is never locked, so never poisoned")
+        })
+    }
+
+    fn in_window(&self, t: f64) -> bool {
+        t >= self.window.0 && t < self.window.1
+    }
+
+    /// Adds `[since, to]` in the vehicle's current state to its ledger and the bin.
+    fn close_interval(&mut self, v: usize, to: f64) {
+        let state = self.state[v];
+        let (a, b) = (self.since[v].max(self.window.0), to.min(self.window.1));
+        if b > a {
+            self.time_in[v][state.index()] += b - a;
+            if matches!(
+                state,
+                VehicleStateKind::EnRoute | VehicleStateKind::Dispatched
+            ) {
+                self.bin.cruising_s += b - a;
+            }
+        }
+        self.since[v] = to;
+    }
+
+    fn state_changed(&mut self, e: &VehicleStateChanged) {
+        let v = e.vehicle as usize;
+        assert_eq!(
+            self.state[v], e.from,
+            "vehicle {} changed state from {:?} at {} s but the ledger has it {:?}",
+            e.vehicle, e.from, e.at_s, self.state[v]
+        );
+        assert!(
+            e.at_s >= self.since[v],
+            "vehicle {} changed state at {} s, before its last change at {} s",
+            e.vehicle,
+            e.at_s,
+            self.since[v]
+        );
+        self.close_interval(v, e.at_s);
+        self.state[v] = e.to;
+    }
+
+    fn pending_row(&mut self, id: RequestId) -> &mut RequestRow {
+        self.pending
+            .get_mut(&id)
+            .unwrap_or_else(|| panic!("request {id} has an event but never arrived"))
+    }
+
+    fn push_requests(&mut self, mut rows: Vec<RequestRow>) -> Result<()> {
+        rows.sort_by_key(|r| r.request_id);
+        self.requests_written += rows.len() as u64;
+        if let Some(w) = self.writers_mut().and_then(|w| w.requests.as_mut()) {
+            for r in rows {
+                w.push(r)?;
+            }
+        }
+        Ok(())
+    }
+
+    fn emit_bin(&mut self, end_s: i64, counts: [u32; 4]) -> Result<()> {
+        let b = std::mem::take(&mut self.bin);
+        let row = TimeseriesRow {
+            bin_start_s: b.start_s,
+            time_ms: self.start_ms + b.start_s * 1000,
+            in_window: (b.start_s as f64) >= self.window.0,
+            requests: b.requests,
+            accepted: b.accepted,
+            rejected: b.rejected,
+            mean_wait_s: (b.accepted > 0).then(|| b.wait_sum_s / b.accepted as f64),
+            idle_cruising_s: b.cruising_s,
+            dispatches: b.dispatches,
+            idle: counts[VehicleStateKind::Idle.index()],
+            dispatched: counts[VehicleStateKind::Dispatched.index()],
+            en_route: counts[VehicleStateKind::EnRoute.index()],
+            occupied: counts[VehicleStateKind::Occupied.index()],
+        };
+        self.bin.start_s = end_s;
+        self.timeseries_written += 1;
+        if let Some(w) = self.writers_mut() {
+            w.timeseries.push(row)?;
+        }
+        Ok(())
+    }
+}
+
+/// Everything the tick's messages said, gathered for sorting.
+#[derive(Default)]
+struct TickEvents {
+    arrived: Vec<RequestArrived>,
+    assigned: Vec<RequestAssigned>,
+    rejected: Vec<RequestRejected>,
+    picked_up: Vec<PassengerPickedUp>,
+    dropped_off: Vec<PassengerDroppedOff>,
+    dispatched: Vec<VehicleDispatched>,
+    changed: Vec<VehicleStateChanged>,
+    invalid: u64,
+}
+
+/// The readers of every mechanics message.
+#[derive(bevy_ecs::system::SystemParam)]
+pub struct EventReaders<'w, 's> {
+    arrived: MessageReader<'w, 's, RequestArrived>,
+    assigned: MessageReader<'w, 's, RequestAssigned>,
+    rejected: MessageReader<'w, 's, RequestRejected>,
+    picked_up: MessageReader<'w, 's, PassengerPickedUp>,
+    dropped_off: MessageReader<'w, 's, PassengerDroppedOff>,
+    dispatched: MessageReader<'w, 's, VehicleDispatched>,
+    changed: MessageReader<'w, 's, VehicleStateChanged>,
+    invalid: MessageReader<'w, 's, DispatchCommandsDropped>,
+}
+
+impl EventReaders<'_, '_> {
+    fn drain(&mut self) -> TickEvents {
+        let by_time = |a: f64, b: f64| a.total_cmp(&b);
+        let mut e = TickEvents {
+            arrived: self.arrived.read().copied().collect(),
+            assigned: self.assigned.read().copied().collect(),
+            rejected: self.rejected.read().copied().collect(),
+            picked_up: self.picked_up.read().copied().collect(),
+            dropped_off: self.dropped_off.read().copied().collect(),
+            dispatched: self.dispatched.read().copied().collect(),
+            changed: self.changed.read().copied().collect(),
+            invalid: self.invalid.read().map(|d| d.count as u64).sum(),
+        };
+        e.arrived.sort_by_key(|x| (x.trip.request_s, x.trip.id));
+        e.assigned.sort_by_key(|x| x.request);
+        e.rejected.sort_by_key(|x| x.request);
+        e.picked_up.sort_by_key(|x| x.request);
+        e.dropped_off.sort_by_key(|x| x.request);
+        e.dispatched
+            .sort_by(|a, b| by_time(a.at_s, b.at_s).then(a.vehicle.cmp(&b.vehicle)));
+        // Stable: a vehicle's changes at one instant keep the order they happened in.
+        e.changed
+            .sort_by(|a, b| by_time(a.at_s, b.at_s).then(a.vehicle.cmp(&b.vehicle)));
+        e
+    }
+}
+
+/// Applies the tick's messages to the metrics and writes finished rows.
+pub fn record(
+    clock: Res<SimClock>,
+    space: Res<Space>,
+    mut recorder: ResMut<Recorder>,
+    mut fault: ResMut<RunFault>,
+    mut readers: EventReaders,
+    vehicles: Query<&VehicleStatus>,
+) {
+    let events = readers.drain();
+    let rec = &mut *recorder;
+    let proj = space.projection;
+    for a in &events.arrived {
+        let t = a.trip;
+        let in_window = rec.in_window(t.request_s as f64);
+        let (olon, olat) = proj.to_lonlat(t.origin);
+        let (dlon, dlat) = proj.to_lonlat(t.dest);
+        rec.pending.insert(
+            t.id,
+            RequestRow {
+                request_id: t.id,
+                request_s: t.request_s,
+                request_time_ms: rec.start_ms + t.request_s * 1000,
+                in_window,
+                origin_lon: olon,
+                origin_lat: olat,
+                dest_lon: dlon,
+                dest_lat: dlat,
+                origin_cell: a.origin_cell,
+                dest_cell: a.dest_cell,
+                ride_duration_s: t.duration_s as f64,
+                ride_distance_m: t.distance_m as f64,
+                status: "accepted",
+                reject_reason: None,
+                vehicle_id: None,
+                pickup_distance_m: None,
+                wait_s: None,
+                pickup_s: None,
+                dropoff_s: None,
+            },
+        );
+        rec.bin.requests += 1;
+        if in_window {
+            rec.totals.requests += 1;
+        }
+    }
+    let mut finished = Vec::new();
+    for r in &events.rejected {
+        let mut row = rec
+            .pending
+            .remove(&r.request)
+            .unwrap_or_else(|| panic!("request {} rejected but never arrived", r.request));
+        row.status = "rejected";
+        row.reject_reason = Some(r.reason.as_str());
+        rec.bin.rejected += 1;
+        if row.in_window {
+            match r.reason {
+                RejectReason::NoVehicleInRange => rec.totals.rejected_no_vehicle += 1,
+                RejectReason::PickupTooFar => rec.totals.rejected_pickup_eta += 1,
+            }
+        }
+        finished.push(row);
+    }
+    for a in &events.assigned {
+        let wait = a.pickup_s - a.at_s;
+        let row = rec.pending_row(a.request);
+        assert!(
+            row.vehicle_id.is_none(),
+            "request {} assigned twice (vehicles {:?} and {})",
+            a.request,
+            row.vehicle_id,
+            a.vehicle
+        );
+        row.vehicle_id = Some(a.vehicle);
+        row.wait_s = Some(wait);
+        row.pickup_s = Some(a.pickup_s);
+        row.pickup_distance_m = Some(a.pickup_distance_m as f64);
+        let in_window = row.in_window;
+        rec.bin.accepted += 1;
+        rec.bin.wait_sum_s += wait;
+        if in_window {
+            rec.totals.accepted += 1;
+            rec.totals.wait_sum_s += wait;
+        }
+    }
+    for p in &events.picked_up {
+        let row = rec.pending_row(p.request);
+        assert_eq!(
+            row.vehicle_id,
+            Some(p.vehicle),
+            "request {} picked up by the wrong vehicle",
+            p.request
+        );
+        row.pickup_s = Some(p.at_s);
+        if rec.in_window(p.at_s) {
+            rec.trips[p.vehicle as usize] += 1;
+        }
+    }
+    for d in &events.dropped_off {
+        let mut row = rec
+            .pending
+            .remove(&d.request)
+            .unwrap_or_else(|| panic!("request {} dropped off but never arrived", d.request));
+        row.dropoff_s = Some(d.at_s);
+        finished.push(row);
+    }
+    for d in &events.dispatched {
+        rec.bin.dispatches += 1;
+        if rec.in_window(d.at_s) {
+            rec.totals.dispatches += 1;
+            rec.dispatches[d.vehicle as usize] += 1;
+        }
+    }
+    if clock.warmed_up() {
+        rec.totals.invalid_commands += events.invalid;
+    }
+    for c in &events.changed {
+        rec.state_changed(c);
+    }
+    let t_end = clock.tick_end().min(clock.end);
+    for v in 0..rec.state.len() {
+        rec.close_interval(v, t_end as f64);
+    }
+    if let Err(e) = rec.push_requests(finished) {
+        fault.raise(e);
+        return;
+    }
+    if (t_end - rec.bin.start_s) >= rec.bin_s || t_end >= clock.end {
+        let mut counts = [0u32; 4];
+        for s in vehicles.iter() {
+            counts[s.state.index()] += 1;
+        }
+        if let Err(e) = rec.emit_bin(t_end, counts) {
+            fault.raise(e);
+        }
+    }
+}
+
+/// What a finished run produced.
+#[derive(Debug, Clone)]
+pub struct RecordOutcome {
+    /// The summary row (also written).
+    pub summary: SummaryRow,
+    /// Per-vehicle rows (also written).
+    pub vehicles: Vec<VehicleRow>,
+    /// `(file name, rows)` of every table written.
+    pub tables: Vec<(&'static str, u64)>,
+}
+
+/// Identity of the run, for the summary row.
+#[derive(Debug, Clone)]
+pub struct RunLabels {
+    /// Scenario name.
+    pub scenario: String,
+    /// Policy name.
+    pub policy: String,
+    /// Root seed.
+    pub seed: u64,
+    /// Policy parameters by name.
+    pub parameters: Vec<(&'static str, f64)>,
+    /// Simulated minutes.
+    pub duration_min: u32,
+    /// Warm-up minutes.
+    pub warmup_min: u32,
+}
+
+impl Recorder {
+    /// Closes the ledger and the files at the end of the run and computes the summary.
+    /// With `out_dir`, writes `summary.parquet` and (if `write_vehicles`) `vehicles.parquet`.
+    pub fn finish(
+        mut self,
+        labels: &RunLabels,
+        out_dir: Option<&Path>,
+        write_vehicles: bool,
+    ) -> Result<RecordOutcome> {
+        let rest: Vec<RequestRow> = std::mem::take(&mut self.pending).into_values().collect();
+        self.push_requests(rest)?;
+        let span = self.window.1 - self.window.0;
+        let vehicles: Vec<VehicleRow> = (0..self.state.len())
+            .map(|v| {
+                let t = self.time_in[v];
+                let occ = t[VehicleStateKind::Occupied.index()];
+                let en = t[VehicleStateKind::EnRoute.index()];
+                let dis = t[VehicleStateKind::Dispatched.index()];
+                VehicleRow {
+                    vehicle_id: v as u32,
+                    occupied_s: occ,
+                    en_route_s: en,
+                    dispatched_s: dis,
+                    idle_s: t[VehicleStateKind::Idle.index()],
+                    idle_cruising_s: en + dis,
+                    trips: self.trips[v],
+                    dispatches: self.dispatches[v],
+                    utilisation: occ / span,
+                }
+            })
+            .collect();
+        let tot = &self.totals;
+        let rejected = tot.rejected_no_vehicle + tot.rejected_pickup_eta;
+        let cruising: f64 = vehicles.iter().map(|v| v.idle_cruising_s).sum();
+        let n = vehicles.len() as f64;
+        let param = |name: &str| {
+            labels
+                .parameters
+                .iter()
+                .find(|(k, _)| *k == name)
+                .map(|(_, v)| *v)
+        };
+        let summary = SummaryRow {
+            scenario: labels.scenario.clone(),
+            policy: labels.policy.clone(),
+            seed: labels.seed,
+            fleet_size: vehicles.len() as u32,
+            lambda: param("lambda"),
+            horizon: param("horizon").map(|h| h as u32),
+            start_ms: self.start_ms,
+            duration_min: labels.duration_min,
+            warmup_min: labels.warmup_min,
+            requests: tot.requests,
+            accepted: tot.accepted,
+            rejected,
+            rejected_no_vehicle: tot.rejected_no_vehicle,
+            rejected_pickup_eta: tot.rejected_pickup_eta,
+            reject_rate: (tot.requests > 0).then(|| rejected as f64 / tot.requests as f64),
+            mean_wait_s: (tot.accepted > 0).then(|| tot.wait_sum_s / tot.accepted as f64),
+            idle_cruising_s_per_accepted: (tot.accepted > 0)
+                .then(|| cruising / tot.accepted as f64),
+            utilisation_mean: vehicles.iter().map(|v| v.utilisation).sum::<f64>() / n,
+            utilisation_min: vehicles
+                .iter()
+                .map(|v| v.utilisation)
+                .fold(f64::INFINITY, f64::min),
+            dispatches: tot.dispatches,
+            invalid_commands: tot.invalid_commands,
+        };
+        let mut tables = vec![(TimeseriesRow::FILE, self.timeseries_written)];
+        if let Some(w) = self.writers.take() {
+            let w = w
+                .into_inner()
+                .expect("the writers' mutex is never locked, so never poisoned");
+            w.timeseries.finish()?;
+            if let Some(r) = w.requests {
+                r.finish()?;
+                tables.push((RequestRow::FILE, self.requests_written));
+            }
+        }
+        if let Some(dir) = out_dir {
+            movi_engine::output::write_table(dir, vec![summary.clone()])?;
+            tables.push((SummaryRow::FILE, 1));
+            if write_vehicles {
+                movi_engine::output::write_table(dir, vehicles.clone())?;
+                tables.push((VehicleRow::FILE, vehicles.len() as u64));
+            }
+        } else {
+            tables.clear();
+        }
+        Ok(RecordOutcome {
+            summary,
+            vehicles,
+            tables,
+        })
+    }
+}

@@ -1,0 +1,94 @@
+//! One complete run into an output directory: simulate, write every table, write the
+//! manifest last (so a directory with `complete: true` in its manifest is whole).
+
+use crate::error::SystemsError;
+use crate::record::RecordOutcome;
+use crate::sim::SimulationBuilder;
+use movi_engine::EngineError;
+use movi_engine::clock::SimClock;
+use movi_engine::config::SimConfig;
+use movi_engine::manifest::{Manifest, OutputFile, file_sha256};
+use movi_engine::scenario::Scenario;
+use std::path::Path;
+use std::time::Instant;
+
+/// Build information recorded in manifests.
+#[derive(Debug, Clone, Default)]
+pub struct BuildInfo {
+    /// movi's version.
+    pub version: String,
+    /// Git commit, if known.
+    pub git_commit: Option<String>,
+}
+
+/// What [`run_to_dir`] produced.
+#[derive(Debug, Clone)]
+pub struct RunReport {
+    /// Metrics and per-vehicle rows.
+    pub outcome: RecordOutcome,
+    /// The manifest written.
+    pub manifest: Manifest,
+}
+
+/// Runs `config` on `scenario` with the configured policy, writing all outputs and the
+/// manifest into `out_dir` (created if missing). `on_tick` sees the clock after each tick.
+pub fn run_to_dir(
+    config: &SimConfig,
+    scenario: &Scenario,
+    out_dir: &Path,
+    build: &BuildInfo,
+    on_tick: impl FnMut(&SimClock),
+) -> Result<RunReport, SystemsError> {
+    std::fs::create_dir_all(out_dir).map_err(|source| EngineError::Io {
+        path: out_dir.to_path_buf(),
+        source,
+    })?;
+    // A stale manifest from an earlier run must not vouch for this one's files.
+    let manifest_path = out_dir.join("manifest.json");
+    if manifest_path.exists() {
+        std::fs::remove_file(&manifest_path).map_err(|source| EngineError::Io {
+            path: manifest_path.clone(),
+            source,
+        })?;
+    }
+    let started = Instant::now();
+    let mut sim = SimulationBuilder::new(config, scenario)
+        .output_dir(out_dir)
+        .build()?;
+    let demand_model = sim.demand_model_name().to_string();
+    let travel_times = sim.travel_times_name().to_string();
+    let policy = sim.labels().policy.clone();
+    sim.run(on_tick)?;
+    let outcome = sim.finish()?;
+    let wall_seconds = started.elapsed().as_secs_f64();
+    let mut outputs = Vec::new();
+    for (file, rows) in &outcome.tables {
+        outputs.push(OutputFile {
+            file: file.to_string(),
+            rows: *rows,
+            sha256: file_sha256(&out_dir.join(file))?,
+        });
+    }
+    let manifest = Manifest {
+        format: "movi-run/1",
+        movi_version: build.version.clone(),
+        git_commit: build.git_commit.clone(),
+        seed: config.seed,
+        policy,
+        scenario: scenario.name.clone(),
+        config: config.clone(),
+        config_toml: config.to_toml_string(),
+        inputs: scenario.inputs.clone(),
+        network: scenario.network_report.clone(),
+        requests: scenario.trips.len() as u64,
+        history_trips: scenario.history.len() as u64,
+        dropped_trips: scenario.dropped.clone(),
+        travel_times,
+        demand_model,
+        outputs,
+        wall_seconds,
+        complete: true,
+    };
+    manifest.write(out_dir)?;
+    Ok(RunReport { outcome, manifest })
+}

@@ -1,0 +1,355 @@
+//! Building a world from a scenario and running it: the headless driver.
+//!
+//! [`SimulationBuilder`] spawns the vehicles and grid cells, inserts the resources, and
+//! builds the [`Tick`] schedule: the [`Stage`] sets chained once, every system in its set,
+//! ambiguity detection at error level (so a missing ordering constraint fails the build
+//! instead of surfacing as a rare nondeterminism). [`Simulation::run`] is the plain loop
+//! of the bevy_ecs examples: run the schedule, advance the clock, repeat.
+
+use crate::dispatch::dispatch;
+use crate::error::SystemsError;
+use crate::infer_demand::{ForecastCadence, infer_demand};
+use crate::load_requests::load_requests;
+use crate::matching::match_requests;
+use crate::movement::move_vehicles;
+use crate::record::{RecordOutcome, Recorder, RunLabels, Writers, record};
+use crate::resources::{MatchIndex, Roads, RunFault, Settings, Space, TripFeed, VehicleEntities};
+use bevy_ecs::message::{MessageRegistry, message_update_system};
+use bevy_ecs::prelude::*;
+use bevy_ecs::schedule::{LogLevel, ScheduleBuildSettings};
+use glam::Vec2;
+use movi_engine::clock::SimClock;
+use movi_engine::components::{Cell, CellCounts, Motion, Position, Vehicle, VehicleStatus};
+use movi_engine::config::{InitialPlacement, SimConfig};
+use movi_engine::demand::{Demand, DemandMaps, DemandModel, HistoricalAverage};
+use movi_engine::events::*;
+use movi_engine::grid::RegionGrid;
+use movi_engine::policy::{DispatchPolicy, Policy};
+use movi_engine::rng::{DispatchRng, SimRng};
+use movi_engine::road::RoadNetwork;
+use movi_engine::scenario::Scenario;
+use movi_engine::spatial::BucketIndex;
+use movi_engine::stage::{Stage, Tick};
+use movi_engine::travel_time::{TravelTimeProvider, TravelTimes};
+use rand::Rng;
+use rand_chacha::ChaCha8Rng;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+/// Side of a matching-index bucket, metres.
+const MATCH_BUCKET_M: f32 = 500.0;
+
+/// `n` positions of uniformly drawn road nodes.
+fn random_node_positions(net: &RoadNetwork, n: usize, rng: &mut ChaCha8Rng) -> Vec<Vec2> {
+    let nodes: Vec<Vec2> = net.graph().node_weights().map(|n| n.pos).collect();
+    (0..n)
+        .map(|_| nodes[rng.random_range(0..nodes.len())])
+        .collect()
+}
+
+/// Assembles a [`Simulation`].
+pub struct SimulationBuilder<'a> {
+    config: &'a SimConfig,
+    scenario: &'a Scenario,
+    policy: Option<Box<dyn DispatchPolicy>>,
+    demand: Option<Box<dyn DemandModel>>,
+    travel: Option<Box<dyn TravelTimeProvider>>,
+    out_dir: Option<PathBuf>,
+}
+
+impl<'a> SimulationBuilder<'a> {
+    /// A builder for `scenario` under `config` (the policy defaults to `config.dispatch.policy`).
+    pub fn new(config: &'a SimConfig, scenario: &'a Scenario) -> Self {
+        SimulationBuilder {
+            config,
+            scenario,
+            policy: None,
+            demand: None,
+            travel: None,
+            out_dir: None,
+        }
+    }
+
+    /// Uses this policy instead of building `config.dispatch.policy` by name.
+    pub fn policy(mut self, policy: Box<dyn DispatchPolicy>) -> Self {
+        self.policy = Some(policy);
+        self
+    }
+
+    /// Uses this demand model instead of the historical average of the scenario's history.
+    pub fn demand_model(mut self, model: Box<dyn DemandModel>) -> Self {
+        self.demand = Some(model);
+        self
+    }
+
+    /// Uses this travel-time provider instead of the scenario's congested road times.
+    pub fn travel_times(mut self, provider: Box<dyn TravelTimeProvider>) -> Self {
+        self.travel = Some(provider);
+        self
+    }
+
+    /// Streams result tables into `dir` (which must exist).
+    pub fn output_dir(mut self, dir: &Path) -> Self {
+        self.out_dir = Some(dir.to_path_buf());
+        self
+    }
+
+    /// Builds the world and the schedule.
+    pub fn build(self) -> Result<Simulation, SystemsError> {
+        let config = self.config;
+        config.validate()?;
+        let scenario = self.scenario;
+        let start = config.start_time()?;
+        let dt = config.sim.step_s as i64;
+        let end = config.sim.duration_min as i64 * 60;
+        let clock = SimClock::new(start, dt, end, config.sim.warmup_min as i64 * 60);
+        let policy = match self.policy {
+            Some(p) => p,
+            None => crate::policies::build(&config.dispatch.policy, config)?,
+        };
+        let grid = scenario.grid;
+        let regions = RegionGrid::new(grid, config.dispatch.region_cells);
+        let trips: Vec<_> = scenario
+            .trips
+            .iter()
+            .filter(|t| t.request_s >= 0 && t.request_s < end)
+            .copied()
+            .collect();
+        if let Some(w) = trips
+            .windows(2)
+            .find(|w| (w[0].request_s, w[0].id) > (w[1].request_s, w[1].id))
+        {
+            return Err(SystemsError::Scenario(format!(
+                "trips are not in replay order: {} at {} s precedes {} at {} s",
+                w[0].id, w[0].request_s, w[1].id, w[1].request_s
+            )));
+        }
+
+        let mut world = World::new();
+        let root = SimRng::new(config.seed);
+        let fleet = config.fleet.size as usize;
+        let positions: Vec<Vec2> = match config.fleet.initial {
+            InitialPlacement::FirstRequests => {
+                let mut p: Vec<Vec2> = trips.iter().take(fleet).map(|t| t.origin).collect();
+                // Fewer requests than vehicles: the rest start on random road nodes.
+                let missing = fleet - p.len();
+                p.extend(random_node_positions(
+                    &scenario.network,
+                    missing,
+                    &mut root.stream("fleet.initial"),
+                ));
+                p
+            }
+            InitialPlacement::UniformNodes => {
+                random_node_positions(&scenario.network, fleet, &mut root.stream("fleet.initial"))
+            }
+        };
+        let ids: Vec<Entity> = positions
+            .iter()
+            .enumerate()
+            .map(|(i, &p)| {
+                world
+                    .spawn((
+                        Vehicle { id: i as u32 },
+                        Position(p),
+                        VehicleStatus::idle(p, 0.0),
+                        Motion(None),
+                    ))
+                    .id()
+            })
+            .collect();
+        for id in 0..grid.len() as u32 {
+            world.spawn((
+                Cell {
+                    id,
+                    center: grid.center(id),
+                },
+                CellCounts::default(),
+            ));
+        }
+
+        let writers = match &self.out_dir {
+            Some(dir) => Some(Writers::create(dir, config.output.requests)?),
+            None => None,
+        };
+        let demand = self.demand.unwrap_or_else(|| {
+            Box::new(HistoricalAverage::from_trips(
+                &scenario.history,
+                start,
+                &grid,
+            ))
+        });
+        let travel = self
+            .travel
+            .unwrap_or_else(|| Box::new(scenario.travel_times.clone()));
+        let labels = RunLabels {
+            scenario: scenario.name.clone(),
+            policy: policy.name().to_string(),
+            seed: config.seed,
+            parameters: policy.parameters(),
+            duration_min: config.sim.duration_min,
+            warmup_min: config.sim.warmup_min,
+        };
+        let demand_name = demand.name().to_string();
+        let travel_name = travel.name().to_string();
+
+        world.insert_resource(Recorder::new(
+            &clock,
+            fleet,
+            config.output.timeseries_bin_min as i64 * 60,
+            writers,
+        ));
+        world.insert_resource(DemandMaps::new(
+            grid.len(),
+            config.demand.horizon_min as i64 * 60,
+        ));
+        world.insert_resource(ForecastCadence {
+            update_s: config.demand.update_min as i64 * 60,
+        });
+        world.insert_resource(clock);
+        world.insert_resource(root);
+        world.insert_resource(DispatchRng(root.stream("dispatch")));
+        world.insert_resource(Settings::new(config));
+        world.insert_resource(Roads(Arc::new(scenario.network.clone())));
+        world.insert_resource(Space {
+            grid,
+            regions,
+            projection: scenario.projection,
+        });
+        world.insert_resource(VehicleEntities(ids));
+        world.insert_resource(TripFeed { trips, cursor: 0 });
+        world.insert_resource(MatchIndex(BucketIndex::new(
+            grid.min,
+            grid.max(),
+            MATCH_BUCKET_M,
+        )));
+        world.insert_resource(RunFault::default());
+        world.insert_resource(Demand(demand));
+        world.insert_resource(TravelTimes(travel));
+        world.insert_resource(Policy(policy));
+        MessageRegistry::register_message::<RequestArrived>(&mut world);
+        MessageRegistry::register_message::<RequestAssigned>(&mut world);
+        MessageRegistry::register_message::<RequestRejected>(&mut world);
+        MessageRegistry::register_message::<PassengerPickedUp>(&mut world);
+        MessageRegistry::register_message::<PassengerDroppedOff>(&mut world);
+        MessageRegistry::register_message::<VehicleDispatched>(&mut world);
+        MessageRegistry::register_message::<VehicleStateChanged>(&mut world);
+        MessageRegistry::register_message::<DispatchCommandsDropped>(&mut world);
+
+        let mut schedule = Schedule::new(Tick);
+        schedule.set_build_settings(ScheduleBuildSettings {
+            ambiguity_detection: LogLevel::Error,
+            ..Default::default()
+        });
+        schedule.configure_sets(
+            (
+                Stage::LoadRequests,
+                Stage::Match,
+                Stage::Move,
+                Stage::InferDemand,
+                Stage::Dispatch,
+                Stage::Record,
+            )
+                .chain(),
+        );
+        schedule.add_systems((
+            (message_update_system, load_requests)
+                .chain()
+                .in_set(Stage::LoadRequests),
+            match_requests.in_set(Stage::Match),
+            move_vehicles.in_set(Stage::Move),
+            infer_demand.in_set(Stage::InferDemand),
+            dispatch.in_set(Stage::Dispatch),
+            record.in_set(Stage::Record),
+        ));
+        schedule
+            .initialize(&mut world)
+            .map_err(|e| SystemsError::Schedule(e.to_string(schedule.graph(), &world)))?;
+
+        Ok(Simulation {
+            world,
+            schedule,
+            labels,
+            out_dir: self.out_dir,
+            write_vehicles: config.output.vehicles,
+            demand_name,
+            travel_name,
+        })
+    }
+}
+
+/// A world and its schedule, ready to run.
+pub struct Simulation {
+    world: World,
+    schedule: Schedule,
+    labels: RunLabels,
+    out_dir: Option<PathBuf>,
+    write_vehicles: bool,
+    demand_name: String,
+    travel_name: String,
+}
+
+impl Simulation {
+    /// The world (for inspection in tests and tools).
+    pub fn world(&self) -> &World {
+        &self.world
+    }
+
+    /// The world, mutably (for tests that set up situations by hand).
+    pub fn world_mut(&mut self) -> &mut World {
+        &mut self.world
+    }
+
+    /// The clock.
+    pub fn clock(&self) -> &SimClock {
+        self.world.resource::<SimClock>()
+    }
+
+    /// Name of the demand model in use.
+    pub fn demand_model_name(&self) -> &str {
+        &self.demand_name
+    }
+
+    /// Name of the travel-time provider in use.
+    pub fn travel_times_name(&self) -> &str {
+        &self.travel_name
+    }
+
+    /// The run's labels.
+    pub fn labels(&self) -> &RunLabels {
+        &self.labels
+    }
+
+    /// Whether every tick has run.
+    pub fn finished(&self) -> bool {
+        self.clock().finished()
+    }
+
+    /// Runs one tick and advances the clock.
+    pub fn step(&mut self) -> Result<(), SystemsError> {
+        self.schedule.run(&mut self.world);
+        if let Some(e) = self.world.resource_mut::<RunFault>().0.take() {
+            return Err(e.into());
+        }
+        self.world.resource_mut::<SimClock>().advance();
+        Ok(())
+    }
+
+    /// Runs to the end, calling `on_tick` after every tick.
+    pub fn run(&mut self, mut on_tick: impl FnMut(&SimClock)) -> Result<(), SystemsError> {
+        while !self.finished() {
+            self.step()?;
+            on_tick(self.clock());
+        }
+        Ok(())
+    }
+
+    /// Closes the books: writes the remaining rows and tables, returns the summary.
+    pub fn finish(mut self) -> Result<RecordOutcome, SystemsError> {
+        let recorder = self
+            .world
+            .remove_resource::<Recorder>()
+            .expect("the recorder lives until finish");
+        Ok(recorder.finish(&self.labels, self.out_dir.as_deref(), self.write_vehicles)?)
+    }
+}
