@@ -41,7 +41,7 @@ enum Command {
     /// vehicles as Parquet, and manifest.json) into --out.
     ///
     /// Without --config, runs the built-in synthetic city with the defaults that
-    /// `movi config` prints: one Monday, 4 a.m. to 4 a.m., 600 vehicles, about 40 000
+    /// `movi config` prints: one Monday, 4 a.m. to 4 a.m., 800 vehicles, about 40 000
     /// requests, no dispatch.
     Run(RunArgs),
     /// Print the default configuration, every field documented, as TOML.

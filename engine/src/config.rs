@@ -54,7 +54,7 @@ pub struct ClockConfig {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct FleetConfig {
-    /// Number of vehicles (default 600).
+    /// Number of vehicles (default 800).
     pub size: u32,
     /// Initial placement (default `first_requests`: at the pickup points of the first `size`
     /// requests, as the paper does).
@@ -161,7 +161,7 @@ pub struct DemandConfig {
 pub struct SyntheticConfig {
     /// Number of north–south avenues (default 14).
     pub avenues: u32,
-    /// Number of east–west streets (default 90).
+    /// Number of east–west streets (default 155).
     pub streets: u32,
     /// Spacing between avenues in metres (default 280).
     pub avenue_spacing_m: f32,
@@ -182,7 +182,8 @@ pub struct SyntheticConfig {
     pub hotspots: u32,
     /// Share of trip ends drawn from the hotspots rather than uniformly (default 0.75).
     pub hotspot_share: f32,
-    /// Median trip length in km (default 2.6).
+    /// Median straight-line length of a displacement-drawn trip, km (default 2.6; the
+    /// street-grid distance driven is about 1.3 times longer).
     pub median_trip_km: f32,
     /// Latitude of the city's south-west corner, for lon/lat outputs (default 40.70).
     pub origin_lat: f64,
@@ -235,7 +236,7 @@ impl Default for ClockConfig {
 impl Default for FleetConfig {
     fn default() -> Self {
         FleetConfig {
-            size: 600,
+            size: 800,
             initial: InitialPlacement::FirstRequests,
         }
     }
@@ -277,7 +278,7 @@ impl Default for SyntheticConfig {
     fn default() -> Self {
         SyntheticConfig {
             avenues: 14,
-            streets: 90,
+            streets: 155,
             avenue_spacing_m: 280.0,
             street_spacing_m: 140.0,
             arterial_every_avenues: 3,

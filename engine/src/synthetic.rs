@@ -3,7 +3,7 @@
 //!
 //! # Roads
 //! `avenues` north–south avenues `avenue_spacing_m` apart cross `streets` east–west streets
-//! `street_spacing_m` apart (defaults 14 × 90, 280 m × 140 m: a 3.6 km × 12.5 km island).
+//! `street_spacing_m` apart (defaults 14 × 155, 280 m × 140 m: a 3.6 km × 21.6 km island, Manhattan's size).
 //! Every `arterial_every_avenues`-th avenue and `arterial_every_streets`-th street, and the
 //! four edges, are two-way arterials at `arterial_speed_kmh`; the others are one-way,
 //! alternating direction, at `local_speed_kmh`.
@@ -15,7 +15,8 @@
 //! average weekday's total (default 40 000). Trip ends come from `hotspots` Gaussian
 //! hotspots (business, residential and night-life kinds whose pull changes with the hour:
 //! residential origins and business destinations in the morning, the reverse in the
-//! evening) with probability `hotspot_share`, otherwise uniformly. Most destinations are
+//! evening; offices and night-life in the south, homes spread north) with probability
+//! `hotspot_share`, otherwise uniformly. Most destinations are
 //! drawn as a log-normal displacement from the origin (median `median_trip_km`, σ = 0.65),
 //! which gives a realistic trip-length distribution; the rest go to a hotspot. Ride
 //! durations are the street-grid distance at a congestion-dependent speed, with
@@ -144,15 +145,25 @@ impl SyntheticCity {
             HotspotKind::Business,
             HotspotKind::Residential,
         ];
+        // Offices and night-life cluster in the south (downtown, midtown); homes spread
+        // over the north: the evening exodus strands vehicles far from the next requests.
         let hotspots = (0..config.hotspots as usize)
-            .map(|i| Hotspot {
-                center: Vec2::new(
-                    width_m * rng.random_range(0.15..0.85),
-                    height_m * rng.random_range(0.05..0.95),
-                ),
-                sigma_m: rng.random_range(250.0..700.0),
-                weight: rng.random_range(0.5..1.5),
-                kind: kinds[i % kinds.len()],
+            .map(|i| {
+                let kind = kinds[i % kinds.len()];
+                let band = match kind {
+                    HotspotKind::Business => 0.05..0.45,
+                    HotspotKind::Nightlife => 0.10..0.50,
+                    HotspotKind::Residential => 0.35..0.95,
+                };
+                Hotspot {
+                    center: Vec2::new(
+                        width_m * rng.random_range(0.15..0.85),
+                        height_m * rng.random_range(band),
+                    ),
+                    sigma_m: rng.random_range(250.0..700.0),
+                    weight: rng.random_range(0.5..1.5),
+                    kind,
+                }
             })
             .collect();
         SyntheticCity {
@@ -378,7 +389,7 @@ mod tests {
         let city = SyntheticCity::new(&SyntheticConfig::default());
         let (net, report) = city.road_network().unwrap();
         assert_eq!(report.components, 1, "{report:?}");
-        assert_eq!(net.node_count(), 14 * 90);
+        assert_eq!(net.node_count(), 14 * 155);
     }
 
     #[test]

@@ -300,6 +300,28 @@ impl Simulation {
         &mut self.world
     }
 
+    /// Moves an idle vehicle to `pos` (for hand-built test situations and tools that
+    /// place a fleet themselves). Returns false if the id is unknown or the vehicle busy.
+    pub fn place_vehicle(&mut self, id: u32, pos: Vec2) -> bool {
+        let Some(&entity) = self.world.resource::<VehicleEntities>().0.get(id as usize) else {
+            return false;
+        };
+        let now = self.clock().now as f64;
+        let mut e = self.world.entity_mut(entity);
+        let status = *e.get::<VehicleStatus>().expect("vehicles have a status");
+        if status.job.is_some() || status.state != movi_engine::config::VehicleStateKind::Idle {
+            return false;
+        }
+        e.insert((
+            Position(pos),
+            VehicleStatus {
+                since_s: status.since_s,
+                ..VehicleStatus::idle(pos, now)
+            },
+        ));
+        true
+    }
+
     /// The clock.
     pub fn clock(&self) -> &SimClock {
         self.world.resource::<SimClock>()

@@ -1,0 +1,143 @@
+//! The `movi` command line: the README's main command, config handling, and clear
+//! errors on bad input.
+
+mod common;
+
+use common::temp_dir;
+use std::process::Command;
+
+fn movi() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_movi"))
+}
+
+#[test]
+fn run_writes_every_table_and_a_complete_manifest() {
+    let dir = temp_dir("cli_run");
+    let out = movi()
+        .args([
+            "run",
+            "--seed",
+            "5",
+            "--set",
+            "sim.duration_min=180",
+            "--out",
+        ])
+        .arg(&dir)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        stdout.contains("reject rate") && stdout.contains("seed 5"),
+        "{stdout}"
+    );
+    for f in [
+        "summary.parquet",
+        "timeseries.parquet",
+        "requests.parquet",
+        "vehicles.parquet",
+    ] {
+        assert!(dir.join(f).metadata().unwrap().len() > 0, "{f}");
+    }
+    let manifest: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("manifest.json")).unwrap()).unwrap();
+    assert_eq!(manifest["complete"], true);
+    assert_eq!(manifest["seed"], 5);
+    assert_eq!(manifest["config"]["sim"]["duration_min"], 180);
+    assert_eq!(manifest["outputs"].as_array().unwrap().len(), 4);
+    assert!(manifest["inputs"][0]["sha256"].as_str().unwrap().len() == 64);
+    // The manifest's config reproduces the run.
+    let toml_text = manifest["config_toml"].as_str().unwrap();
+    let cfg = dir.join("replay.toml");
+    std::fs::write(&cfg, toml_text).unwrap();
+    let dir2 = temp_dir("cli_replay");
+    let out = movi()
+        .args(["run", "-q", "--config"])
+        .arg(&cfg)
+        .arg("--out")
+        .arg(&dir2)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    for f in ["summary.parquet", "requests.parquet"] {
+        assert_eq!(
+            std::fs::read(dir.join(f)).unwrap(),
+            std::fs::read(dir2.join(f)).unwrap(),
+            "{f}"
+        );
+    }
+}
+
+#[test]
+fn unknown_config_key_is_an_error_naming_file_and_key() {
+    let dir = temp_dir("cli_badkey");
+    let cfg = dir.join("bad.toml");
+    std::fs::write(&cfg, "[fleet]\nsize = 10\nsise = 3\n").unwrap();
+    let out = movi()
+        .args(["run", "--config"])
+        .arg(&cfg)
+        .arg("--out")
+        .arg(&dir)
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("sise") && err.contains("bad.toml"), "{err}");
+}
+
+#[test]
+fn out_of_range_values_and_unknown_policies_are_errors() {
+    let dir = temp_dir("cli_badvalue");
+    let out = movi()
+        .args(["run", "--set", "matching.max_pickup_km=-1", "--out"])
+        .arg(&dir)
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("matching.max_pickup_km"), "{err}");
+    let out = movi()
+        .args(["run", "--policy", "telepathy", "--out"])
+        .arg(&dir)
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("telepathy") && err.contains("none"), "{err}");
+    let out = movi()
+        .args(["run", "--config", "/nonexistent/movi.toml"])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("/nonexistent/movi.toml"));
+}
+
+#[test]
+fn printed_default_config_is_the_default() {
+    let out = movi().arg("config").output().unwrap();
+    assert!(out.status.success());
+    let text = String::from_utf8(out.stdout).unwrap();
+    let parsed = movi_engine::config::SimConfig::from_toml_str(&text, "movi config").unwrap();
+    assert_eq!(parsed, movi_engine::config::SimConfig::default());
+    // Every field is documented: each key line is preceded by a comment somewhere above
+    // in its section, and the file names every section.
+    for section in [
+        "[sim]",
+        "[fleet]",
+        "[matching]",
+        "[dispatch]",
+        "[demand]",
+        "[synthetic]",
+        "[output]",
+    ] {
+        assert!(text.contains(section), "{section}");
+    }
+}

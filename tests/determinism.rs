@@ -1,0 +1,61 @@
+//! Reproducibility: the same configuration and seed give byte-identical result files;
+//! another seed gives other requests (common random numbers: the policy never changes
+//! the requests a seed produces).
+
+mod common;
+
+use common::*;
+use movi_engine::config::SimConfig;
+use movi_engine::manifest::file_sha256;
+use movi_engine::scenario::Scenario;
+use movi_systems::{BuildInfo, run_to_dir};
+
+const TABLES: [&str; 4] = [
+    "summary.parquet",
+    "timeseries.parquet",
+    "requests.parquet",
+    "vehicles.parquet",
+];
+
+fn config(seed: u64) -> SimConfig {
+    let mut c = SimConfig::default();
+    c.seed = seed;
+    c.sim.duration_min = 240;
+    c.sim.start = "2016-06-08T16:00:00".into();
+    c
+}
+
+fn hashes(name: &str, c: &SimConfig) -> Vec<String> {
+    let dir = temp_dir(name);
+    let scenario = Scenario::synthetic(c).unwrap();
+    run_to_dir(c, &scenario, &dir, &BuildInfo::default(), |_| {}).unwrap();
+    TABLES
+        .iter()
+        .map(|t| file_sha256(&dir.join(t)).unwrap())
+        .collect()
+}
+
+#[test]
+fn same_seed_same_bytes() {
+    let a = hashes("det_a", &config(11));
+    let b = hashes("det_b", &config(11));
+    assert_eq!(a, b);
+}
+
+#[test]
+fn another_seed_other_requests_same_city() {
+    let a = Scenario::synthetic(&config(1)).unwrap();
+    let b = Scenario::synthetic(&config(2)).unwrap();
+    assert_ne!(a.inputs[0].sha256, b.inputs[0].sha256);
+    assert_eq!(a.network_report, b.network_report);
+}
+
+#[test]
+fn the_policy_does_not_change_the_requests_of_a_seed() {
+    let mut c = config(3);
+    let a = Scenario::synthetic(&c).unwrap();
+    c.dispatch.policy = "something-else".into();
+    c.dispatch.lambda = 5.0;
+    let b = Scenario::synthetic(&c).unwrap();
+    assert_eq!(a.inputs, b.inputs);
+}
