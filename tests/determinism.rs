@@ -18,8 +18,10 @@ const TABLES: [&str; 4] = [
 ];
 
 fn config(seed: u64) -> SimConfig {
-    let mut c = SimConfig::default();
-    c.seed = seed;
+    let mut c = SimConfig {
+        seed,
+        ..Default::default()
+    };
     c.sim.duration_min = 240;
     c.sim.start = "2016-06-08T16:00:00".into();
     c

@@ -54,8 +54,10 @@ fn default_day_no_dispatch_seed_1() {
 
 #[test]
 fn saturday_no_dispatch_seed_7() {
-    let mut c = SimConfig::default();
-    c.seed = 7;
+    let mut c = SimConfig {
+        seed: 7,
+        ..Default::default()
+    };
     c.sim.start = "2016-06-11T04:00:00".into();
     golden("saturday_none_seed7.txt", &c);
 }

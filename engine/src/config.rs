@@ -395,7 +395,7 @@ impl SimConfig {
         if s.step_s == 0 || 3600 % s.step_s != 0 {
             return bad("sim.step_s", s.step_s, "a positive divisor of 3600 seconds");
         }
-        if s.duration_min == 0 || (s.duration_min * 60) % s.step_s != 0 {
+        if s.duration_min == 0 || !(s.duration_min * 60).is_multiple_of(s.step_s) {
             return bad(
                 "sim.duration_min",
                 s.duration_min,
@@ -449,7 +449,7 @@ impl SimConfig {
         if d.horizon == 0 {
             return bad("dispatch.horizon", 0, "at least one cycle");
         }
-        if d.cycle_min == 0 || (d.cycle_min * 60) % s.step_s != 0 {
+        if d.cycle_min == 0 || !(d.cycle_min * 60).is_multiple_of(s.step_s) {
             return bad(
                 "dispatch.cycle_min",
                 d.cycle_min,
@@ -460,7 +460,10 @@ impl SimConfig {
             return bad("dispatch.region_cells", 0, "at least one cell");
         }
         let dm = &self.demand;
-        if dm.horizon_min == 0 || dm.update_min == 0 || (dm.update_min * 60) % s.step_s != 0 {
+        if dm.horizon_min == 0
+            || dm.update_min == 0
+            || !(dm.update_min * 60).is_multiple_of(s.step_s)
+        {
             return bad(
                 "demand.update_min",
                 dm.update_min,
@@ -504,7 +507,7 @@ impl SimConfig {
             );
         }
         if self.output.timeseries_bin_min == 0
-            || (self.output.timeseries_bin_min * 60) % s.step_s != 0
+            || !(self.output.timeseries_bin_min * 60).is_multiple_of(s.step_s)
         {
             return bad(
                 "output.timeseries_bin_min",

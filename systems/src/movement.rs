@@ -27,10 +27,7 @@ pub fn move_vehicles(
 ) {
     let t_end = clock.tick_end() as f64;
     for (vehicle, mut pos, mut status, mut motion) in vehicles.iter_mut() {
-        loop {
-            let Some(traj) = motion.0.as_mut() else {
-                break;
-            };
+        while let Some(traj) = motion.0.as_mut() {
             if traj.arrive_s() > t_end {
                 pos.0 = traj.position_at(t_end);
                 break;

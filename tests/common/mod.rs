@@ -106,7 +106,7 @@ impl DispatchPolicy for ScriptedPolicy {
         "scripted"
     }
     fn is_due(&self, clock: &SimClock) -> bool {
-        clock.tick % self.every_ticks == 0
+        clock.tick.is_multiple_of(self.every_ticks)
     }
     fn decide(
         &mut self,
