@@ -45,7 +45,11 @@ enum Command {
     /// requests, no dispatch.
     Run(RunArgs),
     /// Print the default configuration, every field documented, as TOML.
-    Config,
+    Config {
+        /// Print the defaults (the only mode today; kept for scripts that name it).
+        #[arg(long)]
+        print_default: bool,
+    },
     /// List the dispatch policies.
     Policies,
 }
@@ -62,8 +66,11 @@ struct RunArgs {
     #[arg(long)]
     policy: Option<String>,
     /// Fleet size; overrides `fleet.size`.
-    #[arg(long)]
+    #[arg(long, visible_alias = "vehicles", value_name = "N")]
     fleet: Option<u32>,
+    /// Simulated days (each 1440 minutes from `sim.start`); overrides `sim.duration_min`.
+    #[arg(long, value_name = "D")]
+    days: Option<u32>,
     /// Override any config field: `--set section.key=value` (repeatable; TOML values).
     #[arg(long = "set", value_name = "KEY=VALUE")]
     overrides: Vec<String>,
@@ -79,7 +86,7 @@ fn main() -> Result<()> {
     let cli = Cli::parse();
     match cli.command {
         Command::Run(args) => run(args),
-        Command::Config => {
+        Command::Config { print_default: _ } => {
             print!("{DEFAULT_CONFIG}");
             Ok(())
         }
@@ -105,6 +112,12 @@ fn resolve_config(args: &RunArgs) -> Result<SimConfig> {
     }
     if let Some(fleet) = args.fleet {
         config.fleet.size = fleet;
+    }
+    if let Some(days) = args.days {
+        config.sim.duration_min = days
+            .checked_mul(1440)
+            .filter(|m| *m > 0)
+            .with_context(|| format!("--days {days}: expected a positive number of days"))?;
     }
     for o in &args.overrides {
         config.apply_override(o)?;

@@ -45,6 +45,7 @@ fn check_run(dir: &Path, scenario: &Scenario, config: &SimConfig, outcome: &Reco
     // vehicle -> (request time, drop-off or None)
     let mut jobs: BTreeMap<u32, Vec<(f64, f64, Option<f64>)>> = BTreeMap::new();
     let (mut accepted, mut rejected) = (0u64, 0u64);
+    let mut wait_sum = 0.0;
     for b in read_parquet(&dir.join("requests.parquet")) {
         let ids = b
             .column_by_name("request_id")
@@ -97,6 +98,7 @@ fn check_run(dir: &Path, scenario: &Scenario, config: &SimConfig, outcome: &Reco
                         .push((t, pickup, dropoff));
                     if in_window.value(i) {
                         accepted += 1;
+                        wait_sum += wait;
                     }
                 }
                 "rejected" => {
@@ -131,6 +133,12 @@ fn check_run(dir: &Path, scenario: &Scenario, config: &SimConfig, outcome: &Reco
     let s = &outcome.summary;
     assert_eq!((s.accepted, s.rejected), (accepted, rejected));
     assert_eq!(s.requests, s.accepted + s.rejected);
+    let mean_wait = wait_sum / accepted as f64;
+    assert!((s.mean_wait_s.unwrap() - mean_wait).abs() < 1e-6, "{} vs {mean_wait}", s.mean_wait_s.unwrap());
+    let util = outcome.vehicles.iter().map(|v| v.utilisation).sum::<f64>() / outcome.vehicles.len() as f64;
+    assert!((s.utilisation_mean - util).abs() < 1e-12);
+    let cruise: f64 = outcome.vehicles.iter().map(|v| v.idle_cruising_s).sum();
+    assert!((s.idle_cruising_s_per_accepted.unwrap() - cruise / accepted as f64).abs() < 1e-6);
     let window = (config.sim.duration_min - config.sim.warmup_min) as f64 * 60.0;
     for v in &outcome.vehicles {
         let total = v.occupied_s + v.en_route_s + v.dispatched_s + v.idle_s;

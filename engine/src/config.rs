@@ -46,8 +46,6 @@ pub struct ClockConfig {
     /// Minutes at the start that run without dispatch and are excluded from every metric
     /// (default 30).
     pub warmup_min: u32,
-    /// Hour of day at which a "day" begins, for per-day reporting (default 4).
-    pub day_start_hour: u32,
 }
 
 /// Fleet settings.
@@ -228,7 +226,6 @@ impl Default for ClockConfig {
             duration_min: 1440,
             step_s: 60,
             warmup_min: 30,
-            day_start_hour: 4,
         }
     }
 }
@@ -404,9 +401,6 @@ impl SimConfig {
         }
         if s.warmup_min >= s.duration_min {
             return bad("sim.warmup_min", s.warmup_min, "less than sim.duration_min");
-        }
-        if s.day_start_hour > 23 {
-            return bad("sim.day_start_hour", s.day_start_hour, "an hour 0..=23");
         }
         if self.fleet.size == 0 {
             return bad("fleet.size", 0, "at least one vehicle");

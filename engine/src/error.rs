@@ -46,6 +46,14 @@ pub enum EngineError {
         /// What failed.
         message: String,
     },
+    /// An input file is malformed or lacks something required.
+    #[error("{path}: {message}")]
+    Input {
+        /// The file.
+        path: PathBuf,
+        /// What is wrong, and what was expected.
+        message: String,
+    },
     /// An I/O error on a named file.
     #[error("{path}: {source}")]
     Io {

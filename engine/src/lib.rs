@@ -40,6 +40,7 @@ pub mod error;
 pub mod events;
 pub mod geo;
 pub mod grid;
+pub mod ingest;
 pub mod manifest;
 pub mod output;
 pub mod policy;

@@ -75,11 +75,16 @@ pub struct Manifest {
 }
 
 impl Manifest {
-    /// Writes `dir/manifest.json`.
+    /// Writes `dir/manifest.json` (through a temporary file and a rename).
     pub fn write(&self, dir: &Path) -> Result<()> {
         let path = dir.join("manifest.json");
+        let tmp = dir.join("manifest.json.tmp");
         let text = serde_json::to_string_pretty(self).expect("a manifest serialises");
-        std::fs::write(&path, text).map_err(|source| EngineError::Io { path, source })
+        std::fs::write(&tmp, text).map_err(|source| EngineError::Io {
+            path: tmp.clone(),
+            source,
+        })?;
+        std::fs::rename(&tmp, &path).map_err(|source| EngineError::Io { path, source })
     }
 }
 

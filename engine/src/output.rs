@@ -414,9 +414,12 @@ impl Table for VehicleRow {
 /// Rows buffered before a row group is written.
 const ROW_GROUP: usize = 65_536;
 
-/// Streams rows of one table into a Parquet file.
+/// Streams rows of one table into a Parquet file. Rows go to `FILE.tmp`, renamed to
+/// `FILE` only when [`TableWriter::finish`] succeeds, so a crashed run leaves no file that
+/// looks complete (and any stale `FILE` from an earlier run is removed up front).
 pub struct TableWriter<R: Table> {
     path: PathBuf,
+    tmp: PathBuf,
     writer: Option<ArrowWriter<File>>,
     buffer: Vec<R>,
     rows: u64,
@@ -426,11 +429,15 @@ impl<R: Table> TableWriter<R> {
     /// Creates `dir/R::FILE`.
     pub fn create(dir: &Path) -> Result<Self> {
         let path = dir.join(R::FILE);
+        let tmp = dir.join(format!("{}.tmp", R::FILE));
         let err = |m: String| EngineError::Output {
             path: path.clone(),
             message: m,
         };
-        let file = File::create(&path).map_err(|e| err(e.to_string()))?;
+        if path.exists() {
+            std::fs::remove_file(&path).map_err(|e| err(format!("removing the old file: {e}")))?;
+        }
+        let file = File::create(&tmp).map_err(|e| err(e.to_string()))?;
         let props = WriterProperties::builder()
             .set_compression(Compression::ZSTD(
                 ZstdLevel::try_new(3).expect("zstd level 3 is valid"),
@@ -440,6 +447,7 @@ impl<R: Table> TableWriter<R> {
             ArrowWriter::try_new(file, R::schema(), Some(props)).map_err(|e| err(e.to_string()))?;
         Ok(TableWriter {
             path,
+            tmp,
             writer: Some(writer),
             buffer: Vec::with_capacity(1024),
             rows: 0,
@@ -487,6 +495,10 @@ impl<R: Table> TableWriter<R> {
         writer.close().map_err(|e| EngineError::Output {
             path: self.path.clone(),
             message: e.to_string(),
+        })?;
+        std::fs::rename(&self.tmp, &self.path).map_err(|e| EngineError::Output {
+            path: self.path.clone(),
+            message: format!("renaming {} into place: {e}", self.tmp.display()),
         })?;
         Ok(self.rows)
     }

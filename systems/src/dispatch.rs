@@ -20,7 +20,9 @@ use movi_engine::demand::DemandMaps;
 use movi_engine::events::{DispatchCommandsDropped, VehicleDispatched, VehicleStateChanged};
 use movi_engine::policy::{FleetObservation, Policy, VehicleView};
 use movi_engine::rng::DispatchRng;
+use movi_engine::road::Route;
 use movi_engine::travel_time::{LegQuery, TravelTimes};
+use rayon::prelude::*;
 
 /// A dispatch target closer than this to the vehicle is not worth a trip, metres.
 const MIN_DISPATCH_M: f32 = 1.0;
@@ -107,20 +109,25 @@ pub fn dispatch(
         if from.distance(target) < MIN_DISPATCH_M {
             continue;
         }
-        let route = roads.0.route(from, target);
-        legs.push(LegQuery {
-            from,
-            to: target,
-            when: obs.calendar,
-            road_distance_m: route.distance_m,
-            road_time_s: route.time_s(),
-        });
-        plans.push((order.vehicle, route));
+        plans.push((order.vehicle, from, target));
     }
     if invalid > 0 {
         dropped.write(DispatchCommandsDropped {
             at_s: now as f64,
             count: invalid,
+        });
+    }
+    let routes: Vec<Route> = plans
+        .par_iter()
+        .map(|&(_, from, to)| roads.0.route(from, to))
+        .collect();
+    for (&(_, from, to), route) in plans.iter().zip(&routes) {
+        legs.push(LegQuery {
+            from,
+            to,
+            when: obs.calendar,
+            road_distance_m: route.distance_m,
+            road_time_s: route.time_s(),
         });
     }
     let times = travel.0.leg_times(&legs);
@@ -130,7 +137,7 @@ pub fn dispatch(
         "travel-time provider answered the wrong number of legs"
     );
     let at = now as f64;
-    for ((vehicle_id, route), secs) in plans.into_iter().zip(times) {
+    for (((vehicle_id, _, _), route), secs) in plans.into_iter().zip(routes).zip(times) {
         assert!(
             secs.is_finite() && secs > 0.0,
             "travel-time provider gave {secs} s for a dispatch of vehicle {vehicle_id}"

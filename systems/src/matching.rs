@@ -24,6 +24,8 @@ use movi_engine::events::{RejectReason, RequestAssigned, RequestRejected, Vehicl
 use movi_engine::road::Route;
 use movi_engine::travel_time::{LegQuery, TravelTimes};
 use movi_engine::trips::Trip;
+use glam::Vec2;
+use rayon::prelude::*;
 
 struct Tentative {
     request: Entity,
@@ -31,7 +33,7 @@ struct Tentative {
     vehicle: Entity,
     vehicle_id: u32,
     distance_m: f32,
-    route: Route,
+    from: Vec2,
 }
 
 /// Matches this tick's requests to vehicles.
@@ -95,20 +97,27 @@ pub fn match_requests(
                     vehicle,
                     vehicle_id,
                     distance_m,
-                    route: roads.0.route(pos, trip.origin),
+                    from: pos,
                 });
             }
         }
     }
 
+    // Routes are pure functions of their ends: computing them in parallel and collecting
+    // in order gives the same result on any number of threads.
+    let routes: Vec<Route> = tentative
+        .par_iter()
+        .map(|t| roads.0.route(t.from, t.trip.origin))
+        .collect();
     let legs: Vec<LegQuery> = tentative
         .iter()
-        .map(|t| LegQuery {
-            from: t.route.points[0],
+        .zip(&routes)
+        .map(|(t, route)| LegQuery {
+            from: t.from,
             to: t.trip.origin,
             when: clock.calendar(t.trip.request_s),
-            road_distance_m: t.route.distance_m,
-            road_time_s: t.route.time_s(),
+            road_distance_m: route.distance_m,
+            road_time_s: route.time_s(),
         })
         .collect();
     let etas = travel.0.leg_times(&legs);
@@ -118,7 +127,7 @@ pub fn match_requests(
         "travel-time provider answered the wrong number of legs"
     );
 
-    for (t, eta) in tentative.into_iter().zip(etas) {
+    for ((t, route), eta) in tentative.into_iter().zip(routes).zip(etas) {
         assert!(
             eta.is_finite() && eta > 0.0,
             "travel-time provider gave ETA {eta} s for request {}",
@@ -154,8 +163,8 @@ pub fn match_requests(
             last_dispatch_s: status.last_dispatch_s,
         };
         motion.0 = Some(Trajectory::stretched(
-            t.route.points,
-            &t.route.cum_time_s,
+            route.points,
+            &route.cum_time_s,
             at,
             eta as f64,
         ));

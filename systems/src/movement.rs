@@ -12,6 +12,10 @@ use movi_engine::clock::SimClock;
 use movi_engine::components::{Motion, Position, RequestState, Trajectory, Vehicle, VehicleStatus};
 use movi_engine::config::VehicleStateKind;
 use movi_engine::events::{PassengerDroppedOff, PassengerPickedUp, VehicleStateChanged};
+use movi_engine::road::Route;
+use glam::Vec2;
+use rayon::prelude::*;
+use std::collections::BTreeMap;
 
 /// Moves every vehicle to the end of the tick.
 #[allow(clippy::too_many_arguments)]
@@ -26,6 +30,27 @@ pub fn move_vehicles(
     mut changed: MessageWriter<VehicleStateChanged>,
 ) {
     let t_end = clock.tick_end() as f64;
+    // Rides that start this tick: a vehicle reaches at most one pickup per tick (after a
+    // drop-off it is idle until the next Match). Their routes are computed in parallel
+    // first (pure functions of their ends, collected in a fixed order), then applied.
+    let mut boarding: Vec<(u32, Vec2, Vec2)> = vehicles
+        .iter()
+        .filter(|(_, _, s, m)| {
+            s.state == VehicleStateKind::EnRoute
+                && m.0.as_ref().is_some_and(|t| t.arrive_s() <= t_end)
+        })
+        .map(|(v, _, s, m)| {
+            let job = s.job.unwrap_or_else(|| panic!("vehicle {} en route without a job", v.id));
+            let pickup = m.0.as_ref().expect("filtered on a trajectory").end();
+            (v.id, pickup, job.trip.dest)
+        })
+        .collect();
+    boarding.sort_by_key(|b| b.0);
+    let rides: Vec<Route> = boarding
+        .par_iter()
+        .map(|&(_, from, to)| roads.0.route(from, to))
+        .collect();
+    let mut rides: BTreeMap<u32, Route> = boarding.iter().map(|b| b.0).zip(rides).collect();
     for (vehicle, mut pos, mut status, mut motion) in vehicles.iter_mut() {
         while let Some(traj) = motion.0.as_mut() {
             if traj.arrive_s() > t_end {
@@ -41,7 +66,9 @@ pub fn move_vehicles(
                     let job = status
                         .job
                         .unwrap_or_else(|| panic!("vehicle {} en route without a job", vehicle.id));
-                    let route = roads.0.route(here, job.trip.dest);
+                    let route = rides
+                        .remove(&vehicle.id)
+                        .unwrap_or_else(|| panic!("vehicle {} reached a pickup without a ride route", vehicle.id));
                     motion.0 = Some(Trajectory::stretched(
                         route.points,
                         &route.cum_time_s,

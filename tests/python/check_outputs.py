@@ -19,6 +19,22 @@ def main(run_dir: str) -> None:
         assert df.height == n, f"{file}: {df.height} rows, manifest says {n}"
         pdf = pd.read_parquet(d / file, dtype_backend="pyarrow")
         assert len(pdf) == n, f"{file}: pandas read {len(pdf)} rows"
+    expected_types = {
+        "summary.parquet": {"seed": pl.UInt64, "reject_rate": pl.Float64, "lambda": pl.Float64,
+                            "start": pl.Datetime("ms"), "policy": pl.String},
+        "requests.parquet": {"request_id": pl.UInt64, "request_time": pl.Datetime("ms"),
+                             "vehicle_id": pl.UInt32, "wait_s": pl.Float64, "status": pl.String,
+                             "in_window": pl.Boolean},
+        "vehicles.parquet": {"vehicle_id": pl.UInt32, "utilisation": pl.Float64, "trips": pl.UInt64},
+        "timeseries.parquet": {"time": pl.Datetime("ms"), "idle": pl.UInt32, "mean_wait_s": pl.Float64},
+    }
+    for file, types in expected_types.items():
+        schema = pl.read_parquet_schema(d / file)
+        for col, t in types.items():
+            assert schema[col] == t, f"{file}.{col}: {schema[col]} != {t}"
+    # pandas keeps nullable ints as ints with the pyarrow backend.
+    pdf = pd.read_parquet(d / "requests.parquet", dtype_backend="pyarrow")
+    assert str(pdf["vehicle_id"].dtype) == "uint32[pyarrow]", pdf["vehicle_id"].dtype
     summary = pl.read_parquet(d / "summary.parquet").row(0, named=True)
     requests = pl.read_parquet(d / "requests.parquet")
     window = requests.filter(pl.col("in_window"))

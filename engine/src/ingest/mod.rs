@@ -1,0 +1,7 @@
+//! Reading real data: TLC trip records, taxi zones, OpenStreetMap roads; cleaning rules
+//! and their report. `movi prepare` ([`crate::prepared`]) ties them into a scenario.
+
+pub mod clean;
+pub mod osm;
+pub mod tlc;
+pub mod zones;
