@@ -17,6 +17,8 @@ use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand};
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use movi_engine::config::SimConfig;
+use movi_engine::ingest::clean::CleaningRules;
+use movi_engine::prepared::{DateWindow, PrepareSpec};
 use movi_engine::output::SummaryRow;
 use movi_engine::scenario::Scenario;
 use movi_systems::policies::POLICY_NAMES;
@@ -44,6 +46,17 @@ enum Command {
     /// `movi config` prints: one Monday, 4 a.m. to 4 a.m., 800 vehicles, about 40 000
     /// requests, no dispatch.
     Run(RunArgs),
+    /// Prepare a real-data scenario from TLC trip files, a road network and the taxi
+    /// zones: clean the trips (every drop counted by reason), build the grid, zones,
+    /// road component and travel-time tables, and write a scenario directory that
+    /// `movi run --scenario DIR` simulates.
+    ///
+    /// Example (the paper's test week, trained on May):
+    /// movi prepare --trips yellow_tripdata_2016-05.csv yellow_tripdata_2016-06.csv
+    ///   --network manhattan.nodes.csv --zones taxi_zones.geojson
+    ///   --from 2016-06-06 --to 2016-06-12 --train-from 2016-05-01 --train-to 2016-05-31
+    ///   --out scenarios/june
+    Prepare(PrepareArgs),
     /// Print the default configuration, every field documented, as TOML.
     Config {
         /// Print the defaults (the only mode today; kept for scripts that name it).
@@ -55,7 +68,59 @@ enum Command {
 }
 
 #[derive(clap::Args, Debug)]
+struct PrepareArgs {
+    /// TLC trip files: CSV or Parquet, yellow or green, with coordinates or zone ids.
+    #[arg(long, required = true, num_args = 1..)]
+    trips: Vec<PathBuf>,
+    /// Road network: an OSM PBF (`*.osm.pbf`) or a CSV pair (`X.nodes.csv`, with
+    /// `X.edges.csv` beside it).
+    #[arg(long)]
+    network: PathBuf,
+    /// TLC taxi-zone GeoJSON.
+    #[arg(long)]
+    zones: PathBuf,
+    /// Output scenario directory (replaced if it holds an earlier scenario).
+    #[arg(long, short)]
+    out: PathBuf,
+    /// First day of the test window (YYYY-MM-DD; days run 4 a.m. to 4 a.m.).
+    #[arg(long, requires = "to")]
+    from: Option<String>,
+    /// Last day of the test window, inclusive.
+    #[arg(long, requires = "from")]
+    to: Option<String>,
+    /// First training day (default: every trip before --from trains).
+    #[arg(long, requires = "train_to")]
+    train_from: Option<String>,
+    /// Last training day, inclusive.
+    #[arg(long, requires = "train_from")]
+    train_to: Option<String>,
+    /// Cleaning rules as TOML (service_area, durations, distances, speeds, max_snap_m);
+    /// defaults: see the README.
+    #[arg(long)]
+    rules: Option<PathBuf>,
+    /// Seed of the points drawn inside zones for zone-only trip records.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Scenario name (default: the output directory's name).
+    #[arg(long)]
+    name: Option<String>,
+    /// Side of a dispatch region in 150 m cells.
+    #[arg(long, default_value_t = 5)]
+    region_cells: u32,
+    /// Directory caching travel-time tables by checksum (default: none).
+    #[arg(long)]
+    cache: Option<PathBuf>,
+}
+
+#[derive(clap::Args, Debug)]
 struct RunArgs {
+    /// A scenario directory made by `movi prepare` (default: the built-in synthetic city).
+    #[arg(long)]
+    scenario: Option<PathBuf>,
+    /// Resample the requests at this multiple of their hour-of-week rate (500 turns a
+    /// 0.2 % TLC sample into full density); sets `demand.scale`.
+    #[arg(long, value_name = "K")]
+    demand_scale: Option<f64>,
     /// TOML configuration file (unknown keys are an error). Defaults: `movi config`.
     #[arg(long, short)]
     config: Option<PathBuf>,
@@ -86,6 +151,7 @@ fn main() -> Result<()> {
     let cli = Cli::parse();
     match cli.command {
         Command::Run(args) => run(args),
+        Command::Prepare(args) => prepare(args),
         Command::Config { print_default: _ } => {
             print!("{DEFAULT_CONFIG}");
             Ok(())
@@ -122,6 +188,9 @@ fn resolve_config(args: &RunArgs) -> Result<SimConfig> {
     for o in &args.overrides {
         config.apply_override(o)?;
     }
+    if let Some(k) = args.demand_scale {
+        config.demand.scale = Some(k);
+    }
     config.validate()?;
     if !POLICY_NAMES.contains(&config.dispatch.policy.as_str()) {
         bail!(
@@ -135,7 +204,14 @@ fn resolve_config(args: &RunArgs) -> Result<SimConfig> {
 
 fn run(args: RunArgs) -> Result<()> {
     let config = resolve_config(&args)?;
-    let scenario = Scenario::synthetic(&config).context("building the synthetic city")?;
+    let mut scenario = match &args.scenario {
+        Some(dir) => movi_engine::prepared::load(dir, &config)
+            .with_context(|| format!("loading scenario {}", dir.display()))?,
+        None => Scenario::synthetic(&config).context("building the synthetic city")?,
+    };
+    if let Some(k) = config.demand.scale {
+        scenario.apply_demand_scale(k, &config)?;
+    }
     let ticks = (config.sim.duration_min as u64 * 60).div_ceil(config.sim.step_s as u64);
     let bar = ProgressBar::new(ticks);
     if args.quiet || !std::io::stderr().is_terminal() {
@@ -167,6 +243,78 @@ fn run(args: RunArgs) -> Result<()> {
             &args.out,
         );
     }
+    Ok(())
+}
+
+fn parse_date(flag: &str, v: &str) -> Result<chrono::NaiveDate> {
+    chrono::NaiveDate::parse_from_str(v, "%Y-%m-%d")
+        .with_context(|| format!("{flag} {v}: expected a date like 2016-06-06"))
+}
+
+fn window(flag: &str, from: &Option<String>, to: &Option<String>) -> Result<Option<DateWindow>> {
+    match (from, to) {
+        (Some(f), Some(t)) => {
+            let w = DateWindow {
+                from: parse_date(flag, f)?,
+                to: parse_date(flag, t)?,
+            };
+            if w.to < w.from {
+                bail!("{flag}: the last day {t} precedes the first {f}");
+            }
+            Ok(Some(w))
+        }
+        _ => Ok(None),
+    }
+}
+
+fn prepare(args: PrepareArgs) -> Result<()> {
+    let rules = match &args.rules {
+        Some(p) => {
+            let text = std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
+            toml::from_str(&text).with_context(|| format!("invalid cleaning rules {}", p.display()))?
+        }
+        None => CleaningRules::default(),
+    };
+    let name = args.name.clone().unwrap_or_else(|| {
+        args.out
+            .file_name()
+            .map(|n| n.to_string_lossy().to_string())
+            .unwrap_or_else(|| "scenario".into())
+    });
+    let spec = PrepareSpec {
+        name,
+        trips: args.trips.clone(),
+        network: args.network.clone(),
+        zones: args.zones.clone(),
+        out: args.out.clone(),
+        test: window("--from/--to", &args.from, &args.to)?,
+        train: window("--train-from/--train-to", &args.train_from, &args.train_to)?,
+        rules,
+        seed: args.seed,
+        region_cells: args.region_cells,
+        cache: args.cache.clone(),
+    };
+    let started = std::time::Instant::now();
+    let report = movi_engine::prepared::prepare(&spec)
+        .with_context(|| format!("preparing {}", args.out.display()))?;
+    let t = &report.total;
+    println!("movi prepare: {} in {:.1} s", args.out.display(), started.elapsed().as_secs_f64());
+    println!("  rows read         {:>10}", t.rows_read);
+    println!("  test requests     {:>10}", report.requests);
+    println!("  training trips    {:>10}", report.history);
+    for (reason, n) in &t.dropped {
+        println!("  dropped {reason:<24} {n:>8}");
+    }
+    for b in &t.bad_rows {
+        println!("  malformed: {}:{}: {}", b.file, b.line, b.problem);
+    }
+    println!(
+        "  road network      {} nodes, {} edges, {:.0} km (of {} nodes given)",
+        report.network.nodes_kept, report.network.edges_kept, report.network.length_km, report.network.nodes_in
+    );
+    println!("  zones in area     {:>10}", report.zones_in_area);
+    println!("  grid              {} x {} cells, {} x {} regions", report.grid.0, report.grid.1, report.regions.0, report.regions.1);
+    println!("  report            {}", args.out.join("prepare_report.json").display());
     Ok(())
 }
 

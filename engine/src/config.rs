@@ -150,6 +150,10 @@ pub struct DemandConfig {
     /// Days of synthetic history from which the historical-average forecast is built when
     /// the scenario has no training trips of its own (default 7).
     pub history_days: u32,
+    /// If set, replace the scenario's requests by a Poisson resampling at this multiple
+    /// of their rate per hour of the week (default unset: replay the trips as recorded;
+    /// 500 turns a 0.2 % TLC sample into full density). `--demand-scale` sets it.
+    pub scale: Option<f64>,
 }
 
 /// The synthetic city generator's parameters. The generator and its defaults are described
@@ -267,6 +271,7 @@ impl Default for DemandConfig {
             horizon_min: 30,
             update_min: 15,
             history_days: 7,
+            scale: None,
         }
     }
 }
@@ -463,6 +468,11 @@ impl SimConfig {
                 dm.update_min,
                 "positive horizon_min, and update_min a whole number of steps",
             );
+        }
+        if let Some(k) = dm.scale
+            && !(k.is_finite() && k > 0.0)
+        {
+            return bad("demand.scale", k, "a positive multiple of the recorded rate");
         }
         let y = &self.synthetic;
         if y.avenues < 2 || y.streets < 2 {

@@ -44,12 +44,15 @@ pub mod ingest;
 pub mod manifest;
 pub mod output;
 pub mod policy;
+pub mod prepared;
 pub mod rng;
+pub mod resample;
 pub mod road;
 pub mod scenario;
 pub mod spatial;
 pub mod stage;
 pub mod synthetic;
+pub mod tables;
 pub mod travel_time;
 pub mod trips;
 

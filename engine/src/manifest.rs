@@ -7,14 +7,14 @@
 use crate::config::SimConfig;
 use crate::error::{EngineError, Result};
 use crate::road::NetworkReport;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 use std::collections::BTreeMap;
 use std::io::Read;
 use std::path::Path;
 
 /// A named input and its checksum.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct InputChecksum {
     /// What it is (`synthetic.trips`, a file path, ...).
     pub name: String,

@@ -512,3 +512,40 @@ pub fn write_table<R: Table>(dir: &Path, rows: Vec<R>) -> Result<u64> {
     }
     w.finish()
 }
+
+/// Writes one record batch to `path` (zstd), through a temporary file and a rename.
+pub fn write_batch(path: &Path, batch: &RecordBatch) -> Result<()> {
+    let err = |m: String| EngineError::Output {
+        path: path.to_path_buf(),
+        message: m,
+    };
+    let tmp = path.with_extension("parquet.tmp");
+    let file = File::create(&tmp).map_err(|e| err(e.to_string()))?;
+    let props = WriterProperties::builder()
+        .set_compression(Compression::ZSTD(ZstdLevel::try_new(3).expect("zstd level 3 is valid")))
+        .build();
+    let mut w = ArrowWriter::try_new(file, batch.schema(), Some(props)).map_err(|e| err(e.to_string()))?;
+    w.write(batch).map_err(|e| err(e.to_string()))?;
+    w.close().map_err(|e| err(e.to_string()))?;
+    std::fs::rename(&tmp, path).map_err(|e| err(format!("renaming into place: {e}")))
+}
+
+/// Reads every batch of a Parquet file.
+pub fn read_batches(path: &Path) -> Result<Vec<RecordBatch>> {
+    use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
+    let err = |m: String| EngineError::Input {
+        path: path.to_path_buf(),
+        message: m,
+    };
+    let file = File::open(path).map_err(|e| EngineError::Io {
+        path: path.to_path_buf(),
+        source: e,
+    })?;
+    let reader = ParquetRecordBatchReaderBuilder::try_new(file)
+        .map_err(|e| err(format!("not a readable Parquet file: {e}")))?
+        .build()
+        .map_err(|e| err(e.to_string()))?;
+    reader
+        .map(|b| b.map_err(|e| err(e.to_string())))
+        .collect()
+}

@@ -17,7 +17,7 @@ use petgraph::graph::{DiGraph, NodeIndex};
 use petgraph::visit::EdgeRef;
 use rstar::RTree;
 use rstar::primitives::GeomWithData;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 /// Speed assumed on the straight stubs between a point and its nearest node, m/s
 /// (about 20 km/h: manoeuvring in and out of the street network).
@@ -42,7 +42,7 @@ pub struct RoadEdge {
 }
 
 /// What building a network kept and dropped.
-#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct NetworkReport {
     /// Nodes given.
     pub nodes_in: usize,
@@ -177,6 +177,22 @@ impl RoadNetwork {
             },
             report,
         ))
+    }
+
+    /// SHA-256 over every node position and edge, hex: the network's identity in cache keys.
+    pub fn checksum(&self) -> String {
+        use sha2::{Digest, Sha256};
+        let mut h = Sha256::new();
+        for n in self.graph.node_weights() {
+            h.update(n.pos.x.to_le_bytes());
+            h.update(n.pos.y.to_le_bytes());
+        }
+        for e in self.graph.edge_references() {
+            h.update((e.source().index() as u32).to_le_bytes());
+            h.update((e.target().index() as u32).to_le_bytes());
+            h.update(e.weight().time_s.to_le_bytes());
+        }
+        format!("{:x}", h.finalize())
     }
 
     /// The graph.

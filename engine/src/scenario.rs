@@ -44,6 +44,24 @@ pub struct Scenario {
     pub inputs: Vec<InputChecksum>,
     /// Trips dropped while building, by reason.
     pub dropped: BTreeMap<String, u64>,
+    /// Taxi zones on the grid (prepared real-data scenarios).
+    pub zones: Option<crate::ingest::zones::ZoneGrid>,
+    /// The trips `--demand-scale` resamples from, with the span they cover (seconds
+    /// relative to the run's start); by default the run's own trips over the run.
+    pub demand_pool: Option<DemandPool>,
+    /// The prepared scenario directory this came from (for policies' cached tables).
+    pub source_dir: Option<std::path::PathBuf>,
+}
+
+/// Trips to resample demand from, and the time span they cover.
+#[derive(Debug, Clone, PartialEq)]
+pub struct DemandPool {
+    /// The trips (times relative to the run's start).
+    pub trips: Vec<Trip>,
+    /// Start of the covered span, seconds.
+    pub from_s: SimSeconds,
+    /// End of the covered span (exclusive), seconds.
+    pub to_s: SimSeconds,
 }
 
 impl Scenario {
@@ -92,7 +110,31 @@ impl Scenario {
             travel_times: city.congestion(),
             inputs,
             dropped: BTreeMap::new(),
+            zones: None,
+            demand_pool: None,
+            source_dir: None,
         })
+    }
+
+    /// Replaces the requests by a resampling at `scale` times the pool's hour-of-week
+    /// rate (see [`crate::resample`]), seeded from `config.seed`.
+    pub fn apply_demand_scale(&mut self, scale: f64, config: &SimConfig) -> Result<()> {
+        let end: SimSeconds = config.sim.duration_min as SimSeconds * 60;
+        let pool = self.demand_pool.clone().unwrap_or_else(|| DemandPool {
+            trips: self.trips.clone(),
+            from_s: 0,
+            to_s: end,
+        });
+        let mut rng = SimRng::new(config.seed).stream("demand.resample");
+        let mut trips = crate::resample::resample(&pool, config.start_time()?, end, scale, &self.grid, &mut rng);
+        trips::sort_for_replay(&mut trips);
+        self.inputs.push(InputChecksum {
+            name: format!("resampled.trips(scale={scale})"),
+            sha256: trips::checksum(&trips),
+        });
+        self.trips = trips;
+        self.retain_inside_grid();
+        Ok(())
     }
 
     /// Drops trips whose ends fall outside the grid, counting them under

@@ -80,6 +80,9 @@ pub fn tiny_scenario(mut trips: Vec<Trip>) -> Scenario {
         travel_times: CongestedRoadTimes::free_flow(),
         inputs: Vec::new(),
         dropped: BTreeMap::new(),
+        zones: None,
+        demand_pool: None,
+        source_dir: None,
     }
 }
 

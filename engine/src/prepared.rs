@@ -1,0 +1,651 @@
+//! Prepared real-data scenarios: `movi prepare` writes one, `movi run --scenario` reads it.
+//!
+//! [`prepare`] reads TLC trip files, a road network (OSM PBF or CSV) and the taxi-zone
+//! GeoJSON; cleans the trips (every drop counted by reason, see
+//! [`crate::ingest::clean`]); builds the service grid over the service area, the dispatch
+//! regions, the zone of every cell, zone adjacency, the largest strongly connected road
+//! component, region-to-region and zone-to-zone travel-time tables, and an hour-of-day
+//! congestion profile calibrated on training trips; and writes them into a directory:
+//!
+//! | file | content |
+//! |---|---|
+//! | `scenario.json` | format, name, service area, grid, windows, congestion, counts, checksums |
+//! | `requests.parquet` | test-window trips: `trip_id, pickup_time, dropoff_time, pickup_lon/lat, dropoff_lon/lat, distance_m, duration_s` |
+//! | `history.parquet` | training-window trips, same columns |
+//! | `network_nodes.parquet`, `network_edges.parquet` | the kept road component |
+//! | `cell_zones.parquet` | `cell, zone` (0 outside every zone) |
+//! | `zones.json` | zones in the area, adjacency, relabelled features |
+//! | `region_times.parquet`, `zone_times.parquet` | `from, to, seconds` free-flow tables |
+//! | `prepare_report.json` | counts per cleaning rule and file, network and zone reports |
+//!
+//! The directory is built under a temporary name and renamed when complete: a failed
+//! prepare leaves nothing that looks like a scenario.
+//!
+//! Days start at 4 a.m. (the paper's convention): `--from 2016-06-06 --to 2016-06-12`
+//! covers Monday 4 a.m. to the next Monday 4 a.m. Without a training window, training
+//! trips are those before the test window.
+
+use crate::clock::SimSeconds;
+use crate::config::SimConfig;
+use crate::error::{EngineError, Result};
+use crate::geo::{LonLatBox, Projection};
+use crate::grid::{RegionGrid, ServiceGrid};
+use crate::ingest::clean::{CleaningReport, CleaningRules, DropReason};
+use crate::ingest::osm::{OsmReport, read_network};
+use crate::ingest::tlc::{CleanTrip, TripFilter, read_trips};
+use crate::ingest::zones::{Relabel, TaxiZones, ZoneGrid};
+use crate::manifest::{InputChecksum, file_sha256};
+use crate::output::{read_batches, write_batch};
+use crate::road::{NetworkReport, RoadEdge, RoadNetwork, RoadNode};
+use crate::scenario::{CELL_M, DemandPool, Scenario};
+use crate::tables::TravelTable;
+use crate::travel_time::CongestedRoadTimes;
+use crate::trips::{self, Trip};
+use arrow_array::cast::AsArray;
+use arrow_array::types::{Float64Type, Int64Type, TimestampMillisecondType, UInt32Type, UInt64Type};
+use arrow_array::{ArrayRef, Float32Array, Float64Array, Int64Array, RecordBatch, TimestampMillisecondArray, UInt32Array, UInt64Array};
+use chrono::{NaiveDate, NaiveDateTime};
+use glam::Vec2;
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+/// Format tag of `scenario.json`.
+pub const FORMAT: &str = "movi-scenario/1";
+/// Hour at which a day starts.
+pub const DAY_START_HOUR: u32 = 4;
+
+/// Inclusive dates, each day from 4 a.m. to 4 a.m.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct DateWindow {
+    /// First day.
+    pub from: NaiveDate,
+    /// Last day (inclusive).
+    pub to: NaiveDate,
+}
+
+impl DateWindow {
+    /// `[from 04:00, to+1 04:00)` as naive local seconds.
+    pub fn seconds(&self) -> (i64, i64) {
+        let at4 = |d: NaiveDate| d.and_hms_opt(DAY_START_HOUR, 0, 0).expect("4 a.m. exists").and_utc().timestamp();
+        (at4(self.from), at4(self.to) + 86_400)
+    }
+}
+
+/// What `movi prepare` is given.
+#[derive(Debug, Clone)]
+pub struct PrepareSpec {
+    /// Scenario name.
+    pub name: String,
+    /// TLC trip files (CSV or Parquet).
+    pub trips: Vec<PathBuf>,
+    /// Road network (OSM PBF or `X.nodes.csv`).
+    pub network: PathBuf,
+    /// Taxi-zone GeoJSON.
+    pub zones: PathBuf,
+    /// Output directory.
+    pub out: PathBuf,
+    /// Test window; all trips when unset.
+    pub test: Option<DateWindow>,
+    /// Training window; trips before the test window when unset.
+    pub train: Option<DateWindow>,
+    /// Cleaning rules.
+    pub rules: CleaningRules,
+    /// Seed of in-zone point draws.
+    pub seed: u64,
+    /// Side of a dispatch region, cells.
+    pub region_cells: u32,
+    /// Directory of cached travel-time tables (keyed by checksums), if any.
+    pub cache: Option<PathBuf>,
+}
+
+/// Per-file cleaning counts.
+#[derive(Debug, Clone, Serialize)]
+pub struct FileReport {
+    /// The file.
+    pub file: String,
+    /// SHA-256.
+    pub sha256: String,
+    /// Counts.
+    pub cleaning: CleaningReport,
+}
+
+/// Travel-time table sizes and provenance.
+#[derive(Debug, Clone, Serialize)]
+pub struct TableReport {
+    /// Places in the table.
+    pub places: usize,
+    /// Whether it came from the cache.
+    pub cached: bool,
+    /// Cache key.
+    pub key: String,
+}
+
+/// `prepare_report.json`.
+#[derive(Debug, Clone, Serialize)]
+pub struct PrepareReport {
+    /// Scenario name.
+    pub name: String,
+    /// Per trip file.
+    pub files: Vec<FileReport>,
+    /// All files together.
+    pub total: CleaningReport,
+    /// Test trips written.
+    pub requests: u64,
+    /// Training trips written.
+    pub history: u64,
+    /// OSM reading.
+    pub osm: OsmReport,
+    /// Network building.
+    pub network: NetworkReport,
+    /// Zones in the file (distinct ids).
+    pub zones_in_file: usize,
+    /// Zones with a cell in the service area.
+    pub zones_in_area: usize,
+    /// Relabelled zone features.
+    pub zones_relabelled: Vec<Relabel>,
+    /// Grid columns × rows.
+    pub grid: (u32, u32),
+    /// Region columns × rows.
+    pub regions: (u32, u32),
+    /// Region table.
+    pub region_table: TableReport,
+    /// Zone table.
+    pub zone_table: TableReport,
+    /// Hourly congestion factors calibrated on training trips.
+    pub congestion: [f32; 24],
+    /// Trips routed for the calibration.
+    pub congestion_sample: usize,
+}
+
+/// `scenario.json`.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct ScenarioMeta {
+    /// [`FORMAT`].
+    pub format: String,
+    /// Name.
+    pub name: String,
+    /// Service area.
+    pub service_area: LonLatBox,
+    /// Projection.
+    pub projection: Projection,
+    /// Grid.
+    pub grid: ServiceGrid,
+    /// Region side, cells.
+    pub region_cells: u32,
+    /// Test window.
+    pub test: Option<DateWindow>,
+    /// Training window.
+    pub train: Option<DateWindow>,
+    /// Pickup span of `requests.parquet`, naive seconds `[from, to)`.
+    pub requests_span: (i64, i64),
+    /// Hourly congestion factors.
+    pub congestion: [f32; 24],
+    /// Inputs and checksums.
+    pub inputs: Vec<InputChecksum>,
+    /// Trips dropped, by reason.
+    pub dropped: BTreeMap<String, u64>,
+    /// Network report.
+    pub network: NetworkReport,
+    /// movi's version.
+    pub movi_version: String,
+}
+
+fn err(path: &Path, m: impl Into<String>) -> EngineError {
+    EngineError::Input { path: path.to_path_buf(), message: m.into() }
+}
+
+/// The grid and projection of a service area.
+pub fn service_grid(area: &LonLatBox) -> (Projection, ServiceGrid) {
+    let projection = Projection::new(area.lon_min, area.lat_min);
+    let max = projection.to_local(area.lon_max, area.lat_max);
+    (projection, ServiceGrid::covering(Vec2::ZERO, max, CELL_M))
+}
+
+fn trips_batch(trips: &[CleanTrip]) -> RecordBatch {
+    let col = |f: &dyn Fn(&CleanTrip) -> f64| Arc::new(Float64Array::from_iter_values(trips.iter().map(f))) as ArrayRef;
+    RecordBatch::try_from_iter(vec![
+        ("trip_id", Arc::new(UInt64Array::from_iter_values(0..trips.len() as u64)) as ArrayRef),
+        ("pickup_time", Arc::new(TimestampMillisecondArray::from_iter_values(trips.iter().map(|t| t.pickup_s * 1000)))),
+        ("dropoff_time", Arc::new(TimestampMillisecondArray::from_iter_values(trips.iter().map(|t| t.dropoff_s * 1000)))),
+        ("pickup_lon", col(&|t| t.o_lon)),
+        ("pickup_lat", col(&|t| t.o_lat)),
+        ("dropoff_lon", col(&|t| t.d_lon)),
+        ("dropoff_lat", col(&|t| t.d_lat)),
+        ("distance_m", col(&|t| t.distance_m)),
+        ("duration_s", col(&|t| (t.dropoff_s - t.pickup_s) as f64)),
+    ])
+    .expect("trip columns have equal lengths")
+}
+
+fn table_batch(t: &TravelTable) -> RecordBatch {
+    let n = t.len();
+    let from = UInt32Array::from_iter_values((0..n * n).map(|k| t.ids[k / n]));
+    let to = UInt32Array::from_iter_values((0..n * n).map(|k| t.ids[k % n]));
+    RecordBatch::try_from_iter(vec![
+        ("from", Arc::new(from) as ArrayRef),
+        ("to", Arc::new(to) as ArrayRef),
+        ("seconds", Arc::new(Float32Array::from(t.seconds.clone())) as ArrayRef),
+    ])
+    .expect("table columns have equal lengths")
+}
+
+/// Median of `ratios`, or `None` if empty.
+fn median(mut v: Vec<f32>) -> Option<f32> {
+    if v.is_empty() {
+        return None;
+    }
+    v.sort_by(f32::total_cmp);
+    Some(v[v.len() / 2])
+}
+
+/// Hourly factor = median(recorded duration / free-flow route time) over up to 200
+/// evenly spaced trips per hour of day; hours without trips take the overall median.
+fn calibrate_congestion(trips: &[CleanTrip], net: &RoadNetwork, proj: &Projection) -> ([f32; 24], usize) {
+    let mut by_hour: Vec<Vec<&CleanTrip>> = vec![Vec::new(); 24];
+    for t in trips {
+        by_hour[(t.pickup_s.rem_euclid(86_400) / 3600) as usize].push(t);
+    }
+    let sample: Vec<(usize, &CleanTrip)> = by_hour
+        .iter()
+        .enumerate()
+        .flat_map(|(h, v)| {
+            let step = (v.len() / 200).max(1);
+            v.iter().step_by(step).take(200).map(move |t| (h, *t))
+        })
+        .collect();
+    let ratios: Vec<(usize, f32)> = sample
+        .par_iter()
+        .map(|(h, t)| {
+            let r = net.route(proj.to_local(t.o_lon, t.o_lat), proj.to_local(t.d_lon, t.d_lat));
+            (*h, (t.dropoff_s - t.pickup_s) as f32 / r.time_s().max(1.0))
+        })
+        .collect();
+    let overall = median(ratios.iter().map(|r| r.1).collect()).unwrap_or(1.0).clamp(0.5, 5.0);
+    let mut out = [overall; 24];
+    for (h, slot) in out.iter_mut().enumerate() {
+        if let Some(m) = median(ratios.iter().filter(|r| r.0 == h).map(|r| r.1).collect()) {
+            *slot = m.clamp(0.5, 5.0);
+        }
+    }
+    (out, sample.len())
+}
+
+fn cached_table(cache: Option<&Path>, key: &str, build: impl FnOnce() -> TravelTable, dest: &Path) -> Result<TableReport> {
+    let places;
+    let mut cached = false;
+    if let Some(dir) = cache
+        && dir.join(format!("{key}.parquet")).exists()
+    {
+        std::fs::copy(dir.join(format!("{key}.parquet")), dest).map_err(|e| EngineError::Io { path: dest.to_path_buf(), source: e })?;
+        let rows: usize = read_batches(dest)?.iter().map(|b| b.num_rows()).sum();
+        places = (rows as f64).sqrt().round() as usize;
+        cached = true;
+    } else {
+        let t = build();
+        places = t.len();
+        write_batch(dest, &table_batch(&t))?;
+        if let Some(dir) = cache {
+            std::fs::create_dir_all(dir).map_err(|e| EngineError::Io { path: dir.to_path_buf(), source: e })?;
+            std::fs::copy(dest, dir.join(format!("{key}.parquet"))).map_err(|e| EngineError::Io { path: dir.to_path_buf(), source: e })?;
+        }
+    }
+    Ok(TableReport { places, cached, key: key.to_string() })
+}
+
+/// Runs `movi prepare`.
+pub fn prepare(spec: &PrepareSpec) -> Result<PrepareReport> {
+    if spec.trips.is_empty() {
+        return Err(EngineError::ConfigValue { field: "--trips".into(), value: String::new(), expected: "at least one trip file".into() });
+    }
+    let tmp = spec.out.with_file_name(format!(
+        ".{}.partial-{}",
+        spec.out.file_name().and_then(|n| n.to_str()).unwrap_or("scenario"),
+        std::process::id()
+    ));
+    let _ = std::fs::remove_dir_all(&tmp);
+    std::fs::create_dir_all(&tmp).map_err(|e| EngineError::Io { path: tmp.clone(), source: e })?;
+    let result = prepare_into(spec, &tmp);
+    match result {
+        Ok(report) => {
+            if spec.out.exists() {
+                if !spec.out.join("scenario.json").exists() && std::fs::read_dir(&spec.out).map(|mut d| d.next().is_some()).unwrap_or(true) {
+                    let _ = std::fs::remove_dir_all(&tmp);
+                    return Err(err(&spec.out, "exists and is not a prepared scenario; refusing to replace it"));
+                }
+                std::fs::remove_dir_all(&spec.out).map_err(|e| EngineError::Io { path: spec.out.clone(), source: e })?;
+            }
+            std::fs::rename(&tmp, &spec.out).map_err(|e| EngineError::Io { path: spec.out.clone(), source: e })?;
+            Ok(report)
+        }
+        Err(e) => {
+            let _ = std::fs::remove_dir_all(&tmp);
+            Err(e)
+        }
+    }
+}
+
+fn prepare_into(spec: &PrepareSpec, dir: &Path) -> Result<PrepareReport> {
+    let area = spec.rules.service_area;
+    let (projection, grid) = service_grid(&area);
+    let regions = RegionGrid::new(grid, spec.region_cells);
+    let zones = TaxiZones::from_geojson(&spec.zones)?;
+    let zone_grid = ZoneGrid::assign(&zones, &grid, &projection);
+    let source = read_network(&spec.network)?;
+    let (network, network_report) = source.build(&projection)?;
+    let max_snap = spec.rules.max_snap_m as f32;
+    let on_network = |lon: f64, lat: f64| {
+        let p = projection.to_local(lon, lat);
+        network.node_pos(network.nearest_node(p)).distance(p) <= max_snap
+    };
+    let test = spec.test.map(|w| w.seconds());
+    let train = spec.train.map(|w| w.seconds());
+    let window = match (test, train) {
+        (Some(a), Some(b)) => Some((a.0.min(b.0), a.1.max(b.1))),
+        (Some(a), None) => Some((i64::MIN, a.1)),
+        (None, _) => None,
+    };
+    let filter = TripFilter { rules: &spec.rules, window, zones: Some(&zones), on_network: Some(&on_network), seed: spec.seed };
+    let mut files = Vec::new();
+    let mut total = CleaningReport::default();
+    let mut all: Vec<CleanTrip> = Vec::new();
+    let mut inputs = Vec::new();
+    for (i, path) in spec.trips.iter().enumerate() {
+        let mut rep = CleaningReport::default();
+        let trips = read_trips(path, i as u64, &filter, &mut rep)?;
+        all.extend(trips);
+        let sha256 = file_sha256(path)?;
+        inputs.push(InputChecksum { name: path.display().to_string(), sha256: sha256.clone() });
+        total.merge(rep.clone());
+        files.push(FileReport { file: path.display().to_string(), sha256, cleaning: rep });
+    }
+    for p in [&spec.network, &spec.zones] {
+        inputs.push(InputChecksum { name: p.display().to_string(), sha256: file_sha256(p)? });
+    }
+    all.par_sort_by(|a, b| (a.pickup_s, a.dropoff_s).cmp(&(b.pickup_s, b.dropoff_s)).then(a.o_lon.total_cmp(&b.o_lon)).then(a.o_lat.total_cmp(&b.o_lat)));
+    let (mut requests, mut history) = (Vec::new(), Vec::new());
+    for t in all {
+        let in_test = test.is_none_or(|(a, b)| t.pickup_s >= a && t.pickup_s < b);
+        let in_train = match (train, test) {
+            (Some((a, b)), _) => t.pickup_s >= a && t.pickup_s < b,
+            (None, Some((a, _))) => t.pickup_s < a,
+            (None, None) => false,
+        };
+        if in_test {
+            requests.push(t);
+        } else if in_train {
+            history.push(t);
+        } else {
+            total.rows_kept -= 1;
+            total.drop(DropReason::OutsideTimeWindow);
+        }
+    }
+    if requests.is_empty() {
+        return Err(EngineError::Input {
+            path: spec.trips[0].clone(),
+            message: format!("no trips left in the test window after cleaning (dropped: {:?})", total.dropped),
+        });
+    }
+    let requests_span = match test {
+        Some(w) => w,
+        None => (requests[0].pickup_s, requests.last().expect("non-empty").pickup_s + 1),
+    };
+    write_batch(&dir.join("requests.parquet"), &trips_batch(&requests))?;
+    write_batch(&dir.join("history.parquet"), &trips_batch(&history))?;
+    let (congestion, congestion_sample) = calibrate_congestion(if history.is_empty() { &requests } else { &history }, &network, &projection);
+
+    let g = network.graph();
+    let nodes = RecordBatch::try_from_iter(vec![
+        ("node", Arc::new(UInt32Array::from_iter_values(0..g.node_count() as u32)) as ArrayRef),
+        ("source_id", Arc::new(Int64Array::from_iter_values(g.node_weights().map(|n| n.source_id))) as ArrayRef),
+        ("lon", Arc::new(Float64Array::from_iter_values(g.node_weights().map(|n| projection.to_lonlat(n.pos).0))) as ArrayRef),
+        ("lat", Arc::new(Float64Array::from_iter_values(g.node_weights().map(|n| projection.to_lonlat(n.pos).1))) as ArrayRef),
+    ])
+    .expect("equal lengths");
+    write_batch(&dir.join("network_nodes.parquet"), &nodes)?;
+    use petgraph::visit::EdgeRef;
+    let e: Vec<_> = g.edge_references().map(|e| (e.source().index() as u32, e.target().index() as u32, *e.weight())).collect();
+    let edges = RecordBatch::try_from_iter(vec![
+        ("from", Arc::new(UInt32Array::from_iter_values(e.iter().map(|x| x.0))) as ArrayRef),
+        ("to", Arc::new(UInt32Array::from_iter_values(e.iter().map(|x| x.1))) as ArrayRef),
+        ("length_m", Arc::new(Float32Array::from_iter_values(e.iter().map(|x| x.2.length_m))) as ArrayRef),
+        ("time_s", Arc::new(Float32Array::from_iter_values(e.iter().map(|x| x.2.time_s))) as ArrayRef),
+    ])
+    .expect("equal lengths");
+    write_batch(&dir.join("network_edges.parquet"), &edges)?;
+    let cz = RecordBatch::try_from_iter(vec![
+        ("cell", Arc::new(UInt32Array::from_iter_values(0..grid.len() as u32)) as ArrayRef),
+        ("zone", Arc::new(UInt32Array::from(zone_grid.cell_zone.clone())) as ArrayRef),
+    ])
+    .expect("equal lengths");
+    write_batch(&dir.join("cell_zones.parquet"), &cz)?;
+
+    // Places with road nodes: regions, and zones in the area.
+    let mut region_has_node = vec![false; regions.len()];
+    let mut zone_cells: BTreeMap<u32, (Vec2, u32)> = BTreeMap::new();
+    let mut cell_has_node = vec![false; grid.len()];
+    for n in g.node_weights() {
+        if let Some(c) = grid.cell_of(n.pos) {
+            cell_has_node[c as usize] = true;
+            region_has_node[regions.region_of_cell(c) as usize] = true;
+        }
+    }
+    for (c, &z) in zone_grid.cell_zone.iter().enumerate() {
+        if z != 0 && cell_has_node[c] {
+            let e = zone_cells.entry(z).or_insert((Vec2::ZERO, 0));
+            e.0 += grid.center(c as u32);
+            e.1 += 1;
+        }
+    }
+    let region_places: Vec<(u32, Vec2)> = (0..regions.len() as u32).filter(|r| region_has_node[*r as usize]).map(|r| (r, regions.center(r))).collect();
+    let zone_places: Vec<(u32, Vec2)> = zone_cells.iter().map(|(z, (sum, n))| (*z, *sum / *n as f32)).collect();
+    let net_key = network.checksum();
+    let key = |what: &str, places: &[(u32, Vec2)]| {
+        use sha2::{Digest, Sha256};
+        let mut h = Sha256::new();
+        h.update(what.as_bytes());
+        h.update(net_key.as_bytes());
+        for (id, c) in places {
+            h.update(id.to_le_bytes());
+            h.update(c.x.to_le_bytes());
+            h.update(c.y.to_le_bytes());
+        }
+        format!("{what}-{:x}", h.finalize())
+    };
+    let region_table = cached_table(spec.cache.as_deref(), &key("regions", &region_places), || TravelTable::build(&network, &region_places), &dir.join("region_times.parquet"))?;
+    let zone_table = cached_table(spec.cache.as_deref(), &key("zones", &zone_places), || TravelTable::build(&network, &zone_places), &dir.join("zone_times.parquet"))?;
+
+    let zones_json = serde_json::json!({
+        "zones_in_area": zone_grid.zones_in_area,
+        "adjacency": zone_grid.adjacency,
+        "relabelled": zones.relabelled,
+        "names": zones.zones().iter().map(|z| (z.id.to_string(), serde_json::json!({"zone": z.name, "borough": z.borough}))).collect::<BTreeMap<_, _>>(),
+    });
+    write_json(&dir.join("zones.json"), &zones_json)?;
+    let report = PrepareReport {
+        name: spec.name.clone(),
+        files,
+        total: total.clone(),
+        requests: requests.len() as u64,
+        history: history.len() as u64,
+        osm: source.osm.clone(),
+        network: network_report.clone(),
+        zones_in_file: zones.ids().len(),
+        zones_in_area: zone_grid.zones_in_area.len(),
+        zones_relabelled: zones.relabelled.clone(),
+        grid: (grid.cols, grid.rows),
+        regions: (regions.cols, regions.rows),
+        region_table,
+        zone_table,
+        congestion,
+        congestion_sample,
+    };
+    write_json(&dir.join("prepare_report.json"), &report)?;
+    let meta = ScenarioMeta {
+        format: FORMAT.into(),
+        name: spec.name.clone(),
+        service_area: area,
+        projection,
+        grid,
+        region_cells: spec.region_cells,
+        test: spec.test,
+        train: spec.train,
+        requests_span,
+        congestion,
+        inputs,
+        dropped: total.dropped.clone(),
+        network: network_report,
+        movi_version: env!("CARGO_PKG_VERSION").into(),
+    };
+    write_json(&dir.join("scenario.json"), &meta)?;
+    Ok(report)
+}
+
+fn write_json(path: &Path, v: &impl Serialize) -> Result<()> {
+    let text = serde_json::to_string_pretty(v).expect("reports serialise");
+    std::fs::write(path, text).map_err(|e| EngineError::Io { path: path.to_path_buf(), source: e })
+}
+
+fn read_trip_file(path: &Path, start: i64) -> Result<Vec<(Trip, CleanTrip)>> {
+    let mut out = Vec::new();
+    for b in read_batches(path)? {
+        let col = |n: &str| b.column_by_name(n).cloned().ok_or_else(|| err(path, format!("missing column `{n}`")));
+        let (id, pk, dr) = (col("trip_id")?, col("pickup_time")?, col("dropoff_time")?);
+        let (id, pk, dr) = (id.as_primitive::<UInt64Type>(), pk.as_primitive::<TimestampMillisecondType>(), dr.as_primitive::<TimestampMillisecondType>());
+        let f = |n: &str| -> Result<Float64Array> { Ok(col(n)?.as_primitive::<Float64Type>().clone()) };
+        let (ol, oa, dl, da, dist) = (f("pickup_lon")?, f("pickup_lat")?, f("dropoff_lon")?, f("dropoff_lat")?, f("distance_m")?);
+        for i in 0..b.num_rows() {
+            let c = CleanTrip {
+                pickup_s: pk.value(i) / 1000,
+                dropoff_s: dr.value(i) / 1000,
+                o_lon: ol.value(i),
+                o_lat: oa.value(i),
+                d_lon: dl.value(i),
+                d_lat: da.value(i),
+                distance_m: dist.value(i),
+            };
+            let t = Trip {
+                id: id.value(i),
+                request_s: c.pickup_s - start,
+                origin: Vec2::ZERO,
+                dest: Vec2::ZERO,
+                duration_s: (c.dropoff_s - c.pickup_s) as f32,
+                distance_m: c.distance_m as f32,
+            };
+            out.push((t, c));
+        }
+    }
+    Ok(out)
+}
+
+/// Loads a prepared scenario for a run configured by `config` (its `sim.start` must lie in
+/// the scenario's test window).
+pub fn load(dir: &Path, config: &SimConfig) -> Result<Scenario> {
+    let meta_path = dir.join("scenario.json");
+    let text = std::fs::read_to_string(&meta_path).map_err(|e| err(dir, format!("not a prepared scenario (no readable scenario.json: {e}); create one with `movi prepare`")))?;
+    let meta: ScenarioMeta = serde_json::from_str(&text).map_err(|e| err(&meta_path, format!("malformed: {e}")))?;
+    if meta.format != FORMAT {
+        return Err(err(&meta_path, format!("format `{}`, expected `{FORMAT}`: prepare it again with this movi", meta.format)));
+    }
+    let start: NaiveDateTime = config.start_time()?;
+    let start_s = start.and_utc().timestamp();
+    let end_s = start_s + config.sim.duration_min as i64 * 60;
+    let (span_from, span_to) = meta.requests_span;
+    if start_s < span_from || end_s > span_to {
+        let show = |s: i64| chrono::DateTime::from_timestamp(s, 0).map(|d| d.naive_utc().to_string()).unwrap_or_default();
+        return Err(EngineError::ConfigValue {
+            field: "sim.start".into(),
+            value: format!("{} + {} min", config.sim.start, config.sim.duration_min),
+            expected: format!("a run inside the scenario's requests, {} to {}", show(span_from), show(span_to)),
+        });
+    }
+    let proj = meta.projection;
+    let to_trip = |(mut t, c): (Trip, CleanTrip)| {
+        t.origin = proj.to_local(c.o_lon, c.o_lat);
+        t.dest = proj.to_local(c.d_lon, c.d_lat);
+        t
+    };
+    let mut pool: Vec<Trip> = read_trip_file(&dir.join("requests.parquet"), start_s)?.into_iter().map(to_trip).collect();
+    trips::sort_for_replay(&mut pool);
+    let end = end_s - start_s;
+    let run_trips: Vec<Trip> = pool.iter().filter(|t| t.request_s >= 0 && t.request_s < end).copied().collect();
+    let mut history: Vec<Trip> = read_trip_file(&dir.join("history.parquet"), start_s)?.into_iter().map(to_trip).collect();
+    trips::sort_for_replay(&mut history);
+
+    let nodes_b = read_batches(&dir.join("network_nodes.parquet"))?;
+    let mut nodes = Vec::new();
+    for b in &nodes_b {
+        let sid = b.column_by_name("source_id").ok_or_else(|| err(dir, "network_nodes.parquet: no source_id"))?.as_primitive::<Int64Type>().clone();
+        let lon = b.column_by_name("lon").ok_or_else(|| err(dir, "network_nodes.parquet: no lon"))?.as_primitive::<Float64Type>().clone();
+        let lat = b.column_by_name("lat").ok_or_else(|| err(dir, "network_nodes.parquet: no lat"))?.as_primitive::<Float64Type>().clone();
+        for i in 0..b.num_rows() {
+            nodes.push(RoadNode { pos: proj.to_local(lon.value(i), lat.value(i)), source_id: sid.value(i) });
+        }
+    }
+    let mut edges = Vec::new();
+    for b in read_batches(&dir.join("network_edges.parquet"))? {
+        let u = |n: &str| b.column_by_name(n).map(|c| c.as_primitive::<UInt32Type>().clone()).ok_or_else(|| err(dir, format!("network_edges.parquet: no {n}")));
+        let f = |n: &str| b.column_by_name(n).map(|c| c.as_primitive::<arrow_array::types::Float32Type>().clone()).ok_or_else(|| err(dir, format!("network_edges.parquet: no {n}")));
+        let (from, to, len, time) = (u("from")?, u("to")?, f("length_m")?, f("time_s")?);
+        for i in 0..b.num_rows() {
+            edges.push((from.value(i), to.value(i), RoadEdge { length_m: len.value(i), time_s: time.value(i) }));
+        }
+    }
+    let (network, _) = RoadNetwork::from_parts(nodes, edges)?;
+    let mut cell_zone = vec![0u32; meta.grid.len()];
+    for b in read_batches(&dir.join("cell_zones.parquet"))? {
+        let c = b.column_by_name("cell").ok_or_else(|| err(dir, "cell_zones.parquet: no cell"))?.as_primitive::<UInt32Type>().clone();
+        let z = b.column_by_name("zone").ok_or_else(|| err(dir, "cell_zones.parquet: no zone"))?.as_primitive::<UInt32Type>().clone();
+        for i in 0..b.num_rows() {
+            if let Some(slot) = cell_zone.get_mut(c.value(i) as usize) {
+                *slot = z.value(i);
+            }
+        }
+    }
+    let zones_json: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(dir.join("zones.json")).map_err(|e| EngineError::Io { path: dir.join("zones.json"), source: e })?)
+        .map_err(|e| err(&dir.join("zones.json"), e.to_string()))?;
+    let zones_in_area: Vec<u32> = serde_json::from_value(zones_json["zones_in_area"].clone()).map_err(|e| err(&dir.join("zones.json"), e.to_string()))?;
+    let adjacency: BTreeMap<u32, Vec<u32>> = serde_json::from_value(zones_json["adjacency"].clone()).map_err(|e| err(&dir.join("zones.json"), e.to_string()))?;
+    let mut inputs = meta.inputs.clone();
+    inputs.push(InputChecksum { name: "scenario.requests".into(), sha256: file_sha256(&dir.join("requests.parquet"))? });
+    inputs.push(InputChecksum { name: "scenario.run_trips".into(), sha256: trips::checksum(&run_trips) });
+    let mut scenario = Scenario {
+        name: meta.name.clone(),
+        projection: proj,
+        network,
+        network_report: meta.network.clone(),
+        grid: meta.grid,
+        trips: run_trips,
+        history,
+        travel_times: CongestedRoadTimes { hourly_factor: meta.congestion },
+        inputs,
+        dropped: meta.dropped.clone(),
+        zones: Some(ZoneGrid { cell_zone, zones_in_area, adjacency }),
+        demand_pool: Some(DemandPool { trips: pool, from_s: span_from - start_s, to_s: span_to - start_s }),
+        source_dir: Some(dir.to_path_buf()),
+    };
+    scenario.retain_inside_grid();
+    Ok(scenario)
+}
+
+/// Reads a travel-time table of a prepared scenario (`region_times.parquet` or
+/// `zone_times.parquet`) as `(from, to) → seconds`.
+pub fn read_table(path: &Path) -> Result<BTreeMap<(u32, u32), f32>> {
+    let mut out = BTreeMap::new();
+    for b in read_batches(path)? {
+        let u = |n: &str| b.column_by_name(n).map(|c| c.as_primitive::<UInt32Type>().clone()).ok_or_else(|| err(path, format!("no column `{n}`")));
+        let (from, to) = (u("from")?, u("to")?);
+        let s = b.column_by_name("seconds").ok_or_else(|| err(path, "no column `seconds`"))?.as_primitive::<arrow_array::types::Float32Type>().clone();
+        for i in 0..b.num_rows() {
+            out.insert((from.value(i), to.value(i)), s.value(i));
+        }
+    }
+    Ok(out)
+}
+
+/// Seconds of a [`SimSeconds`] span, for messages.
+pub fn span_hours(from: SimSeconds, to: SimSeconds) -> f64 {
+    (to - from) as f64 / 3600.0
+}
