@@ -18,8 +18,8 @@ use clap::{Parser, Subcommand};
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use movi_engine::config::SimConfig;
 use movi_engine::ingest::clean::CleaningRules;
-use movi_engine::prepared::{DateWindow, PrepareSpec};
 use movi_engine::output::SummaryRow;
+use movi_engine::prepared::{DateWindow, PrepareSpec};
 use movi_engine::scenario::Scenario;
 use movi_systems::policies::POLICY_NAMES;
 use movi_systems::{BuildInfo, run_to_dir};
@@ -270,8 +270,10 @@ fn window(flag: &str, from: &Option<String>, to: &Option<String>) -> Result<Opti
 fn prepare(args: PrepareArgs) -> Result<()> {
     let rules = match &args.rules {
         Some(p) => {
-            let text = std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
-            toml::from_str(&text).with_context(|| format!("invalid cleaning rules {}", p.display()))?
+            let text =
+                std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
+            toml::from_str(&text)
+                .with_context(|| format!("invalid cleaning rules {}", p.display()))?
         }
         None => CleaningRules::default(),
     };
@@ -298,7 +300,11 @@ fn prepare(args: PrepareArgs) -> Result<()> {
     let report = movi_engine::prepared::prepare(&spec)
         .with_context(|| format!("preparing {}", args.out.display()))?;
     let t = &report.total;
-    println!("movi prepare: {} in {:.1} s", args.out.display(), started.elapsed().as_secs_f64());
+    println!(
+        "movi prepare: {} in {:.1} s",
+        args.out.display(),
+        started.elapsed().as_secs_f64()
+    );
     println!("  rows read         {:>10}", t.rows_read);
     println!("  test requests     {:>10}", report.requests);
     println!("  training trips    {:>10}", report.history);
@@ -310,11 +316,20 @@ fn prepare(args: PrepareArgs) -> Result<()> {
     }
     println!(
         "  road network      {} nodes, {} edges, {:.0} km (of {} nodes given)",
-        report.network.nodes_kept, report.network.edges_kept, report.network.length_km, report.network.nodes_in
+        report.network.nodes_kept,
+        report.network.edges_kept,
+        report.network.length_km,
+        report.network.nodes_in
     );
     println!("  zones in area     {:>10}", report.zones_in_area);
-    println!("  grid              {} x {} cells, {} x {} regions", report.grid.0, report.grid.1, report.regions.0, report.regions.1);
-    println!("  report            {}", args.out.join("prepare_report.json").display());
+    println!(
+        "  grid              {} x {} cells, {} x {} regions",
+        report.grid.0, report.grid.1, report.regions.0, report.regions.1
+    );
+    println!(
+        "  report            {}",
+        args.out.join("prepare_report.json").display()
+    );
     Ok(())
 }
 

@@ -141,3 +141,71 @@ fn printed_default_config_is_the_default() {
         assert!(text.contains(section), "{section}");
     }
 }
+
+#[test]
+fn prepare_then_run_a_real_scenario_from_the_command_line() {
+    let data = std::env::var_os("MOVI_DATA")
+        .map(std::path::PathBuf::from)
+        .unwrap_or_else(|| std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/nyc"));
+    let dir = temp_dir("cli_prepare");
+    let scen = dir.join("june");
+    let out = movi()
+        .arg("prepare")
+        .arg("--trips")
+        .arg(data.join("trips/yellow_tripdata_2016-05.sample.csv"))
+        .arg(data.join("trips/yellow_tripdata_2016-06.sample.csv"))
+        .arg("--network")
+        .arg(data.join("osm/manhattan.nodes.csv"))
+        .arg("--zones")
+        .arg(data.join("zones/taxi_zones.geojson"))
+        .args(["--from", "2016-06-06", "--to", "2016-06-12", "--out"])
+        .arg(&scen)
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(stdout.contains("missing_coordinates") && stdout.contains("off_network"), "{stdout}");
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(scen.join("prepare_report.json")).unwrap()).unwrap();
+    assert_eq!(report["zones_in_area"], 233);
+    let run = dir.join("run");
+    let out = movi()
+        .args(["run", "-q", "--scenario"])
+        .arg(&scen)
+        .args(["--vehicles", "2000", "--demand-scale", "100", "--set", "sim.duration_min=180", "--out"])
+        .arg(&run)
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let manifest: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(run.join("manifest.json")).unwrap()).unwrap();
+    assert_eq!(manifest["scenario"], "june");
+    assert!(manifest["requests"].as_u64().unwrap() > 1000, "{}", manifest["requests"]);
+    // A date outside the scenario is a clear error.
+    let out = movi()
+        .args(["run", "--scenario"])
+        .arg(&scen)
+        .args(["--set", "sim.start=\"2016-07-01T04:00:00\"", "--out"])
+        .arg(dir.join("bad"))
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("sim.start"));
+    // A trip file without the needed columns fails and leaves no scenario.
+    let bad = dir.join("bad.csv");
+    std::fs::write(&bad, "x,y\n1,2\n").unwrap();
+    let out = movi()
+        .args(["prepare", "--trips"])
+        .arg(&bad)
+        .arg("--network")
+        .arg(data.join("osm/manhattan.nodes.csv"))
+        .arg("--zones")
+        .arg(data.join("zones/taxi_zones.geojson"))
+        .arg("--out")
+        .arg(dir.join("never"))
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("bad.csv"));
+    assert!(!dir.join("never").exists());
+}

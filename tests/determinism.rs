@@ -47,7 +47,12 @@ fn same_seed_same_bytes() {
 #[test]
 fn one_and_two_threads_give_the_same_bytes() {
     let c = config(13);
-    let pool = |n| rayon::ThreadPoolBuilder::new().num_threads(n).build().unwrap();
+    let pool = |n| {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(n)
+            .build()
+            .unwrap()
+    };
     let one = pool(1).install(|| hashes("det_t1", &c));
     let two = pool(2).install(|| hashes("det_t2", &c));
     assert_eq!(one, two);

@@ -134,8 +134,13 @@ fn check_run(dir: &Path, scenario: &Scenario, config: &SimConfig, outcome: &Reco
     assert_eq!((s.accepted, s.rejected), (accepted, rejected));
     assert_eq!(s.requests, s.accepted + s.rejected);
     let mean_wait = wait_sum / accepted as f64;
-    assert!((s.mean_wait_s.unwrap() - mean_wait).abs() < 1e-6, "{} vs {mean_wait}", s.mean_wait_s.unwrap());
-    let util = outcome.vehicles.iter().map(|v| v.utilisation).sum::<f64>() / outcome.vehicles.len() as f64;
+    assert!(
+        (s.mean_wait_s.unwrap() - mean_wait).abs() < 1e-6,
+        "{} vs {mean_wait}",
+        s.mean_wait_s.unwrap()
+    );
+    let util =
+        outcome.vehicles.iter().map(|v| v.utilisation).sum::<f64>() / outcome.vehicles.len() as f64;
     assert!((s.utilisation_mean - util).abs() < 1e-12);
     let cruise: f64 = outcome.vehicles.iter().map(|v| v.idle_cruising_s).sum();
     assert!((s.idle_cruising_s_per_accepted.unwrap() - cruise / accepted as f64).abs() < 1e-6);

@@ -3,6 +3,8 @@
 //! Speed targets live here and in the README, never in tests. Run with
 //! `cargo bench -p movi-benches`; criterion reports medians.
 
+pub mod tlc_gen;
+
 use movi_engine::config::SimConfig;
 use movi_engine::scenario::Scenario;
 use movi_systems::{Simulation, SimulationBuilder};

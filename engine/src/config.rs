@@ -472,7 +472,11 @@ impl SimConfig {
         if let Some(k) = dm.scale
             && !(k.is_finite() && k > 0.0)
         {
-            return bad("demand.scale", k, "a positive multiple of the recorded rate");
+            return bad(
+                "demand.scale",
+                k,
+                "a positive multiple of the recorded rate",
+            );
         }
         let y = &self.synthetic;
         if y.avenues < 2 || y.streets < 2 {

@@ -522,9 +522,12 @@ pub fn write_batch(path: &Path, batch: &RecordBatch) -> Result<()> {
     let tmp = path.with_extension("parquet.tmp");
     let file = File::create(&tmp).map_err(|e| err(e.to_string()))?;
     let props = WriterProperties::builder()
-        .set_compression(Compression::ZSTD(ZstdLevel::try_new(3).expect("zstd level 3 is valid")))
+        .set_compression(Compression::ZSTD(
+            ZstdLevel::try_new(3).expect("zstd level 3 is valid"),
+        ))
         .build();
-    let mut w = ArrowWriter::try_new(file, batch.schema(), Some(props)).map_err(|e| err(e.to_string()))?;
+    let mut w =
+        ArrowWriter::try_new(file, batch.schema(), Some(props)).map_err(|e| err(e.to_string()))?;
     w.write(batch).map_err(|e| err(e.to_string()))?;
     w.close().map_err(|e| err(e.to_string()))?;
     std::fs::rename(&tmp, path).map_err(|e| err(format!("renaming into place: {e}")))
@@ -545,7 +548,5 @@ pub fn read_batches(path: &Path) -> Result<Vec<RecordBatch>> {
         .map_err(|e| err(format!("not a readable Parquet file: {e}")))?
         .build()
         .map_err(|e| err(e.to_string()))?;
-    reader
-        .map(|b| b.map_err(|e| err(e.to_string())))
-        .collect()
+    reader.map(|b| b.map_err(|e| err(e.to_string()))).collect()
 }

@@ -42,8 +42,13 @@ use crate::tables::TravelTable;
 use crate::travel_time::CongestedRoadTimes;
 use crate::trips::{self, Trip};
 use arrow_array::cast::AsArray;
-use arrow_array::types::{Float64Type, Int64Type, TimestampMillisecondType, UInt32Type, UInt64Type};
-use arrow_array::{ArrayRef, Float32Array, Float64Array, Int64Array, RecordBatch, TimestampMillisecondArray, UInt32Array, UInt64Array};
+use arrow_array::types::{
+    Float64Type, Int64Type, TimestampMillisecondType, UInt32Type, UInt64Type,
+};
+use arrow_array::{
+    ArrayRef, Float32Array, Float64Array, Int64Array, RecordBatch, TimestampMillisecondArray,
+    UInt32Array, UInt64Array,
+};
 use chrono::{NaiveDate, NaiveDateTime};
 use glam::Vec2;
 use rayon::prelude::*;
@@ -69,7 +74,12 @@ pub struct DateWindow {
 impl DateWindow {
     /// `[from 04:00, to+1 04:00)` as naive local seconds.
     pub fn seconds(&self) -> (i64, i64) {
-        let at4 = |d: NaiveDate| d.and_hms_opt(DAY_START_HOUR, 0, 0).expect("4 a.m. exists").and_utc().timestamp();
+        let at4 = |d: NaiveDate| {
+            d.and_hms_opt(DAY_START_HOUR, 0, 0)
+                .expect("4 a.m. exists")
+                .and_utc()
+                .timestamp()
+        };
         (at4(self.from), at4(self.to) + 86_400)
     }
 }
@@ -194,7 +204,10 @@ pub struct ScenarioMeta {
 }
 
 fn err(path: &Path, m: impl Into<String>) -> EngineError {
-    EngineError::Input { path: path.to_path_buf(), message: m.into() }
+    EngineError::Input {
+        path: path.to_path_buf(),
+        message: m.into(),
+    }
 }
 
 /// The grid and projection of a service area.
@@ -205,11 +218,26 @@ pub fn service_grid(area: &LonLatBox) -> (Projection, ServiceGrid) {
 }
 
 fn trips_batch(trips: &[CleanTrip]) -> RecordBatch {
-    let col = |f: &dyn Fn(&CleanTrip) -> f64| Arc::new(Float64Array::from_iter_values(trips.iter().map(f))) as ArrayRef;
+    let col = |f: &dyn Fn(&CleanTrip) -> f64| {
+        Arc::new(Float64Array::from_iter_values(trips.iter().map(f))) as ArrayRef
+    };
     RecordBatch::try_from_iter(vec![
-        ("trip_id", Arc::new(UInt64Array::from_iter_values(0..trips.len() as u64)) as ArrayRef),
-        ("pickup_time", Arc::new(TimestampMillisecondArray::from_iter_values(trips.iter().map(|t| t.pickup_s * 1000)))),
-        ("dropoff_time", Arc::new(TimestampMillisecondArray::from_iter_values(trips.iter().map(|t| t.dropoff_s * 1000)))),
+        (
+            "trip_id",
+            Arc::new(UInt64Array::from_iter_values(0..trips.len() as u64)) as ArrayRef,
+        ),
+        (
+            "pickup_time",
+            Arc::new(TimestampMillisecondArray::from_iter_values(
+                trips.iter().map(|t| t.pickup_s * 1000),
+            )),
+        ),
+        (
+            "dropoff_time",
+            Arc::new(TimestampMillisecondArray::from_iter_values(
+                trips.iter().map(|t| t.dropoff_s * 1000),
+            )),
+        ),
         ("pickup_lon", col(&|t| t.o_lon)),
         ("pickup_lat", col(&|t| t.o_lat)),
         ("dropoff_lon", col(&|t| t.d_lon)),
@@ -227,7 +255,10 @@ fn table_batch(t: &TravelTable) -> RecordBatch {
     RecordBatch::try_from_iter(vec![
         ("from", Arc::new(from) as ArrayRef),
         ("to", Arc::new(to) as ArrayRef),
-        ("seconds", Arc::new(Float32Array::from(t.seconds.clone())) as ArrayRef),
+        (
+            "seconds",
+            Arc::new(Float32Array::from(t.seconds.clone())) as ArrayRef,
+        ),
     ])
     .expect("table columns have equal lengths")
 }
@@ -243,7 +274,11 @@ fn median(mut v: Vec<f32>) -> Option<f32> {
 
 /// Hourly factor = median(recorded duration / free-flow route time) over up to 200
 /// evenly spaced trips per hour of day; hours without trips take the overall median.
-fn calibrate_congestion(trips: &[CleanTrip], net: &RoadNetwork, proj: &Projection) -> ([f32; 24], usize) {
+fn calibrate_congestion(
+    trips: &[CleanTrip],
+    net: &RoadNetwork,
+    proj: &Projection,
+) -> ([f32; 24], usize) {
     let mut by_hour: Vec<Vec<&CleanTrip>> = vec![Vec::new(); 24];
     for t in trips {
         by_hour[(t.pickup_s.rem_euclid(86_400) / 3600) as usize].push(t);
@@ -259,11 +294,16 @@ fn calibrate_congestion(trips: &[CleanTrip], net: &RoadNetwork, proj: &Projectio
     let ratios: Vec<(usize, f32)> = sample
         .par_iter()
         .map(|(h, t)| {
-            let r = net.route(proj.to_local(t.o_lon, t.o_lat), proj.to_local(t.d_lon, t.d_lat));
+            let r = net.route(
+                proj.to_local(t.o_lon, t.o_lat),
+                proj.to_local(t.d_lon, t.d_lat),
+            );
             (*h, (t.dropoff_s - t.pickup_s) as f32 / r.time_s().max(1.0))
         })
         .collect();
-    let overall = median(ratios.iter().map(|r| r.1).collect()).unwrap_or(1.0).clamp(0.5, 5.0);
+    let overall = median(ratios.iter().map(|r| r.1).collect())
+        .unwrap_or(1.0)
+        .clamp(0.5, 5.0);
     let mut out = [overall; 24];
     for (h, slot) in out.iter_mut().enumerate() {
         if let Some(m) = median(ratios.iter().filter(|r| r.0 == h).map(|r| r.1).collect()) {
@@ -273,13 +313,21 @@ fn calibrate_congestion(trips: &[CleanTrip], net: &RoadNetwork, proj: &Projectio
     (out, sample.len())
 }
 
-fn cached_table(cache: Option<&Path>, key: &str, build: impl FnOnce() -> TravelTable, dest: &Path) -> Result<TableReport> {
+fn cached_table(
+    cache: Option<&Path>,
+    key: &str,
+    build: impl FnOnce() -> TravelTable,
+    dest: &Path,
+) -> Result<TableReport> {
     let places;
     let mut cached = false;
     if let Some(dir) = cache
         && dir.join(format!("{key}.parquet")).exists()
     {
-        std::fs::copy(dir.join(format!("{key}.parquet")), dest).map_err(|e| EngineError::Io { path: dest.to_path_buf(), source: e })?;
+        std::fs::copy(dir.join(format!("{key}.parquet")), dest).map_err(|e| EngineError::Io {
+            path: dest.to_path_buf(),
+            source: e,
+        })?;
         let rows: usize = read_batches(dest)?.iter().map(|b| b.num_rows()).sum();
         places = (rows as f64).sqrt().round() as usize;
         cached = true;
@@ -288,36 +336,71 @@ fn cached_table(cache: Option<&Path>, key: &str, build: impl FnOnce() -> TravelT
         places = t.len();
         write_batch(dest, &table_batch(&t))?;
         if let Some(dir) = cache {
-            std::fs::create_dir_all(dir).map_err(|e| EngineError::Io { path: dir.to_path_buf(), source: e })?;
-            std::fs::copy(dest, dir.join(format!("{key}.parquet"))).map_err(|e| EngineError::Io { path: dir.to_path_buf(), source: e })?;
+            std::fs::create_dir_all(dir).map_err(|e| EngineError::Io {
+                path: dir.to_path_buf(),
+                source: e,
+            })?;
+            std::fs::copy(dest, dir.join(format!("{key}.parquet"))).map_err(|e| {
+                EngineError::Io {
+                    path: dir.to_path_buf(),
+                    source: e,
+                }
+            })?;
         }
     }
-    Ok(TableReport { places, cached, key: key.to_string() })
+    Ok(TableReport {
+        places,
+        cached,
+        key: key.to_string(),
+    })
 }
 
 /// Runs `movi prepare`.
 pub fn prepare(spec: &PrepareSpec) -> Result<PrepareReport> {
     if spec.trips.is_empty() {
-        return Err(EngineError::ConfigValue { field: "--trips".into(), value: String::new(), expected: "at least one trip file".into() });
+        return Err(EngineError::ConfigValue {
+            field: "--trips".into(),
+            value: String::new(),
+            expected: "at least one trip file".into(),
+        });
     }
     let tmp = spec.out.with_file_name(format!(
         ".{}.partial-{}",
-        spec.out.file_name().and_then(|n| n.to_str()).unwrap_or("scenario"),
+        spec.out
+            .file_name()
+            .and_then(|n| n.to_str())
+            .unwrap_or("scenario"),
         std::process::id()
     ));
     let _ = std::fs::remove_dir_all(&tmp);
-    std::fs::create_dir_all(&tmp).map_err(|e| EngineError::Io { path: tmp.clone(), source: e })?;
+    std::fs::create_dir_all(&tmp).map_err(|e| EngineError::Io {
+        path: tmp.clone(),
+        source: e,
+    })?;
     let result = prepare_into(spec, &tmp);
     match result {
         Ok(report) => {
             if spec.out.exists() {
-                if !spec.out.join("scenario.json").exists() && std::fs::read_dir(&spec.out).map(|mut d| d.next().is_some()).unwrap_or(true) {
+                if !spec.out.join("scenario.json").exists()
+                    && std::fs::read_dir(&spec.out)
+                        .map(|mut d| d.next().is_some())
+                        .unwrap_or(true)
+                {
                     let _ = std::fs::remove_dir_all(&tmp);
-                    return Err(err(&spec.out, "exists and is not a prepared scenario; refusing to replace it"));
+                    return Err(err(
+                        &spec.out,
+                        "exists and is not a prepared scenario; refusing to replace it",
+                    ));
                 }
-                std::fs::remove_dir_all(&spec.out).map_err(|e| EngineError::Io { path: spec.out.clone(), source: e })?;
+                std::fs::remove_dir_all(&spec.out).map_err(|e| EngineError::Io {
+                    path: spec.out.clone(),
+                    source: e,
+                })?;
             }
-            std::fs::rename(&tmp, &spec.out).map_err(|e| EngineError::Io { path: spec.out.clone(), source: e })?;
+            std::fs::rename(&tmp, &spec.out).map_err(|e| EngineError::Io {
+                path: spec.out.clone(),
+                source: e,
+            })?;
             Ok(report)
         }
         Err(e) => {
@@ -347,7 +430,13 @@ fn prepare_into(spec: &PrepareSpec, dir: &Path) -> Result<PrepareReport> {
         (Some(a), None) => Some((i64::MIN, a.1)),
         (None, _) => None,
     };
-    let filter = TripFilter { rules: &spec.rules, window, zones: Some(&zones), on_network: Some(&on_network), seed: spec.seed };
+    let filter = TripFilter {
+        rules: &spec.rules,
+        window,
+        zones: Some(&zones),
+        on_network: Some(&on_network),
+        seed: spec.seed,
+    };
     let mut files = Vec::new();
     let mut total = CleaningReport::default();
     let mut all: Vec<CleanTrip> = Vec::new();
@@ -357,14 +446,29 @@ fn prepare_into(spec: &PrepareSpec, dir: &Path) -> Result<PrepareReport> {
         let trips = read_trips(path, i as u64, &filter, &mut rep)?;
         all.extend(trips);
         let sha256 = file_sha256(path)?;
-        inputs.push(InputChecksum { name: path.display().to_string(), sha256: sha256.clone() });
+        inputs.push(InputChecksum {
+            name: path.display().to_string(),
+            sha256: sha256.clone(),
+        });
         total.merge(rep.clone());
-        files.push(FileReport { file: path.display().to_string(), sha256, cleaning: rep });
+        files.push(FileReport {
+            file: path.display().to_string(),
+            sha256,
+            cleaning: rep,
+        });
     }
     for p in [&spec.network, &spec.zones] {
-        inputs.push(InputChecksum { name: p.display().to_string(), sha256: file_sha256(p)? });
+        inputs.push(InputChecksum {
+            name: p.display().to_string(),
+            sha256: file_sha256(p)?,
+        });
     }
-    all.par_sort_by(|a, b| (a.pickup_s, a.dropoff_s).cmp(&(b.pickup_s, b.dropoff_s)).then(a.o_lon.total_cmp(&b.o_lon)).then(a.o_lat.total_cmp(&b.o_lat)));
+    all.par_sort_by(|a, b| {
+        (a.pickup_s, a.dropoff_s)
+            .cmp(&(b.pickup_s, b.dropoff_s))
+            .then(a.o_lon.total_cmp(&b.o_lon))
+            .then(a.o_lat.total_cmp(&b.o_lat))
+    });
     let (mut requests, mut history) = (Vec::new(), Vec::new());
     for t in all {
         let in_test = test.is_none_or(|(a, b)| t.pickup_s >= a && t.pickup_s < b);
@@ -385,39 +489,100 @@ fn prepare_into(spec: &PrepareSpec, dir: &Path) -> Result<PrepareReport> {
     if requests.is_empty() {
         return Err(EngineError::Input {
             path: spec.trips[0].clone(),
-            message: format!("no trips left in the test window after cleaning (dropped: {:?})", total.dropped),
+            message: format!(
+                "no trips left in the test window after cleaning (dropped: {:?})",
+                total.dropped
+            ),
         });
     }
     let requests_span = match test {
         Some(w) => w,
-        None => (requests[0].pickup_s, requests.last().expect("non-empty").pickup_s + 1),
+        None => (
+            requests[0].pickup_s,
+            requests.last().expect("non-empty").pickup_s + 1,
+        ),
     };
     write_batch(&dir.join("requests.parquet"), &trips_batch(&requests))?;
     write_batch(&dir.join("history.parquet"), &trips_batch(&history))?;
-    let (congestion, congestion_sample) = calibrate_congestion(if history.is_empty() { &requests } else { &history }, &network, &projection);
+    let (congestion, congestion_sample) = calibrate_congestion(
+        if history.is_empty() {
+            &requests
+        } else {
+            &history
+        },
+        &network,
+        &projection,
+    );
 
     let g = network.graph();
     let nodes = RecordBatch::try_from_iter(vec![
-        ("node", Arc::new(UInt32Array::from_iter_values(0..g.node_count() as u32)) as ArrayRef),
-        ("source_id", Arc::new(Int64Array::from_iter_values(g.node_weights().map(|n| n.source_id))) as ArrayRef),
-        ("lon", Arc::new(Float64Array::from_iter_values(g.node_weights().map(|n| projection.to_lonlat(n.pos).0))) as ArrayRef),
-        ("lat", Arc::new(Float64Array::from_iter_values(g.node_weights().map(|n| projection.to_lonlat(n.pos).1))) as ArrayRef),
+        (
+            "node",
+            Arc::new(UInt32Array::from_iter_values(0..g.node_count() as u32)) as ArrayRef,
+        ),
+        (
+            "source_id",
+            Arc::new(Int64Array::from_iter_values(
+                g.node_weights().map(|n| n.source_id),
+            )) as ArrayRef,
+        ),
+        (
+            "lon",
+            Arc::new(Float64Array::from_iter_values(
+                g.node_weights().map(|n| projection.to_lonlat(n.pos).0),
+            )) as ArrayRef,
+        ),
+        (
+            "lat",
+            Arc::new(Float64Array::from_iter_values(
+                g.node_weights().map(|n| projection.to_lonlat(n.pos).1),
+            )) as ArrayRef,
+        ),
     ])
     .expect("equal lengths");
     write_batch(&dir.join("network_nodes.parquet"), &nodes)?;
     use petgraph::visit::EdgeRef;
-    let e: Vec<_> = g.edge_references().map(|e| (e.source().index() as u32, e.target().index() as u32, *e.weight())).collect();
+    let e: Vec<_> = g
+        .edge_references()
+        .map(|e| {
+            (
+                e.source().index() as u32,
+                e.target().index() as u32,
+                *e.weight(),
+            )
+        })
+        .collect();
     let edges = RecordBatch::try_from_iter(vec![
-        ("from", Arc::new(UInt32Array::from_iter_values(e.iter().map(|x| x.0))) as ArrayRef),
-        ("to", Arc::new(UInt32Array::from_iter_values(e.iter().map(|x| x.1))) as ArrayRef),
-        ("length_m", Arc::new(Float32Array::from_iter_values(e.iter().map(|x| x.2.length_m))) as ArrayRef),
-        ("time_s", Arc::new(Float32Array::from_iter_values(e.iter().map(|x| x.2.time_s))) as ArrayRef),
+        (
+            "from",
+            Arc::new(UInt32Array::from_iter_values(e.iter().map(|x| x.0))) as ArrayRef,
+        ),
+        (
+            "to",
+            Arc::new(UInt32Array::from_iter_values(e.iter().map(|x| x.1))) as ArrayRef,
+        ),
+        (
+            "length_m",
+            Arc::new(Float32Array::from_iter_values(
+                e.iter().map(|x| x.2.length_m),
+            )) as ArrayRef,
+        ),
+        (
+            "time_s",
+            Arc::new(Float32Array::from_iter_values(e.iter().map(|x| x.2.time_s))) as ArrayRef,
+        ),
     ])
     .expect("equal lengths");
     write_batch(&dir.join("network_edges.parquet"), &edges)?;
     let cz = RecordBatch::try_from_iter(vec![
-        ("cell", Arc::new(UInt32Array::from_iter_values(0..grid.len() as u32)) as ArrayRef),
-        ("zone", Arc::new(UInt32Array::from(zone_grid.cell_zone.clone())) as ArrayRef),
+        (
+            "cell",
+            Arc::new(UInt32Array::from_iter_values(0..grid.len() as u32)) as ArrayRef,
+        ),
+        (
+            "zone",
+            Arc::new(UInt32Array::from(zone_grid.cell_zone.clone())) as ArrayRef,
+        ),
     ])
     .expect("equal lengths");
     write_batch(&dir.join("cell_zones.parquet"), &cz)?;
@@ -439,8 +604,14 @@ fn prepare_into(spec: &PrepareSpec, dir: &Path) -> Result<PrepareReport> {
             e.1 += 1;
         }
     }
-    let region_places: Vec<(u32, Vec2)> = (0..regions.len() as u32).filter(|r| region_has_node[*r as usize]).map(|r| (r, regions.center(r))).collect();
-    let zone_places: Vec<(u32, Vec2)> = zone_cells.iter().map(|(z, (sum, n))| (*z, *sum / *n as f32)).collect();
+    let region_places: Vec<(u32, Vec2)> = (0..regions.len() as u32)
+        .filter(|r| region_has_node[*r as usize])
+        .map(|r| (r, regions.center(r)))
+        .collect();
+    let zone_places: Vec<(u32, Vec2)> = zone_cells
+        .iter()
+        .map(|(z, (sum, n))| (*z, *sum / *n as f32))
+        .collect();
     let net_key = network.checksum();
     let key = |what: &str, places: &[(u32, Vec2)]| {
         use sha2::{Digest, Sha256};
@@ -454,8 +625,18 @@ fn prepare_into(spec: &PrepareSpec, dir: &Path) -> Result<PrepareReport> {
         }
         format!("{what}-{:x}", h.finalize())
     };
-    let region_table = cached_table(spec.cache.as_deref(), &key("regions", &region_places), || TravelTable::build(&network, &region_places), &dir.join("region_times.parquet"))?;
-    let zone_table = cached_table(spec.cache.as_deref(), &key("zones", &zone_places), || TravelTable::build(&network, &zone_places), &dir.join("zone_times.parquet"))?;
+    let region_table = cached_table(
+        spec.cache.as_deref(),
+        &key("regions", &region_places),
+        || TravelTable::build(&network, &region_places),
+        &dir.join("region_times.parquet"),
+    )?;
+    let zone_table = cached_table(
+        spec.cache.as_deref(),
+        &key("zones", &zone_places),
+        || TravelTable::build(&network, &zone_places),
+        &dir.join("zone_times.parquet"),
+    )?;
 
     let zones_json = serde_json::json!({
         "zones_in_area": zone_grid.zones_in_area,
@@ -505,17 +686,35 @@ fn prepare_into(spec: &PrepareSpec, dir: &Path) -> Result<PrepareReport> {
 
 fn write_json(path: &Path, v: &impl Serialize) -> Result<()> {
     let text = serde_json::to_string_pretty(v).expect("reports serialise");
-    std::fs::write(path, text).map_err(|e| EngineError::Io { path: path.to_path_buf(), source: e })
+    std::fs::write(path, text).map_err(|e| EngineError::Io {
+        path: path.to_path_buf(),
+        source: e,
+    })
 }
 
 fn read_trip_file(path: &Path, start: i64) -> Result<Vec<(Trip, CleanTrip)>> {
     let mut out = Vec::new();
     for b in read_batches(path)? {
-        let col = |n: &str| b.column_by_name(n).cloned().ok_or_else(|| err(path, format!("missing column `{n}`")));
+        let col = |n: &str| {
+            b.column_by_name(n)
+                .cloned()
+                .ok_or_else(|| err(path, format!("missing column `{n}`")))
+        };
         let (id, pk, dr) = (col("trip_id")?, col("pickup_time")?, col("dropoff_time")?);
-        let (id, pk, dr) = (id.as_primitive::<UInt64Type>(), pk.as_primitive::<TimestampMillisecondType>(), dr.as_primitive::<TimestampMillisecondType>());
-        let f = |n: &str| -> Result<Float64Array> { Ok(col(n)?.as_primitive::<Float64Type>().clone()) };
-        let (ol, oa, dl, da, dist) = (f("pickup_lon")?, f("pickup_lat")?, f("dropoff_lon")?, f("dropoff_lat")?, f("distance_m")?);
+        let (id, pk, dr) = (
+            id.as_primitive::<UInt64Type>(),
+            pk.as_primitive::<TimestampMillisecondType>(),
+            dr.as_primitive::<TimestampMillisecondType>(),
+        );
+        let f =
+            |n: &str| -> Result<Float64Array> { Ok(col(n)?.as_primitive::<Float64Type>().clone()) };
+        let (ol, oa, dl, da, dist) = (
+            f("pickup_lon")?,
+            f("pickup_lat")?,
+            f("dropoff_lon")?,
+            f("dropoff_lat")?,
+            f("distance_m")?,
+        );
         for i in 0..b.num_rows() {
             let c = CleanTrip {
                 pickup_s: pk.value(i) / 1000,
@@ -545,20 +744,35 @@ fn read_trip_file(path: &Path, start: i64) -> Result<Vec<(Trip, CleanTrip)>> {
 pub fn load(dir: &Path, config: &SimConfig) -> Result<Scenario> {
     let meta_path = dir.join("scenario.json");
     let text = std::fs::read_to_string(&meta_path).map_err(|e| err(dir, format!("not a prepared scenario (no readable scenario.json: {e}); create one with `movi prepare`")))?;
-    let meta: ScenarioMeta = serde_json::from_str(&text).map_err(|e| err(&meta_path, format!("malformed: {e}")))?;
+    let meta: ScenarioMeta =
+        serde_json::from_str(&text).map_err(|e| err(&meta_path, format!("malformed: {e}")))?;
     if meta.format != FORMAT {
-        return Err(err(&meta_path, format!("format `{}`, expected `{FORMAT}`: prepare it again with this movi", meta.format)));
+        return Err(err(
+            &meta_path,
+            format!(
+                "format `{}`, expected `{FORMAT}`: prepare it again with this movi",
+                meta.format
+            ),
+        ));
     }
     let start: NaiveDateTime = config.start_time()?;
     let start_s = start.and_utc().timestamp();
     let end_s = start_s + config.sim.duration_min as i64 * 60;
     let (span_from, span_to) = meta.requests_span;
     if start_s < span_from || end_s > span_to {
-        let show = |s: i64| chrono::DateTime::from_timestamp(s, 0).map(|d| d.naive_utc().to_string()).unwrap_or_default();
+        let show = |s: i64| {
+            chrono::DateTime::from_timestamp(s, 0)
+                .map(|d| d.naive_utc().to_string())
+                .unwrap_or_default()
+        };
         return Err(EngineError::ConfigValue {
             field: "sim.start".into(),
             value: format!("{} + {} min", config.sim.start, config.sim.duration_min),
-            expected: format!("a run inside the scenario's requests, {} to {}", show(span_from), show(span_to)),
+            expected: format!(
+                "a run inside the scenario's requests, {} to {}",
+                show(span_from),
+                show(span_to)
+            ),
         });
     }
     let proj = meta.projection;
@@ -567,50 +781,112 @@ pub fn load(dir: &Path, config: &SimConfig) -> Result<Scenario> {
         t.dest = proj.to_local(c.d_lon, c.d_lat);
         t
     };
-    let mut pool: Vec<Trip> = read_trip_file(&dir.join("requests.parquet"), start_s)?.into_iter().map(to_trip).collect();
+    let mut pool: Vec<Trip> = read_trip_file(&dir.join("requests.parquet"), start_s)?
+        .into_iter()
+        .map(to_trip)
+        .collect();
     trips::sort_for_replay(&mut pool);
     let end = end_s - start_s;
-    let run_trips: Vec<Trip> = pool.iter().filter(|t| t.request_s >= 0 && t.request_s < end).copied().collect();
-    let mut history: Vec<Trip> = read_trip_file(&dir.join("history.parquet"), start_s)?.into_iter().map(to_trip).collect();
+    let run_trips: Vec<Trip> = pool
+        .iter()
+        .filter(|t| t.request_s >= 0 && t.request_s < end)
+        .copied()
+        .collect();
+    let mut history: Vec<Trip> = read_trip_file(&dir.join("history.parquet"), start_s)?
+        .into_iter()
+        .map(to_trip)
+        .collect();
     trips::sort_for_replay(&mut history);
 
     let nodes_b = read_batches(&dir.join("network_nodes.parquet"))?;
     let mut nodes = Vec::new();
     for b in &nodes_b {
-        let sid = b.column_by_name("source_id").ok_or_else(|| err(dir, "network_nodes.parquet: no source_id"))?.as_primitive::<Int64Type>().clone();
-        let lon = b.column_by_name("lon").ok_or_else(|| err(dir, "network_nodes.parquet: no lon"))?.as_primitive::<Float64Type>().clone();
-        let lat = b.column_by_name("lat").ok_or_else(|| err(dir, "network_nodes.parquet: no lat"))?.as_primitive::<Float64Type>().clone();
+        let sid = b
+            .column_by_name("source_id")
+            .ok_or_else(|| err(dir, "network_nodes.parquet: no source_id"))?
+            .as_primitive::<Int64Type>()
+            .clone();
+        let lon = b
+            .column_by_name("lon")
+            .ok_or_else(|| err(dir, "network_nodes.parquet: no lon"))?
+            .as_primitive::<Float64Type>()
+            .clone();
+        let lat = b
+            .column_by_name("lat")
+            .ok_or_else(|| err(dir, "network_nodes.parquet: no lat"))?
+            .as_primitive::<Float64Type>()
+            .clone();
         for i in 0..b.num_rows() {
-            nodes.push(RoadNode { pos: proj.to_local(lon.value(i), lat.value(i)), source_id: sid.value(i) });
+            nodes.push(RoadNode {
+                pos: proj.to_local(lon.value(i), lat.value(i)),
+                source_id: sid.value(i),
+            });
         }
     }
     let mut edges = Vec::new();
     for b in read_batches(&dir.join("network_edges.parquet"))? {
-        let u = |n: &str| b.column_by_name(n).map(|c| c.as_primitive::<UInt32Type>().clone()).ok_or_else(|| err(dir, format!("network_edges.parquet: no {n}")));
-        let f = |n: &str| b.column_by_name(n).map(|c| c.as_primitive::<arrow_array::types::Float32Type>().clone()).ok_or_else(|| err(dir, format!("network_edges.parquet: no {n}")));
+        let u = |n: &str| {
+            b.column_by_name(n)
+                .map(|c| c.as_primitive::<UInt32Type>().clone())
+                .ok_or_else(|| err(dir, format!("network_edges.parquet: no {n}")))
+        };
+        let f = |n: &str| {
+            b.column_by_name(n)
+                .map(|c| c.as_primitive::<arrow_array::types::Float32Type>().clone())
+                .ok_or_else(|| err(dir, format!("network_edges.parquet: no {n}")))
+        };
         let (from, to, len, time) = (u("from")?, u("to")?, f("length_m")?, f("time_s")?);
         for i in 0..b.num_rows() {
-            edges.push((from.value(i), to.value(i), RoadEdge { length_m: len.value(i), time_s: time.value(i) }));
+            edges.push((
+                from.value(i),
+                to.value(i),
+                RoadEdge {
+                    length_m: len.value(i),
+                    time_s: time.value(i),
+                },
+            ));
         }
     }
     let (network, _) = RoadNetwork::from_parts(nodes, edges)?;
     let mut cell_zone = vec![0u32; meta.grid.len()];
     for b in read_batches(&dir.join("cell_zones.parquet"))? {
-        let c = b.column_by_name("cell").ok_or_else(|| err(dir, "cell_zones.parquet: no cell"))?.as_primitive::<UInt32Type>().clone();
-        let z = b.column_by_name("zone").ok_or_else(|| err(dir, "cell_zones.parquet: no zone"))?.as_primitive::<UInt32Type>().clone();
+        let c = b
+            .column_by_name("cell")
+            .ok_or_else(|| err(dir, "cell_zones.parquet: no cell"))?
+            .as_primitive::<UInt32Type>()
+            .clone();
+        let z = b
+            .column_by_name("zone")
+            .ok_or_else(|| err(dir, "cell_zones.parquet: no zone"))?
+            .as_primitive::<UInt32Type>()
+            .clone();
         for i in 0..b.num_rows() {
             if let Some(slot) = cell_zone.get_mut(c.value(i) as usize) {
                 *slot = z.value(i);
             }
         }
     }
-    let zones_json: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(dir.join("zones.json")).map_err(|e| EngineError::Io { path: dir.join("zones.json"), source: e })?)
+    let zones_json: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(dir.join("zones.json")).map_err(|e| EngineError::Io {
+            path: dir.join("zones.json"),
+            source: e,
+        })?,
+    )
+    .map_err(|e| err(&dir.join("zones.json"), e.to_string()))?;
+    let zones_in_area: Vec<u32> = serde_json::from_value(zones_json["zones_in_area"].clone())
         .map_err(|e| err(&dir.join("zones.json"), e.to_string()))?;
-    let zones_in_area: Vec<u32> = serde_json::from_value(zones_json["zones_in_area"].clone()).map_err(|e| err(&dir.join("zones.json"), e.to_string()))?;
-    let adjacency: BTreeMap<u32, Vec<u32>> = serde_json::from_value(zones_json["adjacency"].clone()).map_err(|e| err(&dir.join("zones.json"), e.to_string()))?;
+    let adjacency: BTreeMap<u32, Vec<u32>> =
+        serde_json::from_value(zones_json["adjacency"].clone())
+            .map_err(|e| err(&dir.join("zones.json"), e.to_string()))?;
     let mut inputs = meta.inputs.clone();
-    inputs.push(InputChecksum { name: "scenario.requests".into(), sha256: file_sha256(&dir.join("requests.parquet"))? });
-    inputs.push(InputChecksum { name: "scenario.run_trips".into(), sha256: trips::checksum(&run_trips) });
+    inputs.push(InputChecksum {
+        name: "scenario.requests".into(),
+        sha256: file_sha256(&dir.join("requests.parquet"))?,
+    });
+    inputs.push(InputChecksum {
+        name: "scenario.run_trips".into(),
+        sha256: trips::checksum(&run_trips),
+    });
     let mut scenario = Scenario {
         name: meta.name.clone(),
         projection: proj,
@@ -619,11 +895,21 @@ pub fn load(dir: &Path, config: &SimConfig) -> Result<Scenario> {
         grid: meta.grid,
         trips: run_trips,
         history,
-        travel_times: CongestedRoadTimes { hourly_factor: meta.congestion },
+        travel_times: CongestedRoadTimes {
+            hourly_factor: meta.congestion,
+        },
         inputs,
         dropped: meta.dropped.clone(),
-        zones: Some(ZoneGrid { cell_zone, zones_in_area, adjacency }),
-        demand_pool: Some(DemandPool { trips: pool, from_s: span_from - start_s, to_s: span_to - start_s }),
+        zones: Some(ZoneGrid {
+            cell_zone,
+            zones_in_area,
+            adjacency,
+        }),
+        demand_pool: Some(DemandPool {
+            trips: pool,
+            from_s: span_from - start_s,
+            to_s: span_to - start_s,
+        }),
         source_dir: Some(dir.to_path_buf()),
     };
     scenario.retain_inside_grid();
@@ -635,9 +921,17 @@ pub fn load(dir: &Path, config: &SimConfig) -> Result<Scenario> {
 pub fn read_table(path: &Path) -> Result<BTreeMap<(u32, u32), f32>> {
     let mut out = BTreeMap::new();
     for b in read_batches(path)? {
-        let u = |n: &str| b.column_by_name(n).map(|c| c.as_primitive::<UInt32Type>().clone()).ok_or_else(|| err(path, format!("no column `{n}`")));
+        let u = |n: &str| {
+            b.column_by_name(n)
+                .map(|c| c.as_primitive::<UInt32Type>().clone())
+                .ok_or_else(|| err(path, format!("no column `{n}`")))
+        };
         let (from, to) = (u("from")?, u("to")?);
-        let s = b.column_by_name("seconds").ok_or_else(|| err(path, "no column `seconds`"))?.as_primitive::<arrow_array::types::Float32Type>().clone();
+        let s = b
+            .column_by_name("seconds")
+            .ok_or_else(|| err(path, "no column `seconds`"))?
+            .as_primitive::<arrow_array::types::Float32Type>()
+            .clone();
         for i in 0..b.num_rows() {
             out.insert((from.value(i), to.value(i)), s.value(i));
         }

@@ -48,7 +48,9 @@ pub fn resample(
     }
     let jitter = |p: Vec2, rng: &mut ChaCha8Rng| match grid.col_row(p) {
         Some((c, r)) => {
-            grid.min + (Vec2::new(c as f32, r as f32) + Vec2::new(rng.random(), rng.random())) * grid.cell_m
+            grid.min
+                + (Vec2::new(c as f32, r as f32) + Vec2::new(rng.random(), rng.random()))
+                    * grid.cell_m
         }
         None => p,
     };
@@ -61,13 +63,21 @@ pub fn resample(
         if !candidates.is_empty() && occurrences[bin] > 0 {
             let per_minute = scale * candidates.len() as f64 / occurrences[bin] as f64 / 60.0;
             let n = Poisson::new(per_minute).expect("positive rate").sample(rng) as usize;
-            let mut times: Vec<SimSeconds> = (0..n).map(|_| minute + rng.random_range(0..60)).collect();
+            let mut times: Vec<SimSeconds> =
+                (0..n).map(|_| minute + rng.random_range(0..60)).collect();
             times.sort_unstable();
             for t in times.into_iter().filter(|t| *t < end_s) {
                 let src = candidates[rng.random_range(0..candidates.len())];
                 let origin = jitter(src.origin, rng);
                 let dest = jitter(src.dest, rng);
-                out.push(Trip { id, request_s: t, origin, dest, duration_s: src.duration_s, distance_m: src.distance_m });
+                out.push(Trip {
+                    id,
+                    request_s: t,
+                    origin,
+                    dest,
+                    duration_s: src.duration_s,
+                    distance_m: src.distance_m,
+                });
                 id += 1;
             }
         }
@@ -83,17 +93,29 @@ mod tests {
 
     #[test]
     fn scaled_volume_follows_the_pool_rate() {
-        let start = NaiveDateTime::parse_from_str("2016-06-06T04:00:00", "%Y-%m-%dT%H:%M:%S").unwrap();
+        let start =
+            NaiveDateTime::parse_from_str("2016-06-06T04:00:00", "%Y-%m-%dT%H:%M:%S").unwrap();
         let grid = ServiceGrid::covering(Vec2::ZERO, Vec2::splat(3000.0), 150.0);
         // Two days of pool: 10 trips in each 4-5 a.m. hour, 2 in each 5-6 a.m. hour.
         let mut trips = vec![];
         for day in 0..2 {
             for k in 0..12 {
                 let t = day * 86_400 + if k < 10 { k * 300 } else { 3600 + k * 60 };
-                trips.push(Trip { id: trips.len() as u64, request_s: t, origin: Vec2::new(100.0, 100.0), dest: Vec2::new(2000.0, 2000.0), duration_s: 600.0, distance_m: 2500.0 });
+                trips.push(Trip {
+                    id: trips.len() as u64,
+                    request_s: t,
+                    origin: Vec2::new(100.0, 100.0),
+                    dest: Vec2::new(2000.0, 2000.0),
+                    duration_s: 600.0,
+                    distance_m: 2500.0,
+                });
             }
         }
-        let pool = DemandPool { trips, from_s: 0, to_s: 2 * 86_400 };
+        let pool = DemandPool {
+            trips,
+            from_s: 0,
+            to_s: 2 * 86_400,
+        };
         let mut rng = SimRng::new(1).stream("demand.resample");
         let out = resample(&pool, start, 2 * 3600, 100.0, &grid, &mut rng);
         // Monday 4-5 a.m. has one occurrence in the pool (Tuesday is another weekday bin):
@@ -103,8 +125,18 @@ mod tests {
         assert!((800..1200).contains(&first), "{first}");
         assert!((130..280).contains(&second), "{second}");
         // Ends stay in their cells.
-        assert!(out.iter().all(|t| grid.cell_of(t.origin) == grid.cell_of(Vec2::new(100.0, 100.0))));
-        let again = resample(&pool, start, 2 * 3600, 100.0, &grid, &mut SimRng::new(1).stream("demand.resample"));
+        assert!(
+            out.iter()
+                .all(|t| grid.cell_of(t.origin) == grid.cell_of(Vec2::new(100.0, 100.0)))
+        );
+        let again = resample(
+            &pool,
+            start,
+            2 * 3600,
+            100.0,
+            &grid,
+            &mut SimRng::new(1).stream("demand.resample"),
+        );
         assert_eq!(out, again);
     }
 }

@@ -126,7 +126,14 @@ impl Scenario {
             to_s: end,
         });
         let mut rng = SimRng::new(config.seed).stream("demand.resample");
-        let mut trips = crate::resample::resample(&pool, config.start_time()?, end, scale, &self.grid, &mut rng);
+        let mut trips = crate::resample::resample(
+            &pool,
+            config.start_time()?,
+            end,
+            scale,
+            &self.grid,
+            &mut rng,
+        );
         trips::sort_for_replay(&mut trips);
         self.inputs.push(InputChecksum {
             name: format!("resampled.trips(scale={scale})"),

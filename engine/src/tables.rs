@@ -27,7 +27,10 @@ pub struct TravelTable {
 impl TravelTable {
     /// Builds the table for places given as `(id, centre)`.
     pub fn build(network: &RoadNetwork, places: &[(u32, Vec2)]) -> Self {
-        let nodes: Vec<NodeIndex> = places.iter().map(|(_, c)| network.nearest_node(*c)).collect();
+        let nodes: Vec<NodeIndex> = places
+            .iter()
+            .map(|(_, c)| network.nearest_node(*c))
+            .collect();
         let n = places.len();
         let rows: Vec<Vec<f32>> = nodes
             .par_iter()

@@ -15,6 +15,7 @@
 
 use crate::resources::{MatchIndex, Roads, Settings, VehicleEntities};
 use bevy_ecs::prelude::*;
+use glam::Vec2;
 use movi_engine::clock::SimClock;
 use movi_engine::components::{
     Job, Motion, Position, Request, RequestState, Trajectory, Vehicle, VehicleStatus,
@@ -24,7 +25,6 @@ use movi_engine::events::{RejectReason, RequestAssigned, RequestRejected, Vehicl
 use movi_engine::road::Route;
 use movi_engine::travel_time::{LegQuery, TravelTimes};
 use movi_engine::trips::Trip;
-use glam::Vec2;
 use rayon::prelude::*;
 
 struct Tentative {

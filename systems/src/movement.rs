@@ -8,12 +8,12 @@
 
 use crate::resources::Roads;
 use bevy_ecs::prelude::*;
+use glam::Vec2;
 use movi_engine::clock::SimClock;
 use movi_engine::components::{Motion, Position, RequestState, Trajectory, Vehicle, VehicleStatus};
 use movi_engine::config::VehicleStateKind;
 use movi_engine::events::{PassengerDroppedOff, PassengerPickedUp, VehicleStateChanged};
 use movi_engine::road::Route;
-use glam::Vec2;
 use rayon::prelude::*;
 use std::collections::BTreeMap;
 
@@ -40,7 +40,9 @@ pub fn move_vehicles(
                 && m.0.as_ref().is_some_and(|t| t.arrive_s() <= t_end)
         })
         .map(|(v, _, s, m)| {
-            let job = s.job.unwrap_or_else(|| panic!("vehicle {} en route without a job", v.id));
+            let job = s
+                .job
+                .unwrap_or_else(|| panic!("vehicle {} en route without a job", v.id));
             let pickup = m.0.as_ref().expect("filtered on a trajectory").end();
             (v.id, pickup, job.trip.dest)
         })
@@ -66,9 +68,12 @@ pub fn move_vehicles(
                     let job = status
                         .job
                         .unwrap_or_else(|| panic!("vehicle {} en route without a job", vehicle.id));
-                    let route = rides
-                        .remove(&vehicle.id)
-                        .unwrap_or_else(|| panic!("vehicle {} reached a pickup without a ride route", vehicle.id));
+                    let route = rides.remove(&vehicle.id).unwrap_or_else(|| {
+                        panic!(
+                            "vehicle {} reached a pickup without a ride route",
+                            vehicle.id
+                        )
+                    });
                     motion.0 = Some(Trajectory::stretched(
                         route.points,
                         &route.cum_time_s,

@@ -208,13 +208,31 @@ mod tests {
     #[test]
     fn ride_rules_in_order() {
         let r = CleaningRules::default();
-        assert_eq!(r.check_ride(-5.0, 1000.0), Some(DropReason::DropoffBeforePickup));
-        assert_eq!(r.check_ride(60.0, 1000.0), Some(DropReason::DurationTooShort));
-        assert_eq!(r.check_ride(7200.0, 1000.0), Some(DropReason::DurationTooLong));
-        assert_eq!(r.check_ride(600.0, 50.0), Some(DropReason::DistanceTooShort));
-        assert_eq!(r.check_ride(3000.0, 150_000.0), Some(DropReason::DistanceTooLong));
+        assert_eq!(
+            r.check_ride(-5.0, 1000.0),
+            Some(DropReason::DropoffBeforePickup)
+        );
+        assert_eq!(
+            r.check_ride(60.0, 1000.0),
+            Some(DropReason::DurationTooShort)
+        );
+        assert_eq!(
+            r.check_ride(7200.0, 1000.0),
+            Some(DropReason::DurationTooLong)
+        );
+        assert_eq!(
+            r.check_ride(600.0, 50.0),
+            Some(DropReason::DistanceTooShort)
+        );
+        assert_eq!(
+            r.check_ride(3000.0, 150_000.0),
+            Some(DropReason::DistanceTooLong)
+        );
         // 100 km in 61 s: far too fast.
-        assert_eq!(r.check_ride(3600.0, 90_000.0), Some(DropReason::SpeedOutOfRange));
+        assert_eq!(
+            r.check_ride(3600.0, 90_000.0),
+            Some(DropReason::SpeedOutOfRange)
+        );
         assert_eq!(r.check_ride(600.0, 3000.0), None);
     }
 

@@ -58,7 +58,10 @@ pub fn parse_maxspeed(v: &str) -> Option<f64> {
     } else {
         (first.as_str(), 1.0)
     };
-    num.parse::<f64>().ok().filter(|s| *s > 0.0 && s.is_finite()).map(|s| s * factor)
+    num.parse::<f64>()
+        .ok()
+        .filter(|s| *s > 0.0 && s.is_finite())
+        .map(|s| s * factor)
 }
 
 /// What reading a PBF kept and skipped.
@@ -91,10 +94,20 @@ impl NetworkSource {
         let nodes = self
             .nodes
             .iter()
-            .map(|&(id, lon, lat)| RoadNode { pos: projection.to_local(lon, lat), source_id: id })
+            .map(|&(id, lon, lat)| RoadNode {
+                pos: projection.to_local(lon, lat),
+                source_id: id,
+            })
             .collect();
         let edges = self.edges.iter().map(|&(a, b, len, speed)| {
-            (a, b, RoadEdge { length_m: len as f32, time_s: (len / speed) as f32 })
+            (
+                a,
+                b,
+                RoadEdge {
+                    length_m: len as f32,
+                    time_s: (len / speed) as f32,
+                },
+            )
         });
         RoadNetwork::from_parts(nodes, edges)
     }
@@ -128,12 +141,18 @@ pub fn read_pbf(path: &Path) -> Result<NetworkSource> {
                 return;
             };
             let closed = |k: &str| tags.get(k).is_some_and(|v| matches!(*v, "no" | "private"));
-            if closed("access") || closed("motor_vehicle") || closed("motorcar") || tags.get("area") == Some(&"yes") {
+            if closed("access")
+                || closed("motor_vehicle")
+                || closed("motorcar")
+                || tags.get("area") == Some(&"yes")
+            {
                 skip(&mut report, "closed_to_cars");
                 return;
             }
             let implied_oneway = *highway == "motorway"
-                || tags.get("junction").is_some_and(|j| matches!(*j, "roundabout" | "circular"));
+                || tags
+                    .get("junction")
+                    .is_some_and(|j| matches!(*j, "roundabout" | "circular"));
             let dir: i8 = match tags.get("oneway").copied() {
                 Some("yes" | "true" | "1") => 1,
                 Some("-1" | "reverse") => -1,
@@ -145,7 +164,10 @@ pub fn read_pbf(path: &Path) -> Result<NetworkSource> {
                 _ if implied_oneway => 1,
                 _ => 0,
             };
-            let speed = tags.get("maxspeed").and_then(|v| parse_maxspeed(v)).unwrap_or(default_speed);
+            let speed = tags
+                .get("maxspeed")
+                .and_then(|v| parse_maxspeed(v))
+                .unwrap_or(default_speed);
             let refs: Vec<i64> = w.refs().collect();
             if refs.len() < 2 {
                 skip(&mut report, "fewer_than_two_nodes");
@@ -182,9 +204,17 @@ pub fn read_pbf(path: &Path) -> Result<NetworkSource> {
             }
         })
         .map_err(bad)?;
-    let mut ids: Vec<i64> = wanted.iter().filter(|(_, v)| v.is_some()).map(|(k, _)| *k).collect();
+    let mut ids: Vec<i64> = wanted
+        .iter()
+        .filter(|(_, v)| v.is_some())
+        .map(|(k, _)| *k)
+        .collect();
     ids.sort_unstable();
-    let index: HashMap<i64, u32> = ids.iter().enumerate().map(|(i, id)| (*id, i as u32)).collect();
+    let index: HashMap<i64, u32> = ids
+        .iter()
+        .enumerate()
+        .map(|(i, id)| (*id, i as u32))
+        .collect();
     let nodes: Vec<(i64, f64, f64)> = ids
         .iter()
         .map(|id| {
@@ -211,7 +241,11 @@ pub fn read_pbf(path: &Path) -> Result<NetworkSource> {
             }
         }
     }
-    Ok(NetworkSource { nodes, edges, osm: report })
+    Ok(NetworkSource {
+        nodes,
+        edges,
+        osm: report,
+    })
 }
 
 /// The edges file paired with a `X.nodes.csv` file: `X.edges.csv`.
@@ -221,14 +255,27 @@ pub fn edges_path_for(nodes: &Path) -> Option<PathBuf> {
     Some(nodes.with_file_name(format!("{stem}.edges.csv")))
 }
 
-fn csv_columns(path: &Path, rdr: &mut csv::Reader<std::fs::File>, need: &[&str]) -> Result<Vec<usize>> {
-    let headers = rdr.headers().map_err(|e| EngineError::Input { path: path.to_path_buf(), message: format!("no header: {e}") })?.clone();
+fn csv_columns(
+    path: &Path,
+    rdr: &mut csv::Reader<std::fs::File>,
+    need: &[&str],
+) -> Result<Vec<usize>> {
+    let headers = rdr
+        .headers()
+        .map_err(|e| EngineError::Input {
+            path: path.to_path_buf(),
+            message: format!("no header: {e}"),
+        })?
+        .clone();
     need.iter()
         .map(|n| {
-            headers.iter().position(|h| h.trim().eq_ignore_ascii_case(n)).ok_or_else(|| EngineError::Input {
-                path: path.to_path_buf(),
-                message: format!("missing required column `{n}`"),
-            })
+            headers
+                .iter()
+                .position(|h| h.trim().eq_ignore_ascii_case(n))
+                .ok_or_else(|| EngineError::Input {
+                    path: path.to_path_buf(),
+                    message: format!("missing required column `{n}`"),
+                })
         })
         .collect()
 }
@@ -240,7 +287,12 @@ pub fn read_csv_network(nodes_path: &Path) -> Result<NetworkSource> {
         message: "a CSV network is named X.nodes.csv, with X.edges.csv beside it".into(),
     })?;
     let open = |p: &Path| {
-        csv::ReaderBuilder::new().from_path(p).map_err(|e| EngineError::Input { path: p.to_path_buf(), message: e.to_string() })
+        csv::ReaderBuilder::new()
+            .from_path(p)
+            .map_err(|e| EngineError::Input {
+                path: p.to_path_buf(),
+                message: e.to_string(),
+            })
     };
     let mut rdr = open(nodes_path)?;
     let cols = csv_columns(nodes_path, &mut rdr, &["osm_node_id", "lon", "lat"])?;
@@ -248,29 +300,52 @@ pub fn read_csv_network(nodes_path: &Path) -> Result<NetworkSource> {
     let mut index = HashMap::new();
     for (i, rec) in rdr.records().enumerate() {
         let line = i + 2;
-        let err = |m: String| EngineError::Input { path: nodes_path.to_path_buf(), message: format!("line {line}: {m}") };
+        let err = |m: String| EngineError::Input {
+            path: nodes_path.to_path_buf(),
+            message: format!("line {line}: {m}"),
+        };
         let rec = rec.map_err(|e| err(e.to_string()))?;
         let f = |k: usize| rec.get(cols[k]).unwrap_or("").trim();
-        let id: i64 = f(0).parse().map_err(|_| err(format!("bad osm_node_id `{}`", f(0))))?;
-        let lon: f64 = f(1).parse().map_err(|_| err(format!("bad lon `{}`", f(1))))?;
-        let lat: f64 = f(2).parse().map_err(|_| err(format!("bad lat `{}`", f(2))))?;
+        let id: i64 = f(0)
+            .parse()
+            .map_err(|_| err(format!("bad osm_node_id `{}`", f(0))))?;
+        let lon: f64 = f(1)
+            .parse()
+            .map_err(|_| err(format!("bad lon `{}`", f(1))))?;
+        let lat: f64 = f(2)
+            .parse()
+            .map_err(|_| err(format!("bad lat `{}`", f(2))))?;
         if index.insert(id, nodes.len() as u32).is_some() {
             return Err(err(format!("node {id} appears twice")));
         }
         nodes.push((id, lon, lat));
     }
     let mut rdr = open(&edges_path)?;
-    let cols = csv_columns(&edges_path, &mut rdr, &["from_node", "to_node", "length_m", "freespeed_mps"])?;
+    let cols = csv_columns(
+        &edges_path,
+        &mut rdr,
+        &["from_node", "to_node", "length_m", "freespeed_mps"],
+    )?;
     let mut edges = Vec::new();
     let mut report = OsmReport::default();
     for (i, rec) in rdr.records().enumerate() {
         let line = i + 2;
-        let err = |m: String| EngineError::Input { path: edges_path.clone(), message: format!("line {line}: {m}") };
+        let err = |m: String| EngineError::Input {
+            path: edges_path.clone(),
+            message: format!("line {line}: {m}"),
+        };
         let rec = rec.map_err(|e| err(e.to_string()))?;
         let f = |k: usize| rec.get(cols[k]).unwrap_or("").trim();
-        let num = |k: usize, what: &str| f(k).parse::<f64>().map_err(|_| err(format!("bad {what} `{}`", f(k))));
-        let a: i64 = f(0).parse().map_err(|_| err(format!("bad from_node `{}`", f(0))))?;
-        let b: i64 = f(1).parse().map_err(|_| err(format!("bad to_node `{}`", f(1))))?;
+        let num = |k: usize, what: &str| {
+            f(k).parse::<f64>()
+                .map_err(|_| err(format!("bad {what} `{}`", f(k))))
+        };
+        let a: i64 = f(0)
+            .parse()
+            .map_err(|_| err(format!("bad from_node `{}`", f(0))))?;
+        let b: i64 = f(1)
+            .parse()
+            .map_err(|_| err(format!("bad to_node `{}`", f(1))))?;
         let (len, speed) = (num(2, "length_m")?, num(3, "freespeed_mps")?);
         match (index.get(&a), index.get(&b)) {
             (Some(&x), Some(&y)) => edges.push((x, y, len, speed)),
@@ -278,14 +353,25 @@ pub fn read_csv_network(nodes_path: &Path) -> Result<NetworkSource> {
         }
     }
     if edges.is_empty() {
-        return Err(EngineError::Network(format!("{}: no edges", edges_path.display())));
+        return Err(EngineError::Network(format!(
+            "{}: no edges",
+            edges_path.display()
+        )));
     }
-    Ok(NetworkSource { nodes, edges, osm: report })
+    Ok(NetworkSource {
+        nodes,
+        edges,
+        osm: report,
+    })
 }
 
 /// Reads a network by file name: `*.pbf` as OSM PBF, `*.nodes.csv` as the CSV pair.
 pub fn read_network(path: &Path) -> Result<NetworkSource> {
-    let name = path.file_name().and_then(|n| n.to_str()).unwrap_or_default().to_ascii_lowercase();
+    let name = path
+        .file_name()
+        .and_then(|n| n.to_str())
+        .unwrap_or_default()
+        .to_ascii_lowercase();
     if name.ends_with(".pbf") {
         read_pbf(path)
     } else if name.ends_with(".nodes.csv") {
@@ -313,7 +399,10 @@ mod tests {
 
     #[test]
     fn csv_pair_naming() {
-        assert_eq!(edges_path_for(Path::new("/d/manhattan.nodes.csv")), Some(PathBuf::from("/d/manhattan.edges.csv")));
+        assert_eq!(
+            edges_path_for(Path::new("/d/manhattan.nodes.csv")),
+            Some(PathBuf::from("/d/manhattan.edges.csv"))
+        );
         assert_eq!(edges_path_for(Path::new("/d/manhattan.csv")), None);
     }
 }

@@ -54,8 +54,16 @@ pub struct CleanTrip {
 /// How trip ends are given in a file.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 enum EndColumns {
-    Points { o_lon: usize, o_lat: usize, d_lon: usize, d_lat: usize },
-    Zones { pu: usize, du: usize },
+    Points {
+        o_lon: usize,
+        o_lat: usize,
+        d_lon: usize,
+        d_lat: usize,
+    },
+    Zones {
+        pu: usize,
+        du: usize,
+    },
 }
 
 /// Where the needed columns are.
@@ -68,8 +76,18 @@ struct Layout {
     width: usize,
 }
 
-const PICKUP: &[&str] = &["tpep_pickup_datetime", "lpep_pickup_datetime", "pickup_datetime", "trip_pickup_datetime"];
-const DROPOFF: &[&str] = &["tpep_dropoff_datetime", "lpep_dropoff_datetime", "dropoff_datetime", "trip_dropoff_datetime"];
+const PICKUP: &[&str] = &[
+    "tpep_pickup_datetime",
+    "lpep_pickup_datetime",
+    "pickup_datetime",
+    "trip_pickup_datetime",
+];
+const DROPOFF: &[&str] = &[
+    "tpep_dropoff_datetime",
+    "lpep_dropoff_datetime",
+    "dropoff_datetime",
+    "trip_dropoff_datetime",
+];
 const DISTANCE: &[&str] = &["trip_distance"];
 const O_LON: &[&str] = &["pickup_longitude", "start_lon"];
 const O_LAT: &[&str] = &["pickup_latitude", "start_lat"];
@@ -80,7 +98,10 @@ const DU: &[&str] = &["dolocationid"];
 
 impl Layout {
     fn from_names(names: &[String], file: &str) -> Result<Self> {
-        let norm: Vec<String> = names.iter().map(|n| n.trim().trim_matches('"').to_ascii_lowercase()).collect();
+        let norm: Vec<String> = names
+            .iter()
+            .map(|n| n.trim().trim_matches('"').to_ascii_lowercase())
+            .collect();
         let find = |alts: &[&str]| norm.iter().position(|n| alts.contains(&n.as_str()));
         let need = |alts: &[&str]| {
             find(alts).ok_or_else(|| EngineError::Input {
@@ -92,20 +113,32 @@ impl Layout {
         let dropoff = need(DROPOFF)?;
         let distance = need(DISTANCE)?;
         let ends = match (find(O_LON), find(O_LAT), find(D_LON), find(D_LAT)) {
-            (Some(o_lon), Some(o_lat), Some(d_lon), Some(d_lat)) => EndColumns::Points { o_lon, o_lat, d_lon, d_lat },
+            (Some(o_lon), Some(o_lat), Some(d_lon), Some(d_lat)) => EndColumns::Points {
+                o_lon,
+                o_lat,
+                d_lon,
+                d_lat,
+            },
             _ => match (find(PU), find(DU)) {
                 (Some(pu), Some(du)) => EndColumns::Zones { pu, du },
                 _ => {
                     return Err(EngineError::Input {
                         path: file.into(),
-                        message: "missing required columns: either pickup_longitude, pickup_latitude, \
+                        message:
+                            "missing required columns: either pickup_longitude, pickup_latitude, \
                                   dropoff_longitude, dropoff_latitude or PULocationID, DOLocationID"
-                            .into(),
+                                .into(),
                     });
                 }
             },
         };
-        Ok(Layout { pickup, dropoff, distance, ends, width: norm.len() })
+        Ok(Layout {
+            pickup,
+            dropoff,
+            distance,
+            ends,
+            width: norm.len(),
+        })
     }
 }
 
@@ -158,8 +191,14 @@ impl TripFilter<'_> {
                     report.drop(DropReason::UnknownZone);
                     return None;
                 };
-                let mut rng = ChaCha8Rng::seed_from_u64(crate::rng::stream_seed(self.seed, &format!("zone-point/{key}")));
-                match (zones.sample_point(pu, &mut rng), zones.sample_point(du, &mut rng)) {
+                let mut rng = ChaCha8Rng::seed_from_u64(crate::rng::stream_seed(
+                    self.seed,
+                    &format!("zone-point/{key}"),
+                ));
+                match (
+                    zones.sample_point(pu, &mut rng),
+                    zones.sample_point(du, &mut rng),
+                ) {
                     (Some((a, b)), Some((c, d))) => (a, b, c, d),
                     _ => {
                         report.drop(DropReason::UnknownZone);
@@ -174,7 +213,10 @@ impl TripFilter<'_> {
             return None;
         }
         let distance_m = row.distance_miles * METRES_PER_MILE;
-        if let Some(reason) = self.rules.check_ride((row.dropoff - row.pickup) as f64, distance_m) {
+        if let Some(reason) = self
+            .rules
+            .check_ride((row.dropoff - row.pickup) as f64, distance_m)
+        {
             report.drop(reason);
             return None;
         }
@@ -186,7 +228,15 @@ impl TripFilter<'_> {
         }
         let _ = haversine_m;
         report.rows_kept += 1;
-        Some(CleanTrip { pickup_s: row.pickup, dropoff_s: row.dropoff, o_lon, o_lat, d_lon, d_lat, distance_m })
+        Some(CleanTrip {
+            pickup_s: row.pickup,
+            dropoff_s: row.dropoff,
+            o_lon,
+            o_lat,
+            d_lon,
+            d_lat,
+            distance_m,
+        })
     }
 }
 
@@ -205,7 +255,13 @@ pub fn civil_to_seconds(y: i64, mo: u32, d: u32, h: u32, mi: u32, s: u32) -> i64
 
 /// Parses `YYYY-MM-DD HH:MM:SS` (or with `T`, optional fractional seconds).
 pub fn parse_datetime(b: &[u8]) -> Option<i64> {
-    if b.len() < 19 || b[4] != b'-' || b[7] != b'-' || !(b[10] == b' ' || b[10] == b'T') || b[13] != b':' || b[16] != b':' {
+    if b.len() < 19
+        || b[4] != b'-'
+        || b[7] != b'-'
+        || !(b[10] == b' ' || b[10] == b'T')
+        || b[13] != b':'
+        || b[16] != b':'
+    {
         return None;
     }
     let num = |r: std::ops::Range<usize>| -> Option<u32> {
@@ -218,7 +274,14 @@ pub fn parse_datetime(b: &[u8]) -> Option<i64> {
         }
         Some(v)
     };
-    let (y, mo, d, h, mi, s) = (num(0..4)?, num(5..7)?, num(8..10)?, num(11..13)?, num(14..16)?, num(17..19)?);
+    let (y, mo, d, h, mi, s) = (
+        num(0..4)?,
+        num(5..7)?,
+        num(8..10)?,
+        num(11..13)?,
+        num(14..16)?,
+        num(17..19)?,
+    );
     if !(1..=12).contains(&mo) || !(1..=31).contains(&d) || h > 23 || mi > 59 || s > 60 {
         return None;
     }
@@ -232,7 +295,12 @@ fn parse_f64(b: &[u8]) -> Option<f64> {
 
 fn parse_i64(b: &[u8]) -> Option<i64> {
     let s = std::str::from_utf8(b).ok()?.trim();
-    s.parse().ok().or_else(|| s.parse::<f64>().ok().filter(|f| f.fract() == 0.0).map(|f| f as i64))
+    s.parse().ok().or_else(|| {
+        s.parse::<f64>()
+            .ok()
+            .filter(|f| f.fract() == 0.0)
+            .map(|f| f as i64)
+    })
 }
 
 fn parse_fields(fields: &[&[u8]], l: &Layout) -> std::result::Result<RawRow, String> {
@@ -240,28 +308,59 @@ fn parse_fields(fields: &[&[u8]], l: &Layout) -> std::result::Result<RawRow, Str
         return Err(format!("{} fields, expected {}", fields.len(), l.width));
     }
     let dt = |i: usize, what: &str| {
-        parse_datetime(fields[i].trim_ascii()).ok_or_else(|| format!("bad {what} `{}`", String::from_utf8_lossy(fields[i])))
+        parse_datetime(fields[i].trim_ascii())
+            .ok_or_else(|| format!("bad {what} `{}`", String::from_utf8_lossy(fields[i])))
     };
-    let num = |i: usize, what: &str| parse_f64(fields[i]).ok_or_else(|| format!("bad {what} `{}`", String::from_utf8_lossy(fields[i])));
+    let num = |i: usize, what: &str| {
+        parse_f64(fields[i])
+            .ok_or_else(|| format!("bad {what} `{}`", String::from_utf8_lossy(fields[i])))
+    };
     let pickup = dt(l.pickup, "pickup time")?;
     let dropoff = dt(l.dropoff, "drop-off time")?;
     let distance_miles = num(l.distance, "trip_distance")?;
     let ends = match l.ends {
-        EndColumns::Points { o_lon, o_lat, d_lon, d_lat } => {
+        EndColumns::Points {
+            o_lon,
+            o_lat,
+            d_lon,
+            d_lat,
+        } => {
             // Empty coordinates are missing data, not malformed rows.
-            let c = |i: usize| if fields[i].trim_ascii().is_empty() { Ok(0.0) } else { num(i, "coordinate") };
+            let c = |i: usize| {
+                if fields[i].trim_ascii().is_empty() {
+                    Ok(0.0)
+                } else {
+                    num(i, "coordinate")
+                }
+            };
             RawEnds::Points(c(o_lon)?, c(o_lat)?, c(d_lon)?, c(d_lat)?)
         }
         EndColumns::Zones { pu, du } => {
-            let z = |i: usize| parse_i64(fields[i]).ok_or_else(|| format!("bad location id `{}`", String::from_utf8_lossy(fields[i])));
+            let z = |i: usize| {
+                parse_i64(fields[i]).ok_or_else(|| {
+                    format!("bad location id `{}`", String::from_utf8_lossy(fields[i]))
+                })
+            };
             RawEnds::Zones(z(pu)?, z(du)?)
         }
     };
-    Ok(RawRow { pickup, dropoff, distance_miles, ends })
+    Ok(RawRow {
+        pickup,
+        dropoff,
+        distance_miles,
+        ends,
+    })
 }
 
 /// Parses one block of CSV lines starting at 1-based `first_line`.
-fn parse_block(block: &[u8], first_line: u64, layout: &Layout, file_id: u64, file: &str, filter: &TripFilter<'_>) -> (Vec<CleanTrip>, CleaningReport) {
+fn parse_block(
+    block: &[u8],
+    first_line: u64,
+    layout: &Layout,
+    file_id: u64,
+    file: &str,
+    filter: &TripFilter<'_>,
+) -> (Vec<CleanTrip>, CleaningReport) {
     let mut out = Vec::with_capacity(block.len() / 150);
     let mut report = CleaningReport::default();
     let mut fields: Vec<&[u8]> = Vec::with_capacity(layout.width + 2);
@@ -273,7 +372,9 @@ fn parse_block(block: &[u8], first_line: u64, layout: &Layout, file_id: u64, fil
         }
         report.rows_read += 1;
         let parsed = if raw.contains(&b'"') {
-            let mut rdr = csv::ReaderBuilder::new().has_headers(false).from_reader(raw);
+            let mut rdr = csv::ReaderBuilder::new()
+                .has_headers(false)
+                .from_reader(raw);
             match rdr.byte_records().next() {
                 Some(Ok(rec)) => {
                     let owned: Vec<Vec<u8>> = rec.iter().map(|f| f.to_vec()).collect();
@@ -303,9 +404,17 @@ fn parse_block(block: &[u8], first_line: u64, layout: &Layout, file_id: u64, fil
 const BLOCK: usize = 8 << 20;
 
 /// Reads a TLC CSV file. `file_id` distinguishes files in the zone-point seeds.
-pub fn read_csv(path: &Path, file_id: u64, filter: &TripFilter<'_>, report: &mut CleaningReport) -> Result<Vec<CleanTrip>> {
+pub fn read_csv(
+    path: &Path,
+    file_id: u64,
+    filter: &TripFilter<'_>,
+    report: &mut CleaningReport,
+) -> Result<Vec<CleanTrip>> {
     let name = path.display().to_string();
-    let io = |e: std::io::Error| EngineError::Io { path: path.to_path_buf(), source: e };
+    let io = |e: std::io::Error| EngineError::Io {
+        path: path.to_path_buf(),
+        source: e,
+    };
     let mut f = std::fs::File::open(path).map_err(io)?;
     let mut carry: Vec<u8> = Vec::new();
     let mut buf = vec![0u8; BLOCK];
@@ -328,7 +437,10 @@ pub fn read_csv(path: &Path, file_id: u64, filter: &TripFilter<'_>, report: &mut
             match carry.iter().position(|&c| c == b'\n') {
                 Some(i) => {
                     let h: Vec<u8> = carry.drain(..=i).collect();
-                    let text = String::from_utf8_lossy(&h).trim_end().trim_start_matches('\u{feff}').to_string();
+                    let text = String::from_utf8_lossy(&h)
+                        .trim_end()
+                        .trim_start_matches('\u{feff}')
+                        .to_string();
                     let names: Vec<String> = text.split(',').map(|s| s.to_string()).collect();
                     layout = Some(Layout::from_names(&names, &name)?);
                     header = Some(h);
@@ -336,13 +448,21 @@ pub fn read_csv(path: &Path, file_id: u64, filter: &TripFilter<'_>, report: &mut
                 None if eof => {
                     return Err(EngineError::Input {
                         path: path.to_path_buf(),
-                        message: if carry.is_empty() { "empty file".into() } else { "no line end after the header".into() },
+                        message: if carry.is_empty() {
+                            "empty file".into()
+                        } else {
+                            "no line end after the header".into()
+                        },
                     });
                 }
                 None => continue,
             }
         }
-        let cut = if eof { Some(carry.len()) } else { carry.iter().rposition(|&c| c == b'\n').map(|i| i + 1) };
+        let cut = if eof {
+            Some(carry.len())
+        } else {
+            carry.iter().rposition(|&c| c == b'\n').map(|i| i + 1)
+        };
         if let Some(cut) = cut
             && (carry.len() >= BLOCK || eof)
         {
@@ -375,10 +495,21 @@ fn seconds_at(col: &ArrayRef, i: usize) -> Option<i64> {
         return None;
     }
     Some(match col.data_type() {
-        DataType::Timestamp(TimeUnit::Second, _) => col.as_primitive::<TimestampSecondType>().value(i),
-        DataType::Timestamp(TimeUnit::Millisecond, _) => col.as_primitive::<TimestampMillisecondType>().value(i).div_euclid(1000),
-        DataType::Timestamp(TimeUnit::Microsecond, _) => col.as_primitive::<TimestampMicrosecondType>().value(i).div_euclid(1_000_000),
-        DataType::Timestamp(TimeUnit::Nanosecond, _) => col.as_primitive::<TimestampNanosecondType>().value(i).div_euclid(1_000_000_000),
+        DataType::Timestamp(TimeUnit::Second, _) => {
+            col.as_primitive::<TimestampSecondType>().value(i)
+        }
+        DataType::Timestamp(TimeUnit::Millisecond, _) => col
+            .as_primitive::<TimestampMillisecondType>()
+            .value(i)
+            .div_euclid(1000),
+        DataType::Timestamp(TimeUnit::Microsecond, _) => col
+            .as_primitive::<TimestampMicrosecondType>()
+            .value(i)
+            .div_euclid(1_000_000),
+        DataType::Timestamp(TimeUnit::Nanosecond, _) => col
+            .as_primitive::<TimestampNanosecondType>()
+            .value(i)
+            .div_euclid(1_000_000_000),
         DataType::Utf8 => return parse_datetime(col.as_string::<i32>().value(i).as_bytes()),
         DataType::LargeUtf8 => return parse_datetime(col.as_string::<i64>().value(i).as_bytes()),
         _ => return None,
@@ -406,13 +537,33 @@ fn number_at(col: &ArrayRef, i: usize) -> Option<f64> {
 }
 
 /// Reads a TLC Parquet file (the same columns as the CSV files; any timestamp unit).
-pub fn read_parquet(path: &Path, file_id: u64, filter: &TripFilter<'_>, report: &mut CleaningReport) -> Result<Vec<CleanTrip>> {
-    let err = |m: String| EngineError::Input { path: path.to_path_buf(), message: m };
-    let file = std::fs::File::open(path).map_err(|e| EngineError::Io { path: path.to_path_buf(), source: e })?;
-    let builder = ParquetRecordBatchReaderBuilder::try_new(file).map_err(|e| err(format!("not a readable Parquet file: {e}")))?;
-    let names: Vec<String> = builder.schema().fields().iter().map(|f| f.name().clone()).collect();
+pub fn read_parquet(
+    path: &Path,
+    file_id: u64,
+    filter: &TripFilter<'_>,
+    report: &mut CleaningReport,
+) -> Result<Vec<CleanTrip>> {
+    let err = |m: String| EngineError::Input {
+        path: path.to_path_buf(),
+        message: m,
+    };
+    let file = std::fs::File::open(path).map_err(|e| EngineError::Io {
+        path: path.to_path_buf(),
+        source: e,
+    })?;
+    let builder = ParquetRecordBatchReaderBuilder::try_new(file)
+        .map_err(|e| err(format!("not a readable Parquet file: {e}")))?;
+    let names: Vec<String> = builder
+        .schema()
+        .fields()
+        .iter()
+        .map(|f| f.name().clone())
+        .collect();
     let layout = Layout::from_names(&names, &path.display().to_string())?;
-    let reader = builder.with_batch_size(65_536).build().map_err(|e| err(e.to_string()))?;
+    let reader = builder
+        .with_batch_size(65_536)
+        .build()
+        .map_err(|e| err(e.to_string()))?;
     let mut out = Vec::new();
     let mut row_no: u64 = 0;
     for batch in reader {
@@ -423,23 +574,44 @@ pub fn read_parquet(path: &Path, file_id: u64, filter: &TripFilter<'_>, report: 
             row_no += 1;
             report.rows_read += 1;
             let ends = match layout.ends {
-                EndColumns::Points { o_lon, o_lat, d_lon, d_lat } => {
+                EndColumns::Points {
+                    o_lon,
+                    o_lat,
+                    d_lon,
+                    d_lat,
+                } => {
                     let v = |k: usize| number_at(&c(k), i).unwrap_or(0.0);
                     Some(RawEnds::Points(v(o_lon), v(o_lat), v(d_lon), v(d_lat)))
                 }
-                EndColumns::Zones { pu, du } => match (number_at(&c(pu), i), number_at(&c(du), i)) {
-                    (Some(a), Some(b)) => Some(RawEnds::Zones(a as i64, b as i64)),
-                    _ => None,
-                },
+                EndColumns::Zones { pu, du } => {
+                    match (number_at(&c(pu), i), number_at(&c(du), i)) {
+                        (Some(a), Some(b)) => Some(RawEnds::Zones(a as i64, b as i64)),
+                        _ => None,
+                    }
+                }
             };
-            match (seconds_at(&pk, i), seconds_at(&dr, i), number_at(&ds, i), ends) {
+            match (
+                seconds_at(&pk, i),
+                seconds_at(&dr, i),
+                number_at(&ds, i),
+                ends,
+            ) {
                 (Some(pickup), Some(dropoff), Some(distance_miles), Some(ends)) => {
-                    let row = RawRow { pickup, dropoff, distance_miles, ends };
+                    let row = RawRow {
+                        pickup,
+                        dropoff,
+                        distance_miles,
+                        ends,
+                    };
                     if let Some(t) = filter.keep(row, (file_id << 40) ^ row_no, report) {
                         out.push(t);
                     }
                 }
-                _ => report.bad(&path.display().to_string(), row_no, "a required value is null or of an unexpected type".into()),
+                _ => report.bad(
+                    &path.display().to_string(),
+                    row_no,
+                    "a required value is null or of an unexpected type".into(),
+                ),
             }
         }
     }
@@ -447,9 +619,20 @@ pub fn read_parquet(path: &Path, file_id: u64, filter: &TripFilter<'_>, report: 
 }
 
 /// Reads a trip file by its extension (`.parquet`, otherwise CSV).
-pub fn read_trips(path: &Path, file_id: u64, filter: &TripFilter<'_>, report: &mut CleaningReport) -> Result<Vec<CleanTrip>> {
-    let is_parquet = path.extension().is_some_and(|e| e.eq_ignore_ascii_case("parquet"));
-    if is_parquet { read_parquet(path, file_id, filter, report) } else { read_csv(path, file_id, filter, report) }
+pub fn read_trips(
+    path: &Path,
+    file_id: u64,
+    filter: &TripFilter<'_>,
+    report: &mut CleaningReport,
+) -> Result<Vec<CleanTrip>> {
+    let is_parquet = path
+        .extension()
+        .is_some_and(|e| e.eq_ignore_ascii_case("parquet"));
+    if is_parquet {
+        read_parquet(path, file_id, filter, report)
+    } else {
+        read_csv(path, file_id, filter, report)
+    }
 }
 
 #[cfg(test)]
@@ -460,15 +643,24 @@ mod tests {
     fn datetimes_parse_to_naive_seconds() {
         assert_eq!(parse_datetime(b"1970-01-01 00:00:00"), Some(0));
         assert_eq!(parse_datetime(b"2016-06-06 04:00:00"), Some(1_465_185_600));
-        assert_eq!(parse_datetime(b"2016-06-06T04:00:00.000"), Some(1_465_185_600));
+        assert_eq!(
+            parse_datetime(b"2016-06-06T04:00:00.000"),
+            Some(1_465_185_600)
+        );
         assert_eq!(parse_datetime(b"2016-13-06 04:00:00"), None);
         assert_eq!(parse_datetime(b"06/06/2016 04:00"), None);
     }
 
     #[test]
     fn layout_names_missing_columns() {
-        let names: Vec<String> = ["VendorID", "tpep_pickup_datetime", "trip_distance"].iter().map(|s| s.to_string()).collect();
+        let names: Vec<String> = ["VendorID", "tpep_pickup_datetime", "trip_distance"]
+            .iter()
+            .map(|s| s.to_string())
+            .collect();
         let err = Layout::from_names(&names, "x.csv").unwrap_err().to_string();
-        assert!(err.contains("x.csv") && err.contains("tpep_dropoff_datetime"), "{err}");
+        assert!(
+            err.contains("x.csv") && err.contains("tpep_dropoff_datetime"),
+            "{err}"
+        );
     }
 }

@@ -74,7 +74,8 @@ impl Zone {
             return false;
         }
         self.polygons.iter().any(|poly| {
-            poly.first().is_some_and(|outer| ring_contains(outer, lon, lat))
+            poly.first()
+                .is_some_and(|outer| ring_contains(outer, lon, lat))
                 && !poly[1..].iter().any(|hole| ring_contains(hole, lon, lat))
         })
     }
@@ -97,15 +98,30 @@ fn parse_polygon(v: &Value) -> Option<Vec<Vec<(f64, f64)>>> {
 impl TaxiZones {
     /// Reads the TLC taxi-zone GeoJSON (WGS84 lon/lat).
     pub fn from_geojson(path: &Path) -> Result<Self> {
-        let err = |m: String| EngineError::Input { path: path.to_path_buf(), message: m };
-        let text = std::fs::read_to_string(path).map_err(|e| EngineError::Io { path: path.to_path_buf(), source: e })?;
-        let doc: Value = serde_json::from_str(&text).map_err(|e| err(format!("not valid JSON: {e}")))?;
-        let features = doc["features"].as_array().ok_or_else(|| err("no `features` array: not a GeoJSON FeatureCollection".into()))?;
+        let err = |m: String| EngineError::Input {
+            path: path.to_path_buf(),
+            message: m,
+        };
+        let text = std::fs::read_to_string(path).map_err(|e| EngineError::Io {
+            path: path.to_path_buf(),
+            source: e,
+        })?;
+        let doc: Value =
+            serde_json::from_str(&text).map_err(|e| err(format!("not valid JSON: {e}")))?;
+        let features = doc["features"]
+            .as_array()
+            .ok_or_else(|| err("no `features` array: not a GeoJSON FeatureCollection".into()))?;
         let mut raw = Vec::new();
         for (i, f) in features.iter().enumerate() {
             let props = &f["properties"];
-            let id = |k: &str| props[k].as_u64().or_else(|| props[k].as_f64().map(|x| x as u64));
-            let loc = id("LocationID").ok_or_else(|| err(format!("feature {i}: missing numeric `LocationID`")))? as u32;
+            let id = |k: &str| {
+                props[k]
+                    .as_u64()
+                    .or_else(|| props[k].as_f64().map(|x| x as u64))
+            };
+            let loc = id("LocationID")
+                .ok_or_else(|| err(format!("feature {i}: missing numeric `LocationID`")))?
+                as u32;
             let obj = id("OBJECTID").map(|x| x as u32);
             let geom = &f["geometry"];
             let polygons = match geom["type"].as_str() {
@@ -114,13 +130,33 @@ impl TaxiZones {
                 other => return Err(err(format!("feature {i} (zone {loc}): geometry type {other:?}, expected Polygon or MultiPolygon"))),
             }
             .ok_or_else(|| err(format!("feature {i} (zone {loc}): malformed coordinates")))?;
-            let mut bbox = [f64::INFINITY, f64::INFINITY, f64::NEG_INFINITY, f64::NEG_INFINITY];
+            let mut bbox = [
+                f64::INFINITY,
+                f64::INFINITY,
+                f64::NEG_INFINITY,
+                f64::NEG_INFINITY,
+            ];
             for &(x, y) in polygons.iter().flatten().flatten() {
-                bbox = [bbox[0].min(x), bbox[1].min(y), bbox[2].max(x), bbox[3].max(y)];
+                bbox = [
+                    bbox[0].min(x),
+                    bbox[1].min(y),
+                    bbox[2].max(x),
+                    bbox[3].max(y),
+                ];
             }
             let name = props["zone"].as_str().unwrap_or_default().to_string();
             let borough = props["borough"].as_str().unwrap_or_default().to_string();
-            raw.push((loc, obj, Zone { id: loc, name, borough, polygons, bbox }));
+            raw.push((
+                loc,
+                obj,
+                Zone {
+                    id: loc,
+                    name,
+                    borough,
+                    polygons,
+                    bbox,
+                },
+            ));
         }
         if raw.is_empty() {
             return Err(err("no zones in the file".into()));
@@ -136,7 +172,10 @@ impl TaxiZones {
                 && !labels.contains(&obj)
             {
                 z.id = obj;
-                relabelled.push(Relabel { object_id: obj, labelled: loc });
+                relabelled.push(Relabel {
+                    object_id: obj,
+                    labelled: loc,
+                });
             }
             zones.push(z);
         }
@@ -145,7 +184,11 @@ impl TaxiZones {
         for (i, z) in zones.iter().enumerate() {
             by_id.entry(z.id).or_default().push(i);
         }
-        Ok(TaxiZones { zones, by_id, relabelled })
+        Ok(TaxiZones {
+            zones,
+            by_id,
+            relabelled,
+        })
     }
 
     /// The zones, sorted by id.
@@ -160,17 +203,23 @@ impl TaxiZones {
 
     /// The zone containing a point (the smallest id if polygons overlap).
     pub fn zone_at(&self, lon: f64, lat: f64) -> Option<u32> {
-        self.zones.iter().find(|z| z.contains(lon, lat)).map(|z| z.id)
+        self.zones
+            .iter()
+            .find(|z| z.contains(lon, lat))
+            .map(|z| z.id)
     }
 
     /// A uniform point inside zone `id` (rejection sampling in its bounding box).
     pub fn sample_point(&self, id: i64, rng: &mut ChaCha8Rng) -> Option<(f64, f64)> {
         let parts = self.by_id.get(&u32::try_from(id).ok()?)?;
         // Weight multi-feature zones by bounding-box area; rejection keeps it uniform.
-        let areas: Vec<f64> = parts.iter().map(|&i| {
-            let b = self.zones[i].bbox;
-            (b[2] - b[0]) * (b[3] - b[1])
-        }).collect();
+        let areas: Vec<f64> = parts
+            .iter()
+            .map(|&i| {
+                let b = self.zones[i].bbox;
+                (b[2] - b[0]) * (b[3] - b[1])
+            })
+            .collect();
         let total: f64 = areas.iter().sum();
         for _ in 0..10_000 {
             let mut pick = rng.random_range(0.0..total);
@@ -214,7 +263,13 @@ impl ZoneGrid {
                 zones.zone_at(lon, lat).unwrap_or(0)
             })
             .collect();
-        let zones_in_area: Vec<u32> = cell_zone.iter().copied().filter(|&z| z != 0).collect::<BTreeSet<_>>().into_iter().collect();
+        let zones_in_area: Vec<u32> = cell_zone
+            .iter()
+            .copied()
+            .filter(|&z| z != 0)
+            .collect::<BTreeSet<_>>()
+            .into_iter()
+            .collect();
         let mut adj: BTreeMap<u32, BTreeSet<u32>> = BTreeMap::new();
         let (cols, rows) = (grid.cols as usize, grid.rows as usize);
         for r in 0..rows {
@@ -237,7 +292,10 @@ impl ZoneGrid {
         ZoneGrid {
             cell_zone,
             zones_in_area,
-            adjacency: adj.into_iter().map(|(k, v)| (k, v.into_iter().collect())).collect(),
+            adjacency: adj
+                .into_iter()
+                .map(|(k, v)| (k, v.into_iter().collect()))
+                .collect(),
         }
     }
 }
@@ -248,9 +306,21 @@ mod tests {
 
     #[test]
     fn squares_with_holes() {
-        let outer = vec![(0.0, 0.0), (10.0, 0.0), (10.0, 10.0), (0.0, 10.0), (0.0, 0.0)];
+        let outer = vec![
+            (0.0, 0.0),
+            (10.0, 0.0),
+            (10.0, 10.0),
+            (0.0, 10.0),
+            (0.0, 0.0),
+        ];
         let hole = vec![(4.0, 4.0), (6.0, 4.0), (6.0, 6.0), (4.0, 6.0), (4.0, 4.0)];
-        let z = Zone { id: 1, name: "x".into(), borough: "y".into(), polygons: vec![vec![outer, hole]], bbox: [0.0, 0.0, 10.0, 10.0] };
+        let z = Zone {
+            id: 1,
+            name: "x".into(),
+            borough: "y".into(),
+            polygons: vec![vec![outer, hole]],
+            bbox: [0.0, 0.0, 10.0, 10.0],
+        };
         assert!(z.contains(1.0, 1.0));
         assert!(!z.contains(5.0, 5.0));
         assert!(!z.contains(11.0, 5.0));
