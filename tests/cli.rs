@@ -146,7 +146,9 @@ fn printed_default_config_is_the_default() {
 fn prepare_then_run_a_real_scenario_from_the_command_line() {
     let data = std::env::var_os("MOVI_DATA")
         .map(std::path::PathBuf::from)
-        .unwrap_or_else(|| std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/nyc"));
+        .unwrap_or_else(|| {
+            std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/nyc")
+        });
     let dir = temp_dir("cli_prepare");
     let scen = dir.join("june");
     let out = movi()
@@ -162,25 +164,49 @@ fn prepare_then_run_a_real_scenario_from_the_command_line() {
         .arg(&scen)
         .output()
         .unwrap();
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let stdout = String::from_utf8_lossy(&out.stdout);
-    assert!(stdout.contains("missing_coordinates") && stdout.contains("off_network"), "{stdout}");
+    assert!(
+        stdout.contains("missing_coordinates") && stdout.contains("off_network"),
+        "{stdout}"
+    );
     let report: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(scen.join("prepare_report.json")).unwrap()).unwrap();
+        serde_json::from_str(&std::fs::read_to_string(scen.join("prepare_report.json")).unwrap())
+            .unwrap();
     assert_eq!(report["zones_in_area"], 233);
     let run = dir.join("run");
     let out = movi()
         .args(["run", "-q", "--scenario"])
         .arg(&scen)
-        .args(["--vehicles", "2000", "--demand-scale", "100", "--set", "sim.duration_min=180", "--out"])
+        .args([
+            "--vehicles",
+            "2000",
+            "--demand-scale",
+            "100",
+            "--set",
+            "sim.duration_min=180",
+            "--out",
+        ])
         .arg(&run)
         .output()
         .unwrap();
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let manifest: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(run.join("manifest.json")).unwrap()).unwrap();
     assert_eq!(manifest["scenario"], "june");
-    assert!(manifest["requests"].as_u64().unwrap() > 1000, "{}", manifest["requests"]);
+    assert!(
+        manifest["requests"].as_u64().unwrap() > 1000,
+        "{}",
+        manifest["requests"]
+    );
     // A date outside the scenario is a clear error.
     let out = movi()
         .args(["run", "--scenario"])

@@ -26,6 +26,8 @@ pub struct SimConfig {
     pub dispatch: DispatchConfig,
     /// Demand maps and forecast.
     pub demand: DemandConfig,
+    /// The receding-horizon LP policy (`rhc`).
+    pub rhc: RhcConfig,
     /// The built-in synthetic city (used when no scenario directory is given).
     pub synthetic: SyntheticConfig,
     /// What is written to the output directory.
@@ -129,13 +131,38 @@ pub struct DispatchConfig {
     pub policy: String,
     /// Reject penalty λ in the policy's reward (default 20, the paper's RHC value).
     pub lambda: f32,
-    /// Planning horizon T in dispatch cycles (default 3).
+    /// Planning horizon T in dispatch cycles: plans cover slots t0..=t0+T (default 3).
     pub horizon: u32,
     /// Dispatch cycle in minutes: how often the policy is asked (default 15).
     pub cycle_min: u32,
     /// Side of a dispatch region in service-grid cells (default 5, i.e. 750 m on 150 m
     /// cells; the paper's DQN regions are about 800 m).
     pub region_cells: u32,
+}
+
+/// Settings of the RHC policy (the paper's Section III); λ, T and the cycle are in
+/// [`DispatchConfig`].
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RhcConfig {
+    /// Discount γ per dispatch cycle (default 0.9).
+    pub gamma: f64,
+    /// Each region may send vehicles to at most this many nearest regions (by travel
+    /// time), among those reachable within one cycle (default 24).
+    pub max_neighbours: u32,
+    /// Regions: `auto` (taxi zones when the scenario has them, else grid regions of
+    /// `grid_region_cells`), `zones` or `grid` (default `auto`).
+    pub regions: String,
+    /// Side of an RHC grid region in 150 m cells (default 10: 1.5 km, about the size of a
+    /// Manhattan taxi zone).
+    pub grid_region_cells: u32,
+    /// Wall-clock limit of one LP solve, seconds; a solve that hits it dispatches nothing
+    /// that cycle and is logged (default unset: no limit, so results never depend on the
+    /// machine's speed).
+    pub time_limit_s: Option<f64>,
+    /// Destination shares P(d|o) below this are dropped from the LP's dynamics, to keep
+    /// it sparse (default 0.01).
+    pub min_share: f64,
 }
 
 /// Demand inference settings.
@@ -217,6 +244,7 @@ impl Default for SimConfig {
             matching: MatchingConfig::default(),
             dispatch: DispatchConfig::default(),
             demand: DemandConfig::default(),
+            rhc: RhcConfig::default(),
             synthetic: SyntheticConfig::default(),
             output: OutputConfig::default(),
         }
@@ -261,6 +289,19 @@ impl Default for DispatchConfig {
             horizon: 3,
             cycle_min: 15,
             region_cells: 5,
+        }
+    }
+}
+
+impl Default for RhcConfig {
+    fn default() -> Self {
+        RhcConfig {
+            gamma: 0.9,
+            max_neighbours: 24,
+            regions: "auto".into(),
+            grid_region_cells: 10,
+            time_limit_s: None,
+            min_share: 0.01,
         }
     }
 }
@@ -477,6 +518,27 @@ impl SimConfig {
                 k,
                 "a positive multiple of the recorded rate",
             );
+        }
+        let r = &self.rhc;
+        if !(r.gamma > 0.0 && r.gamma <= 1.0) {
+            return bad("rhc.gamma", r.gamma, "a discount in (0, 1]");
+        }
+        if r.grid_region_cells == 0 {
+            return bad("rhc.grid_region_cells", 0, "at least 1");
+        }
+        if r.max_neighbours == 0 {
+            return bad("rhc.max_neighbours", 0, "at least 1");
+        }
+        if !["auto", "zones", "grid"].contains(&r.regions.as_str()) {
+            return bad("rhc.regions", &r.regions, "auto, zones or grid");
+        }
+        if let Some(t) = r.time_limit_s
+            && !(t.is_finite() && t > 0.0)
+        {
+            return bad("rhc.time_limit_s", t, "a positive number of seconds");
+        }
+        if !(0.0..1.0).contains(&r.min_share) {
+            return bad("rhc.min_share", r.min_share, "a share in [0, 1)");
         }
         let y = &self.synthetic;
         if y.avenues < 2 || y.streets < 2 {

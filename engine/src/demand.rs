@@ -60,13 +60,18 @@ pub struct DemandMaps {
     pub forecast: Vec<f32>,
     /// Forecast horizon, seconds.
     pub horizon_s: SimSeconds,
+    /// Forecasts for consecutive slots of `slot_s` from the last update (planning
+    /// policies look several slots ahead).
+    pub slots: Vec<Vec<f32>>,
+    /// Length of a planning slot, seconds.
+    pub slot_s: SimSeconds,
     /// When the forecast was last updated (negative before the first).
     pub forecast_at_s: SimSeconds,
 }
 
 impl DemandMaps {
     /// Empty maps for a grid.
-    pub fn new(cells: usize, horizon_s: SimSeconds) -> Self {
+    pub fn new(cells: usize, horizon_s: SimSeconds, slot_s: SimSeconds, slots: usize) -> Self {
         DemandMaps {
             arrivals: Vec::new(),
             recent: vec![0; cells],
@@ -74,6 +79,8 @@ impl DemandMaps {
             idle: vec![0; cells],
             forecast: vec![0.0; cells],
             horizon_s,
+            slots: vec![vec![0.0; cells]; slots],
+            slot_s,
             forecast_at_s: -1,
         }
     }
@@ -118,6 +125,15 @@ impl HistoricalAverage {
             })
             .collect();
         HistoricalAverage { means, cells }
+    }
+
+    /// The same table with every mean multiplied by `k` (history trips standing for `k`
+    /// requests each).
+    pub fn scaled(mut self, k: f64) -> Self {
+        for m in &mut self.means {
+            *m = (*m as f64 * k) as f32;
+        }
+        self
     }
 
     fn slot_means(&self, kind: usize, slot: usize) -> &[f32] {

@@ -61,6 +61,10 @@ pub struct FleetObservation<'a> {
     pub forecast_per_cell: &'a [f32],
     /// Length of the forecast horizon, seconds.
     pub forecast_horizon_s: SimSeconds,
+    /// Forecast requests per cell for consecutive planning slots from now.
+    pub forecast_slots: &'a [Vec<f32>],
+    /// Length of a planning slot, seconds.
+    pub forecast_slot_s: SimSeconds,
 }
 
 /// Send a vehicle to a point.
@@ -97,6 +101,12 @@ pub trait DispatchPolicy: Send + Sync {
 
     /// The parameters it runs with, by name (`lambda`, `horizon`, ...), for the summary.
     fn parameters(&self) -> Vec<(&'static str, f64)> {
+        Vec::new()
+    }
+
+    /// Tables the policy logged during the run (file name, rows), written into the
+    /// output directory at the end (RHC's `rhc_solves.parquet`). Default: none.
+    fn tables(&mut self) -> Vec<(&'static str, arrow_array::RecordBatch)> {
         Vec::new()
     }
 

@@ -911,6 +911,7 @@ pub fn load(dir: &Path, config: &SimConfig) -> Result<Scenario> {
             to_s: span_to - start_s,
         }),
         source_dir: Some(dir.to_path_buf()),
+        history_weight: 1.0,
     };
     scenario.retain_inside_grid();
     Ok(scenario)

@@ -51,6 +51,9 @@ pub struct Scenario {
     pub demand_pool: Option<DemandPool>,
     /// The prepared scenario directory this came from (for policies' cached tables).
     pub source_dir: Option<std::path::PathBuf>,
+    /// How many requests each history trip stands for (1 unless `--demand-scale` resampled
+    /// the requests: the forecast built from the history is scaled alike).
+    pub history_weight: f64,
 }
 
 /// Trips to resample demand from, and the time span they cover.
@@ -113,6 +116,7 @@ impl Scenario {
             zones: None,
             demand_pool: None,
             source_dir: None,
+            history_weight: 1.0,
         })
     }
 
@@ -140,6 +144,7 @@ impl Scenario {
             sha256: trips::checksum(&trips),
         });
         self.trips = trips;
+        self.history_weight = scale;
         self.retain_inside_grid();
         Ok(())
     }

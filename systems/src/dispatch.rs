@@ -73,6 +73,8 @@ pub fn dispatch(
         recent_requests_per_cell: &maps.recent,
         forecast_per_cell: &maps.forecast,
         forecast_horizon_s: maps.horizon_s,
+        forecast_slots: &maps.slots,
+        forecast_slot_s: maps.slot_s,
     };
     let orders = match policy.0.decide(&obs, &mut rng.0) {
         Ok(o) => o,

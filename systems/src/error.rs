@@ -9,9 +9,9 @@ pub enum SystemsError {
     /// An engine error (config, network, output, policy failure).
     #[error(transparent)]
     Engine(#[from] EngineError),
-    /// The policy name is unknown.
+    /// The policy could not be built (unknown name, or the scenario lacks what it needs).
     #[error(transparent)]
-    UnknownPolicy(#[from] crate::policies::UnknownPolicy),
+    Policy(#[from] crate::policies::PolicyBuildError),
     /// The schedule could not be built (a missing ordering between systems).
     #[error("schedule: {0}")]
     Schedule(String),

@@ -67,6 +67,16 @@ pub fn infer_demand(
             space.grid.len()
         );
         maps.forecast = forecast;
+        for k in 0..maps.slots.len() {
+            let slot = model.0.forecast(&DemandInput {
+                clock: &clock,
+                from_s: t + k as i64 * maps.slot_s,
+                horizon_s: maps.slot_s,
+                grid: &space.grid,
+                recent: &maps.recent,
+            });
+            maps.slots[k] = slot;
+        }
         maps.forecast_at_s = t;
     }
 

@@ -15,7 +15,7 @@
 //! the smaller vehicle id.
 
 use movi_engine::components::VehicleId;
-use movi_engine::grid::{CellId, RegionGrid, RegionId};
+use movi_engine::grid::{CellId, RegionGrid, RegionId, ServiceGrid};
 use movi_engine::policy::DispatchCommand;
 use std::collections::BTreeMap;
 
@@ -107,12 +107,21 @@ impl MismatchMap {
 /// Idle vehicles per cell, each list sorted by id.
 pub type IdleByCell = BTreeMap<CellId, Vec<VehicleId>>;
 
+/// The cells of every region of a [`RegionGrid`], by region id.
+pub fn grid_region_cells(regions: &RegionGrid) -> Vec<Vec<CellId>> {
+    (0..regions.len() as RegionId)
+        .map(|r| regions.cells_of(r))
+        .collect()
+}
+
 /// Turns region-to-region move counts into vehicle orders by the η rule. `moves` are
-/// `(from_region, to_region, count)`; moves that find no vehicle left in their source
-/// region are skipped. Orders target the centre of the chosen cell.
+/// `(from_region, to_region, count)` with regions as indices into `region_cells`; moves
+/// that find no vehicle left in their source region are skipped. Orders target the centre
+/// of the chosen cell.
 pub fn place_moves(
     map: &mut MismatchMap,
-    regions: &RegionGrid,
+    grid: &ServiceGrid,
+    region_cells: &[Vec<CellId>],
     idle: &mut IdleByCell,
     moves: &[(RegionId, RegionId, u32)],
 ) -> Vec<DispatchCommand> {
@@ -121,8 +130,8 @@ pub fn place_moves(
         if from == to {
             continue;
         }
-        let src_cells = regions.cells_of(from);
-        let dst_cells = regions.cells_of(to);
+        let src_cells = &region_cells[from as usize];
+        let dst_cells = &region_cells[to as usize];
         for _ in 0..count {
             // Only cells that still hold an unassigned vehicle can be a source.
             let candidates: Vec<CellId> = src_cells
@@ -131,7 +140,7 @@ pub fn place_moves(
                 .filter(|c| idle.get(c).is_some_and(|v| !v.is_empty()))
                 .collect();
             let (Some(src), Some(dst)) =
-                (map.source_cell(&candidates), map.target_cell(&dst_cells))
+                (map.source_cell(&candidates), map.target_cell(dst_cells))
             else {
                 break;
             };
@@ -140,7 +149,7 @@ pub fn place_moves(
             map.move_vehicle(src, dst);
             out.push(DispatchCommand {
                 vehicle,
-                target: regions.cells.center(dst),
+                target: grid.center(dst),
             });
         }
     }
@@ -151,7 +160,6 @@ pub fn place_moves(
 mod tests {
     use super::*;
     use glam::Vec2;
-    use movi_engine::grid::ServiceGrid;
 
     #[test]
     fn eta_is_the_papers_share_difference() {
@@ -176,7 +184,8 @@ mod tests {
         let mut idle = IdleByCell::new();
         idle.insert(0, vec![4, 9]);
         idle.insert(1, vec![2]);
-        let orders = place_moves(&mut map, &regions, &mut idle, &[(0, 1, 2), (0, 1, 5)]);
+        let cells = grid_region_cells(&regions);
+        let orders = place_moves(&mut map, &grid, &cells, &mut idle, &[(0, 1, 2), (0, 1, 5)]);
         // Cell 0 has the larger surplus: its smaller id goes first, to cell 2 (ties: lower
         // id); then η(2) has risen, so the next goes to cell 7. The second move runs out
         // of vehicles after one.

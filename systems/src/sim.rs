@@ -105,7 +105,7 @@ impl<'a> SimulationBuilder<'a> {
         let clock = SimClock::new(start, dt, end, config.sim.warmup_min as i64 * 60);
         let policy = match self.policy {
             Some(p) => p,
-            None => crate::policies::build(&config.dispatch.policy, config)?,
+            None => crate::policies::build(&config.dispatch.policy, config, scenario)?,
         };
         let grid = scenario.grid;
         let regions = RegionGrid::new(grid, config.dispatch.region_cells);
@@ -202,6 +202,8 @@ impl<'a> SimulationBuilder<'a> {
         world.insert_resource(DemandMaps::new(
             grid.len(),
             config.demand.horizon_min as i64 * 60,
+            config.dispatch.cycle_min as i64 * 60,
+            config.dispatch.horizon as usize + 1,
         ));
         world.insert_resource(ForecastCadence {
             update_s: config.demand.update_min as i64 * 60,
@@ -372,6 +374,19 @@ impl Simulation {
             .world
             .remove_resource::<Recorder>()
             .expect("the recorder lives until finish");
-        Ok(recorder.finish(&self.labels, self.out_dir.as_deref(), self.write_vehicles)?)
+        let mut policy = self
+            .world
+            .remove_resource::<Policy>()
+            .expect("the policy lives until finish");
+        let extra = policy.0.tables();
+        let mut outcome =
+            recorder.finish(&self.labels, self.out_dir.as_deref(), self.write_vehicles)?;
+        if let Some(dir) = &self.out_dir {
+            for (name, batch) in extra {
+                movi_engine::output::write_batch(&dir.join(name), &batch)?;
+                outcome.tables.push((name, batch.num_rows() as u64));
+            }
+        }
+        Ok(outcome)
     }
 }

@@ -83,6 +83,7 @@ pub fn tiny_scenario(mut trips: Vec<Trip>) -> Scenario {
         zones: None,
         demand_pool: None,
         source_dir: None,
+        history_weight: 1.0,
     }
 }
 

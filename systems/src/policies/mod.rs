@@ -5,14 +5,17 @@
 //! trait object and never asks which one it runs.
 
 mod none;
+pub mod rhc;
 
 pub use none::NoDispatch;
+pub use rhc::Rhc;
 
 use movi_engine::config::SimConfig;
 use movi_engine::policy::DispatchPolicy;
+use movi_engine::scenario::Scenario;
 
 /// Names accepted by [`build`] (and `--policy`).
-pub const POLICY_NAMES: &[&str] = &["none"];
+pub const POLICY_NAMES: &[&str] = &["none", "rhc"];
 
 /// An unknown policy name.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -24,14 +27,36 @@ pub struct UnknownPolicy {
     pub known: String,
 }
 
-/// Builds the policy called `name` for a run with `config`.
-pub fn build(name: &str, config: &SimConfig) -> Result<Box<dyn DispatchPolicy>, UnknownPolicy> {
-    let _ = config;
+/// Why a policy could not be built.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum PolicyBuildError {
+    /// The name is unknown.
+    #[error(transparent)]
+    Unknown(#[from] UnknownPolicy),
+    /// The scenario lacks what the policy needs.
+    #[error("policy `{policy}`: {message}")]
+    Scenario {
+        /// The policy.
+        policy: String,
+        /// What is missing.
+        message: String,
+    },
+}
+
+/// Builds the policy called `name` for a run of `scenario` with `config`.
+pub fn build(
+    name: &str,
+    config: &SimConfig,
+    scenario: &Scenario,
+) -> Result<Box<dyn DispatchPolicy>, PolicyBuildError> {
     match name {
         "none" => Ok(Box::new(NoDispatch)),
+        "rhc" => Ok(Box::new(Rhc::new(config, scenario)?)),
         _ => Err(UnknownPolicy {
             name: name.to_string(),
             known: POLICY_NAMES.join(", "),
-        }),
+        }
+        .into()),
     }
 }
