@@ -25,7 +25,6 @@
 //! covers Monday 4 a.m. to the next Monday 4 a.m. Without a training window, training
 //! trips are those before the test window.
 
-use crate::clock::SimSeconds;
 use crate::config::SimConfig;
 use crate::error::{EngineError, Result};
 use crate::geo::{LonLatBox, Projection};
@@ -938,9 +937,4 @@ pub fn read_table(path: &Path) -> Result<BTreeMap<(u32, u32), f32>> {
         }
     }
     Ok(out)
-}
-
-/// Seconds of a [`SimSeconds`] span, for messages.
-pub fn span_hours(from: SimSeconds, to: SimSeconds) -> f64 {
-    (to - from) as f64 / 3600.0
 }

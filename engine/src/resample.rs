@@ -118,8 +118,8 @@ mod tests {
         };
         let mut rng = SimRng::new(1).stream("demand.resample");
         let out = resample(&pool, start, 2 * 3600, 100.0, &grid, &mut rng);
-        // Monday 4-5 a.m. has one occurrence in the pool (Tuesday is another weekday bin):
-        // 5 trips an hour on Monday... the pool has Monday 4-5 with 10 trips (one day).
+        // Monday 4-5 a.m. occurs once in the pool's span, with 10 trips: 100 × 10 an hour.
+        // Monday 5-6 a.m. has 2 trips: 200 an hour.
         let first: usize = out.iter().filter(|t| t.request_s < 3600).count();
         let second: usize = out.iter().filter(|t| t.request_s >= 3600).count();
         assert!((800..1200).contains(&first), "{first}");

@@ -16,7 +16,7 @@
 //!
 //! The first five are mechanics: they change the world and report what happened as
 //! messages. Only the last reads those messages, so measurement never feeds back into the
-//! simulation (A/B Street's events). Policies live in [`policies`] behind
+//! simulation (A/B Street's events). Policies (`none`, `rhc`) live in [`policies`] behind
 //! [`DispatchPolicy`](movi_engine::policy::DispatchPolicy); [`placement`] holds the η
 //! placement they share. [`sim`] assembles a world and drives it; [`run`] adds the output
 //! directory and manifest.

@@ -139,8 +139,7 @@ pub fn place_moves(
                 .copied()
                 .filter(|c| idle.get(c).is_some_and(|v| !v.is_empty()))
                 .collect();
-            let (Some(src), Some(dst)) =
-                (map.source_cell(&candidates), map.target_cell(dst_cells))
+            let (Some(src), Some(dst)) = (map.source_cell(&candidates), map.target_cell(dst_cells))
             else {
                 break;
             };

@@ -17,7 +17,7 @@
 //! the thread count. TLC files are unquoted; a line containing quotes is parsed by the
 //! `csv` crate instead of the fast splitter.
 
-use super::clean::{CleaningReport, CleaningRules, DropReason, haversine_m};
+use super::clean::{CleaningReport, CleaningRules, DropReason};
 use super::zones::TaxiZones;
 use crate::error::{EngineError, Result};
 use arrow_array::{Array, ArrayRef, RecordBatch};
@@ -226,7 +226,6 @@ impl TripFilter<'_> {
             report.drop(DropReason::OffNetwork);
             return None;
         }
-        let _ = haversine_m;
         report.rows_kept += 1;
         Some(CleanTrip {
             pickup_s: row.pickup,
