@@ -133,6 +133,12 @@ struct RunArgs {
     /// Fleet size; overrides `fleet.size`.
     #[arg(long, visible_alias = "vehicles", value_name = "N")]
     fleet: Option<u32>,
+    /// Reject penalty λ of the dispatch policy; overrides `dispatch.lambda`.
+    #[arg(long)]
+    lambda: Option<f32>,
+    /// Planning horizon T in dispatch cycles; overrides `dispatch.horizon`.
+    #[arg(long)]
+    horizon: Option<u32>,
     /// Simulated days (each 1440 minutes from `sim.start`); overrides `sim.duration_min`.
     #[arg(long, value_name = "D")]
     days: Option<u32>,
@@ -178,6 +184,12 @@ fn resolve_config(args: &RunArgs) -> Result<SimConfig> {
     }
     if let Some(fleet) = args.fleet {
         config.fleet.size = fleet;
+    }
+    if let Some(lambda) = args.lambda {
+        config.dispatch.lambda = lambda;
+    }
+    if let Some(horizon) = args.horizon {
+        config.dispatch.horizon = horizon;
     }
     if let Some(days) = args.days {
         config.sim.duration_min = days

@@ -1,0 +1,270 @@
+//! Loading a prepared scenario directory into a [`Scenario`] for a run.
+
+use super::{FORMAT, ScenarioMeta, err};
+use crate::config::SimConfig;
+use crate::error::{EngineError, Result};
+use crate::ingest::tlc::CleanTrip;
+use crate::ingest::zones::ZoneGrid;
+use crate::manifest::{InputChecksum, file_sha256};
+use crate::output::read_batches;
+use crate::road::{RoadEdge, RoadNetwork, RoadNode};
+use crate::scenario::{DemandPool, Scenario};
+use crate::travel_time::CongestedRoadTimes;
+use crate::trips::{self, Trip};
+use arrow_array::Float64Array;
+use arrow_array::cast::AsArray;
+use arrow_array::types::{
+    Float64Type, Int64Type, TimestampMillisecondType, UInt32Type, UInt64Type,
+};
+use chrono::NaiveDateTime;
+use glam::Vec2;
+use std::collections::BTreeMap;
+use std::path::Path;
+
+fn read_trip_file(path: &Path, start: i64) -> Result<Vec<(Trip, CleanTrip)>> {
+    let mut out = Vec::new();
+    for b in read_batches(path)? {
+        let col = |n: &str| {
+            b.column_by_name(n)
+                .cloned()
+                .ok_or_else(|| err(path, format!("missing column `{n}`")))
+        };
+        let (id, pk, dr) = (col("trip_id")?, col("pickup_time")?, col("dropoff_time")?);
+        let (id, pk, dr) = (
+            id.as_primitive::<UInt64Type>(),
+            pk.as_primitive::<TimestampMillisecondType>(),
+            dr.as_primitive::<TimestampMillisecondType>(),
+        );
+        let f =
+            |n: &str| -> Result<Float64Array> { Ok(col(n)?.as_primitive::<Float64Type>().clone()) };
+        let (ol, oa, dl, da, dist) = (
+            f("pickup_lon")?,
+            f("pickup_lat")?,
+            f("dropoff_lon")?,
+            f("dropoff_lat")?,
+            f("distance_m")?,
+        );
+        for i in 0..b.num_rows() {
+            let c = CleanTrip {
+                pickup_s: pk.value(i) / 1000,
+                dropoff_s: dr.value(i) / 1000,
+                o_lon: ol.value(i),
+                o_lat: oa.value(i),
+                d_lon: dl.value(i),
+                d_lat: da.value(i),
+                distance_m: dist.value(i),
+            };
+            let t = Trip {
+                id: id.value(i),
+                request_s: c.pickup_s - start,
+                origin: Vec2::ZERO,
+                dest: Vec2::ZERO,
+                duration_s: (c.dropoff_s - c.pickup_s) as f32,
+                distance_m: c.distance_m as f32,
+            };
+            out.push((t, c));
+        }
+    }
+    Ok(out)
+}
+
+/// Loads a prepared scenario for a run configured by `config` (its `sim.start` must lie in
+/// the scenario's test window).
+pub fn load(dir: &Path, config: &SimConfig) -> Result<Scenario> {
+    let meta_path = dir.join("scenario.json");
+    let text = std::fs::read_to_string(&meta_path).map_err(|e| err(dir, format!("not a prepared scenario (no readable scenario.json: {e}); create one with `movi prepare`")))?;
+    let meta: ScenarioMeta =
+        serde_json::from_str(&text).map_err(|e| err(&meta_path, format!("malformed: {e}")))?;
+    if meta.format != FORMAT {
+        return Err(err(
+            &meta_path,
+            format!(
+                "format `{}`, expected `{FORMAT}`: prepare it again with this movi",
+                meta.format
+            ),
+        ));
+    }
+    let start: NaiveDateTime = config.start_time()?;
+    let start_s = start.and_utc().timestamp();
+    let end_s = start_s + config.sim.duration_min as i64 * 60;
+    let (span_from, span_to) = meta.requests_span;
+    if start_s < span_from || end_s > span_to {
+        let show = |s: i64| {
+            chrono::DateTime::from_timestamp(s, 0)
+                .map(|d| d.naive_utc().to_string())
+                .unwrap_or_default()
+        };
+        return Err(EngineError::ConfigValue {
+            field: "sim.start".into(),
+            value: format!("{} + {} min", config.sim.start, config.sim.duration_min),
+            expected: format!(
+                "a run inside the scenario's requests, {} to {}",
+                show(span_from),
+                show(span_to)
+            ),
+        });
+    }
+    let proj = meta.projection;
+    let to_trip = |(mut t, c): (Trip, CleanTrip)| {
+        t.origin = proj.to_local(c.o_lon, c.o_lat);
+        t.dest = proj.to_local(c.d_lon, c.d_lat);
+        t
+    };
+    let mut pool: Vec<Trip> = read_trip_file(&dir.join("requests.parquet"), start_s)?
+        .into_iter()
+        .map(to_trip)
+        .collect();
+    trips::sort_for_replay(&mut pool);
+    let end = end_s - start_s;
+    let run_trips: Vec<Trip> = pool
+        .iter()
+        .filter(|t| t.request_s >= 0 && t.request_s < end)
+        .copied()
+        .collect();
+    let mut history: Vec<Trip> = read_trip_file(&dir.join("history.parquet"), start_s)?
+        .into_iter()
+        .map(to_trip)
+        .collect();
+    trips::sort_for_replay(&mut history);
+
+    let nodes_b = read_batches(&dir.join("network_nodes.parquet"))?;
+    let mut nodes = Vec::new();
+    for b in &nodes_b {
+        let sid = b
+            .column_by_name("source_id")
+            .ok_or_else(|| err(dir, "network_nodes.parquet: no source_id"))?
+            .as_primitive::<Int64Type>()
+            .clone();
+        let lon = b
+            .column_by_name("lon")
+            .ok_or_else(|| err(dir, "network_nodes.parquet: no lon"))?
+            .as_primitive::<Float64Type>()
+            .clone();
+        let lat = b
+            .column_by_name("lat")
+            .ok_or_else(|| err(dir, "network_nodes.parquet: no lat"))?
+            .as_primitive::<Float64Type>()
+            .clone();
+        for i in 0..b.num_rows() {
+            nodes.push(RoadNode {
+                pos: proj.to_local(lon.value(i), lat.value(i)),
+                source_id: sid.value(i),
+            });
+        }
+    }
+    let mut edges = Vec::new();
+    for b in read_batches(&dir.join("network_edges.parquet"))? {
+        let u = |n: &str| {
+            b.column_by_name(n)
+                .map(|c| c.as_primitive::<UInt32Type>().clone())
+                .ok_or_else(|| err(dir, format!("network_edges.parquet: no {n}")))
+        };
+        let f = |n: &str| {
+            b.column_by_name(n)
+                .map(|c| c.as_primitive::<arrow_array::types::Float32Type>().clone())
+                .ok_or_else(|| err(dir, format!("network_edges.parquet: no {n}")))
+        };
+        let (from, to, len, time) = (u("from")?, u("to")?, f("length_m")?, f("time_s")?);
+        for i in 0..b.num_rows() {
+            edges.push((
+                from.value(i),
+                to.value(i),
+                RoadEdge {
+                    length_m: len.value(i),
+                    time_s: time.value(i),
+                },
+            ));
+        }
+    }
+    let (network, _) = RoadNetwork::from_parts(nodes, edges)?;
+    let mut cell_zone = vec![0u32; meta.grid.len()];
+    for b in read_batches(&dir.join("cell_zones.parquet"))? {
+        let c = b
+            .column_by_name("cell")
+            .ok_or_else(|| err(dir, "cell_zones.parquet: no cell"))?
+            .as_primitive::<UInt32Type>()
+            .clone();
+        let z = b
+            .column_by_name("zone")
+            .ok_or_else(|| err(dir, "cell_zones.parquet: no zone"))?
+            .as_primitive::<UInt32Type>()
+            .clone();
+        for i in 0..b.num_rows() {
+            if let Some(slot) = cell_zone.get_mut(c.value(i) as usize) {
+                *slot = z.value(i);
+            }
+        }
+    }
+    let zones_json: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(dir.join("zones.json")).map_err(|e| EngineError::Io {
+            path: dir.join("zones.json"),
+            source: e,
+        })?,
+    )
+    .map_err(|e| err(&dir.join("zones.json"), e.to_string()))?;
+    let zones_in_area: Vec<u32> = serde_json::from_value(zones_json["zones_in_area"].clone())
+        .map_err(|e| err(&dir.join("zones.json"), e.to_string()))?;
+    let adjacency: BTreeMap<u32, Vec<u32>> =
+        serde_json::from_value(zones_json["adjacency"].clone())
+            .map_err(|e| err(&dir.join("zones.json"), e.to_string()))?;
+    let mut inputs = meta.inputs.clone();
+    inputs.push(InputChecksum {
+        name: "scenario.requests".into(),
+        sha256: file_sha256(&dir.join("requests.parquet"))?,
+    });
+    inputs.push(InputChecksum {
+        name: "scenario.run_trips".into(),
+        sha256: trips::checksum(&run_trips),
+    });
+    let mut scenario = Scenario {
+        name: meta.name.clone(),
+        projection: proj,
+        network,
+        network_report: meta.network.clone(),
+        grid: meta.grid,
+        trips: run_trips,
+        history,
+        travel_times: CongestedRoadTimes {
+            hourly_factor: meta.congestion,
+        },
+        inputs,
+        dropped: meta.dropped.clone(),
+        zones: Some(ZoneGrid {
+            cell_zone,
+            zones_in_area,
+            adjacency,
+        }),
+        demand_pool: Some(DemandPool {
+            trips: pool,
+            from_s: span_from - start_s,
+            to_s: span_to - start_s,
+        }),
+        source_dir: Some(dir.to_path_buf()),
+        history_weight: 1.0,
+    };
+    scenario.retain_inside_grid();
+    Ok(scenario)
+}
+
+/// Reads a travel-time table of a prepared scenario (`region_times.parquet` or
+/// `zone_times.parquet`) as `(from, to) → seconds`.
+pub fn read_table(path: &Path) -> Result<BTreeMap<(u32, u32), f32>> {
+    let mut out = BTreeMap::new();
+    for b in read_batches(path)? {
+        let u = |n: &str| {
+            b.column_by_name(n)
+                .map(|c| c.as_primitive::<UInt32Type>().clone())
+                .ok_or_else(|| err(path, format!("no column `{n}`")))
+        };
+        let (from, to) = (u("from")?, u("to")?);
+        let s = b
+            .column_by_name("seconds")
+            .ok_or_else(|| err(path, "no column `seconds`"))?
+            .as_primitive::<arrow_array::types::Float32Type>()
+            .clone();
+        for i in 0..b.num_rows() {
+            out.insert((from.value(i), to.value(i)), s.value(i));
+        }
+    }
+    Ok(out)
+}
