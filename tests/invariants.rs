@@ -236,3 +236,52 @@ fn dispatching_run_keeps_every_invariant_and_counts_bad_commands() {
     assert!(outcome.vehicles.iter().any(|v| v.dispatched_s > 0.0));
     check_run(&dir, &scenario, &config, &outcome);
 }
+
+/// A policy that claims it may command busy vehicles: the environment still never re-routes
+/// a vehicle with a passenger job (regression test).
+struct Greedy;
+
+impl movi_engine::policy::DispatchPolicy for Greedy {
+    fn name(&self) -> &str {
+        "greedy"
+    }
+    fn commandable(&self) -> &[movi_engine::config::VehicleStateKind] {
+        use movi_engine::config::VehicleStateKind::*;
+        &[Idle, Dispatched, EnRoute, Occupied]
+    }
+    fn decide(
+        &mut self,
+        obs: &movi_engine::policy::FleetObservation<'_>,
+        _rng: &mut rand_chacha::ChaCha8Rng,
+    ) -> Result<Vec<movi_engine::policy::DispatchCommand>, movi_engine::policy::PolicyError> {
+        Ok(obs
+            .vehicles
+            .iter()
+            .map(|v| movi_engine::policy::DispatchCommand {
+                vehicle: v.id,
+                target: glam::Vec2::new(1800.0, 10_000.0),
+            })
+            .collect())
+    }
+}
+
+#[test]
+fn busy_vehicles_are_never_rerouted_even_if_a_policy_asks() {
+    let mut config = busy_morning();
+    config.sim.duration_min = 120;
+    let scenario = Scenario::synthetic(&config).unwrap();
+    let dir = temp_dir("invariants_busy");
+    let mut sim = SimulationBuilder::new(&config, &scenario)
+        .policy(Box::new(Greedy))
+        .output_dir(&dir)
+        .build()
+        .unwrap();
+    sim.run(|_| {}).unwrap();
+    let outcome = sim.finish().unwrap();
+    assert!(
+        outcome.summary.invalid_commands > 0,
+        "{:?}",
+        outcome.summary
+    );
+    check_run(&dir, &scenario, &config, &outcome);
+}

@@ -460,6 +460,13 @@ fn prepare_failures_leave_no_scenario_behind() {
     s.network = dir.join("missing.nodes.csv");
     assert!(prepared::prepare(&s).is_err());
     assert!(!out.exists());
+    // A training window without a test window would replay the training trips.
+    let mut s = spec(&out, vec![sample(6)], w);
+    s.test = None;
+    s.train = Some(w);
+    let e = prepared::prepare(&s).unwrap_err().to_string();
+    assert!(e.contains("--train-from"), "{e}");
+    assert!(!out.exists());
 }
 
 #[test]

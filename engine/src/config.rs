@@ -519,6 +519,13 @@ impl SimConfig {
                 "a positive multiple of the recorded rate",
             );
         }
+        if !self.dispatch.cycle_min.is_multiple_of(dm.update_min) {
+            return bad(
+                "dispatch.cycle_min",
+                self.dispatch.cycle_min,
+                "a multiple of demand.update_min, so every decision sees a forecast made at its own time",
+            );
+        }
         let r = &self.rhc;
         if !(r.gamma > 0.0 && r.gamma <= 1.0) {
             return bad("rhc.gamma", r.gamma, "a discount in (0, 1]");

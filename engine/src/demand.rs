@@ -11,7 +11,6 @@ use crate::grid::{CellId, ServiceGrid};
 use crate::trips::Trip;
 use bevy_ecs::prelude::*;
 use chrono::{Datelike, Duration, NaiveDateTime, Timelike};
-use std::collections::BTreeSet;
 
 /// Length of a historical slot, seconds.
 pub const SLOT_S: SimSeconds = 1800;
@@ -99,28 +98,48 @@ fn day_kind(weekday: u32) -> usize {
 }
 
 impl HistoricalAverage {
-    /// Builds the table from trips whose times are seconds relative to `start` (training
-    /// trips usually precede the run, so their times are negative). Trips outside the grid
-    /// are ignored. A day kind with no training day forecasts zero.
-    pub fn from_trips(trips: &[Trip], start: NaiveDateTime, grid: &ServiceGrid) -> Self {
+    /// Builds the table from trips whose times are seconds relative to `start`, observed
+    /// over `span` (`[from, to)` seconds, relative to `start`; training trips usually
+    /// precede the run, so both are negative). Each (day kind, half-hour) is averaged over
+    /// the number of times the span contains that half-hour — not over the dates that saw a
+    /// trip, which overcounts spans that start or end mid-day. Trips outside the grid or
+    /// the span are ignored; a half-hour the span never contains forecasts zero.
+    pub fn from_trips(
+        trips: &[Trip],
+        start: NaiveDateTime,
+        grid: &ServiceGrid,
+        span: (SimSeconds, SimSeconds),
+    ) -> Self {
         let cells = grid.len();
+        let key = |t: SimSeconds| {
+            let at = start + Duration::seconds(t);
+            let kind = day_kind(at.weekday().num_days_from_monday());
+            kind * SLOTS_PER_DAY + (at.hour() * 2 + at.minute() / 30) as usize
+        };
+        let mut occurrences = vec![0u32; 2 * SLOTS_PER_DAY];
+        let mut t = span.0.div_euclid(SLOT_S) * SLOT_S;
+        while t < span.1 {
+            // A half-hour counts when the span covers it entirely.
+            if t >= span.0 && t + SLOT_S <= span.1 {
+                occurrences[key(t)] += 1;
+            }
+            t += SLOT_S;
+        }
         let mut counts = vec![0f64; 2 * SLOTS_PER_DAY * cells];
-        let mut days: [BTreeSet<chrono::NaiveDate>; 2] = Default::default();
         for t in trips {
+            if t.request_s < span.0 || t.request_s >= span.1 {
+                continue;
+            }
             let Some(cell) = grid.cell_of(t.origin) else {
                 continue;
             };
-            let at = start + Duration::seconds(t.request_s);
-            let kind = day_kind(at.weekday().num_days_from_monday());
-            let slot = (at.hour() * 2 + at.minute() / 30) as usize;
-            days[kind].insert(at.date());
-            counts[(kind * SLOTS_PER_DAY + slot) * cells + cell as usize] += 1.0;
+            counts[key(t.request_s) * cells + cell as usize] += 1.0;
         }
         let means = counts
             .iter()
             .enumerate()
             .map(|(i, c)| {
-                let n = days[i / (SLOTS_PER_DAY * cells)].len();
+                let n = occurrences[i / cells];
                 if n == 0 { 0.0 } else { (c / n as f64) as f32 }
             })
             .collect();
@@ -198,7 +217,9 @@ mod tests {
             trips.push(trip(-3, 120, 10.0));
         }
         trips.push(trip(-3, 1_900, 200.0));
-        let mut ha = HistoricalAverage::from_trips(&trips, start, &grid);
+        // The history covers Thursday and Friday, 04:00 to 04:00.
+        let mut ha =
+            HistoricalAverage::from_trips(&trips, start, &grid, (-4 * 86_400, -2 * 86_400));
         let clock = SimClock::new(start, 60, 86_400, 0);
         let recent = vec![0; 2];
         let f = ha.forecast(&DemandInput {

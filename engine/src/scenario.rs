@@ -38,6 +38,9 @@ pub struct Scenario {
     pub trips: Vec<Trip>,
     /// Training trips (times relative to the run's start; usually negative).
     pub history: Vec<Trip>,
+    /// The span the training trips cover, `[from, to)` seconds relative to the run's
+    /// start (what the historical average divides by).
+    pub history_span: (SimSeconds, SimSeconds),
     /// Congestion profile of empty legs.
     pub travel_times: CongestedRoadTimes,
     /// Inputs and checksums.
@@ -110,6 +113,7 @@ impl Scenario {
             grid,
             trips,
             history,
+            history_span: (-history_s, 0),
             travel_times: city.congestion(),
             inputs,
             dropped: BTreeMap::new(),

@@ -92,7 +92,11 @@ impl BucketIndex {
             return None;
         }
         let (cx, cy) = self.bucket_xy(q);
-        let max_ring = (radius / self.bucket_m).ceil() as i32 + 1;
+        // Beyond the grid's own size a larger ring finds nothing new.
+        let max_ring = ((radius / self.bucket_m)
+            .ceil()
+            .min(self.cols.max(self.rows) as f32) as i32)
+            + 1;
         let mut best: Option<(u32, f32)> = None;
         for ring in 0..=max_ring {
             // Every point in ring r lies at least (r - 1) buckets away from q's bucket edge.

@@ -100,7 +100,9 @@ pub fn dispatch(
         let valid = id < ids.0.len()
             && !seen[id]
             && order.target.is_finite()
-            && commandable.contains(&views[id].state);
+            && commandable.contains(&views[id].state)
+            // A vehicle with a passenger job is never re-routed, whatever a policy claims.
+            && matches!(views[id].state, VehicleStateKind::Idle | VehicleStateKind::Dispatched);
         if !valid {
             invalid += 1;
             continue;

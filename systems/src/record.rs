@@ -380,9 +380,8 @@ pub fn record(
             rec.dispatches[d.vehicle as usize] += 1;
         }
     }
-    if clock.warmed_up() {
-        rec.totals.invalid_commands += events.invalid;
-    }
+    // Dispatch runs only inside the window, so every dropped command counts.
+    rec.totals.invalid_commands += events.invalid;
     for c in &events.changed {
         rec.state_changed(c);
     }

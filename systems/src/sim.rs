@@ -173,11 +173,15 @@ impl<'a> SimulationBuilder<'a> {
             None => None,
         };
         let demand = self.demand.unwrap_or_else(|| {
-            Box::new(HistoricalAverage::from_trips(
-                &scenario.history,
-                start,
-                &grid,
-            ))
+            Box::new(
+                HistoricalAverage::from_trips(
+                    &scenario.history,
+                    start,
+                    &grid,
+                    scenario.history_span,
+                )
+                .scaled(scenario.history_weight),
+            )
         });
         let travel = self
             .travel

@@ -77,6 +77,7 @@ pub fn tiny_scenario(mut trips: Vec<Trip>) -> Scenario {
         grid,
         trips,
         history: Vec::new(),
+        history_span: (0, 0),
         travel_times: CongestedRoadTimes::free_flow(),
         inputs: Vec::new(),
         dropped: BTreeMap::new(),

@@ -224,6 +224,7 @@ pub fn load(dir: &Path, config: &SimConfig) -> Result<Scenario> {
         grid: meta.grid,
         trips: run_trips,
         history,
+        history_span: (meta.history_span.0 - start_s, meta.history_span.1 - start_s),
         travel_times: CongestedRoadTimes {
             hourly_factor: meta.congestion,
         },

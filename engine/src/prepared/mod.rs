@@ -183,6 +183,8 @@ pub struct ScenarioMeta {
     pub train: Option<DateWindow>,
     /// Pickup span of `requests.parquet`, naive seconds `[from, to)`.
     pub requests_span: (i64, i64),
+    /// Span of `history.parquet`, naive seconds `[from, to)`.
+    pub history_span: (i64, i64),
     /// Hourly congestion factors.
     pub congestion: [f32; 24],
     /// Inputs and checksums.
@@ -349,6 +351,14 @@ fn cached_table(
 
 /// Runs `movi prepare`.
 pub fn prepare(spec: &PrepareSpec) -> Result<PrepareReport> {
+    if spec.train.is_some() && spec.test.is_none() {
+        return Err(EngineError::ConfigValue {
+            field: "--train-from/--train-to".into(),
+            value: String::new(),
+            expected: "a test window (--from/--to) too: without one every trip would be replayed"
+                .into(),
+        });
+    }
     if spec.trips.is_empty() {
         return Err(EngineError::ConfigValue {
             field: "--trips".into(),
@@ -487,6 +497,18 @@ fn prepare_into(spec: &PrepareSpec, dir: &Path) -> Result<PrepareReport> {
             ),
         });
     }
+    // The training span: the window if given, else from the first training trip's day
+    // start (4 a.m.) to the test window's start.
+    let history_span = match (train, test) {
+        (Some(w), _) => w,
+        (None, Some((a, _))) => {
+            let first = history.first().map_or(a, |t| t.pickup_s);
+            let day = (first - DAY_START_HOUR as i64 * 3600).div_euclid(86_400) * 86_400
+                + DAY_START_HOUR as i64 * 3600;
+            (day, a)
+        }
+        (None, None) => (0, 0),
+    };
     let requests_span = match test {
         Some(w) => w,
         None => (
@@ -666,6 +688,7 @@ fn prepare_into(spec: &PrepareSpec, dir: &Path) -> Result<PrepareReport> {
         test: spec.test,
         train: spec.train,
         requests_span,
+        history_span,
         congestion,
         inputs,
         dropped: total.dropped.clone(),

@@ -129,9 +129,6 @@ impl RhcInstance {
             n_vars += 1;
             p.add_var(c, (lo, hi))
         };
-        let active: Vec<bool> = (0..m)
-            .map(|i| self.x0[i] > 0.0 || self.arrivals.iter().any(|a| a[i] > 0.0))
-            .collect();
         // u[t] = list of (i, j, var)
         let mut u: Vec<Vec<(usize, usize, Variable)>> = Vec::with_capacity(t_n);
         let mut s: Vec<Vec<Option<Variable>>> = Vec::with_capacity(t_n);
@@ -140,11 +137,9 @@ impl RhcInstance {
             let disc = self.gamma.powi(t as i32);
             let mut ut = Vec::new();
             for i in 0..m {
-                let allowed = if t == 0 {
-                    self.x0[i] > 0.0
-                } else {
-                    active[i] || self.demand[t][i] > 0.0
-                };
+                // At t0 only regions holding idle vehicles can send any; later, any region
+                // may relay the vehicles that dispatches and served trips bring it.
+                let allowed = t > 0 || self.x0[i] > 0.0;
                 if !allowed {
                     continue;
                 }
