@@ -12,7 +12,7 @@
 
 use crate::error::{EngineError, Result};
 use glam::Vec2;
-use petgraph::algo::{astar, tarjan_scc};
+use petgraph::algo::tarjan_scc;
 use petgraph::graph::{DiGraph, NodeIndex};
 use petgraph::visit::EdgeRef;
 use rstar::RTree;
@@ -231,16 +231,85 @@ impl RoadNetwork {
 
     /// Fastest node path by A* with the straight-line / top-speed heuristic (admissible,
     /// so the path is optimal). Returns the free-flow time and the nodes.
+    ///
+    /// Scores live in per-thread arrays indexed by node (reset lazily by a generation
+    /// stamp) rather than in a hash map, and the heap breaks equal scores by node index,
+    /// so the answer is the same on every run and every thread.
     pub fn shortest_path(&self, from: NodeIndex, to: NodeIndex) -> Option<(f32, Vec<NodeIndex>)> {
+        use std::cell::RefCell;
+        use std::cmp::Reverse;
+        use std::collections::BinaryHeap;
+
+        #[derive(Default)]
+        struct Scratch {
+            g: Vec<f32>,
+            parent: Vec<u32>,
+            stamp: Vec<u32>,
+            generation: u32,
+        }
+        thread_local! {
+            static SCRATCH: RefCell<Scratch> = RefCell::new(Scratch::default());
+        }
+        /// Heap entry: f = g + h as ordered bits (non-negative floats order like their
+        /// bits), then node index.
+        type Entry = Reverse<(u32, u32)>;
+
+        let n = self.graph.node_count();
         let goal = self.graph[to].pos;
         let inv_speed = 1.0 / self.max_speed_mps;
-        astar(
-            &self.graph,
-            from,
-            |n| n == to,
-            |e| e.weight().time_s,
-            |n| self.graph[n].pos.distance(goal) * inv_speed,
-        )
+        let h = |v: usize| self.graph[NodeIndex::new(v)].pos.distance(goal) * inv_speed;
+        SCRATCH.with(|cell| {
+            let mut sc = cell.borrow_mut();
+            if sc.g.len() != n {
+                *sc = Scratch {
+                    g: vec![0.0; n],
+                    parent: vec![0; n],
+                    stamp: vec![0; n],
+                    generation: 0,
+                };
+            }
+            sc.generation = sc.generation.wrapping_add(1);
+            if sc.generation == 0 {
+                sc.stamp.iter_mut().for_each(|s| *s = 0);
+                sc.generation = 1;
+            }
+            let generation = sc.generation;
+            let (src, dst) = (from.index(), to.index());
+            let mut heap: BinaryHeap<Entry> = BinaryHeap::new();
+            sc.g[src] = 0.0;
+            sc.parent[src] = src as u32;
+            sc.stamp[src] = generation;
+            heap.push(Reverse((h(src).to_bits(), src as u32)));
+            while let Some(Reverse((f_bits, v))) = heap.pop() {
+                let v = v as usize;
+                let gv = sc.g[v];
+                // Stale entry: a better path to v was found after this one was pushed.
+                if f32::from_bits(f_bits) > gv + h(v) + 1e-3 {
+                    continue;
+                }
+                if v == dst {
+                    let mut path = vec![to];
+                    let mut cur = v;
+                    while cur != src {
+                        cur = sc.parent[cur] as usize;
+                        path.push(NodeIndex::new(cur));
+                    }
+                    path.reverse();
+                    return Some((gv, path));
+                }
+                for e in self.graph.edges(NodeIndex::new(v)) {
+                    let w = e.target().index();
+                    let cand = gv + e.weight().time_s;
+                    if sc.stamp[w] != generation || cand < sc.g[w] {
+                        sc.stamp[w] = generation;
+                        sc.g[w] = cand;
+                        sc.parent[w] = v as u32;
+                        heap.push(Reverse(((cand + h(w)).to_bits(), w as u32)));
+                    }
+                }
+            }
+            None
+        })
     }
 
     /// The fastest route from one point to another, through their nearest nodes.

@@ -50,7 +50,7 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
 /// Format tag of `scenario.json`.
-pub const FORMAT: &str = "movi-scenario/1";
+pub const FORMAT: &str = "movi-scenario/2";
 /// Hour at which a day starts.
 pub const DAY_START_HOUR: u32 = 4;
 
