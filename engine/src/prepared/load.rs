@@ -73,17 +73,18 @@ fn read_trip_file(path: &Path, start: i64) -> Result<Vec<(Trip, CleanTrip)>> {
 pub fn load(dir: &Path, config: &SimConfig) -> Result<Scenario> {
     let meta_path = dir.join("scenario.json");
     let text = std::fs::read_to_string(&meta_path).map_err(|e| err(dir, format!("not a prepared scenario (no readable scenario.json: {e}); create one with `movi prepare`")))?;
-    let meta: ScenarioMeta =
+    let raw: serde_json::Value =
         serde_json::from_str(&text).map_err(|e| err(&meta_path, format!("malformed: {e}")))?;
-    if meta.format != FORMAT {
+    // Check the format before the fields, so an older scenario gets a useful message.
+    let format = raw["format"].as_str().unwrap_or("none");
+    if format != FORMAT {
         return Err(err(
             &meta_path,
-            format!(
-                "format `{}`, expected `{FORMAT}`: prepare it again with this movi",
-                meta.format
-            ),
+            format!("format `{format}`, expected `{FORMAT}`: prepare it again with this movi"),
         ));
     }
+    let meta: ScenarioMeta =
+        serde_json::from_value(raw).map_err(|e| err(&meta_path, format!("malformed: {e}")))?;
     let start: NaiveDateTime = config.start_time()?;
     let start_s = start.and_utc().timestamp();
     let end_s = start_s + config.sim.duration_min as i64 * 60;
