@@ -4,7 +4,7 @@
 
 mod common;
 
-use common::temp_dir;
+use common::{data, temp_dir};
 use glam::Vec2;
 use movi_engine::config::SimConfig;
 use movi_engine::geo::{LonLatBox, Projection};
@@ -15,18 +15,6 @@ use movi_engine::ingest::zones::TaxiZones;
 use movi_engine::prepared::{self, DateWindow, PrepareSpec};
 use movi_systems::SimulationBuilder;
 use std::path::{Path, PathBuf};
-
-fn data() -> PathBuf {
-    let dir = std::env::var_os("MOVI_DATA")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/nyc"));
-    assert!(
-        dir.join("trips").is_dir(),
-        "real data not found at {} (set MOVI_DATA to the folder holding trips/, zones/, osm/)",
-        dir.display()
-    );
-    dir
-}
 
 fn sample(month: u32) -> PathBuf {
     data().join(format!("trips/yellow_tripdata_2016-{month:02}.sample.csv"))

@@ -151,3 +151,17 @@ pub fn temp_dir(name: &str) -> std::path::PathBuf {
     std::fs::create_dir_all(&dir).unwrap();
     dir
 }
+
+/// The shared real data (`../shared/data/nyc`, or `$MOVI_DATA`); panics — never skips —
+/// when it is missing, so a CI without it cannot pass silently.
+pub fn data() -> std::path::PathBuf {
+    let dir = std::env::var_os("MOVI_DATA")
+        .map(std::path::PathBuf::from)
+        .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/nyc"));
+    assert!(
+        dir.join("trips").is_dir(),
+        "real data not found at {} (set MOVI_DATA to the folder holding trips/, zones/, osm/)",
+        dir.display()
+    );
+    dir
+}

@@ -579,11 +579,14 @@ pub fn read_parquet(
                     d_lon,
                     d_lat,
                 } => {
-                    let v = |k: usize| number_at(&c(k), i).unwrap_or(0.0);
+                    let v = |k: usize| number_at(batch.column(k), i).unwrap_or(0.0);
                     Some(RawEnds::Points(v(o_lon), v(o_lat), v(d_lon), v(d_lat)))
                 }
                 EndColumns::Zones { pu, du } => {
-                    match (number_at(&c(pu), i), number_at(&c(du), i)) {
+                    match (
+                        number_at(batch.column(pu), i),
+                        number_at(batch.column(du), i),
+                    ) {
                         (Some(a), Some(b)) => Some(RawEnds::Zones(a as i64, b as i64)),
                         _ => None,
                     }
