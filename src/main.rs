@@ -24,6 +24,8 @@ use movi_engine::scenario::Scenario;
 use movi_systems::policies::POLICY_NAMES;
 use movi_systems::{BuildInfo, run_to_dir};
 use std::io::IsTerminal;
+
+mod sweep;
 use std::path::PathBuf;
 
 /// The documented default configuration (kept equal to `SimConfig::default()` by a test).
@@ -57,6 +59,16 @@ enum Command {
     ///   --from 2016-06-06 --to 2016-06-12 --train-from 2016-05-01 --train-to 2016-05-31
     ///   --out scenarios/june
     Prepare(PrepareArgs),
+    /// Run a parameter sweep: every policy × every combination of `--set` values × seeds,
+    /// in parallel, into a hive-partitioned directory
+    /// (`DIR/policy=rhc/lambda=20/horizon=3/seed=1/summary.parquet`, ...) that
+    /// `pl.scan_parquet("DIR/**/summary.parquet", hive_partitioning=True)` reads whole.
+    /// Finished points are skipped on a rerun. A seed fixes the requests, so policies are
+    /// compared on the same demand.
+    ///
+    /// Example: movi sweep --set lambda=0,10,20,30,40 --set horizon=1,2,3 --policy none,rhc
+    ///   --seeds 5 --out sweeps/lambda
+    Sweep(SweepArgs),
     /// Print the default configuration, every field documented, as TOML.
     Config {
         /// Print the defaults (the only mode today; kept for scripts that name it).
@@ -113,6 +125,44 @@ struct PrepareArgs {
 }
 
 #[derive(clap::Args, Debug)]
+struct SweepArgs {
+    /// Base TOML configuration (default: the built-in defaults).
+    #[arg(long, short)]
+    config: Option<PathBuf>,
+    /// A scenario directory made by `movi prepare` (default: the synthetic city).
+    #[arg(long)]
+    scenario: Option<PathBuf>,
+    /// An axis: `NAME=V1,V2,...` (repeatable). NAME is a config key (`dispatch.lambda`) or
+    /// a short name: lambda, horizon, cycle, fleet, demand_scale.
+    #[arg(long = "set", value_name = "NAME=VALUES")]
+    axes: Vec<String>,
+    /// Policies, comma-separated.
+    #[arg(long, default_value = "none", value_delimiter = ',')]
+    policy: Vec<String>,
+    /// Seeds 1..=N for every combination.
+    #[arg(long, default_value_t = 1)]
+    seeds: u64,
+    /// Points run at once (default: the number of cores).
+    #[arg(long)]
+    jobs: Option<usize>,
+    /// Sweep directory.
+    #[arg(long, short)]
+    out: PathBuf,
+    /// Print the points (index, directory) and exit.
+    #[arg(long)]
+    list: bool,
+    /// Run only point K (as listed by --list), e.g. one task of a job array.
+    #[arg(long, value_name = "K")]
+    point: Option<usize>,
+    /// Write a Slurm job-array script (one task per point) to FILE and exit.
+    #[arg(long, value_name = "FILE")]
+    emit_slurm: Option<PathBuf>,
+    /// No progress bar.
+    #[arg(long, short)]
+    quiet: bool,
+}
+
+#[derive(clap::Args, Debug)]
 struct RunArgs {
     /// A scenario directory made by `movi prepare` (default: the built-in synthetic city).
     #[arg(long)]
@@ -158,6 +208,7 @@ fn main() -> Result<()> {
     match cli.command {
         Command::Run(args) => run(args),
         Command::Prepare(args) => prepare(args),
+        Command::Sweep(args) => sweep(args),
         Command::Config { print_default: _ } => {
             print!("{DEFAULT_CONFIG}");
             Ok(())
@@ -255,6 +306,95 @@ fn run(args: RunArgs) -> Result<()> {
             &args.out,
         );
     }
+    Ok(())
+}
+
+fn sweep(args: SweepArgs) -> Result<()> {
+    let base = match &args.config {
+        Some(p) => SimConfig::from_file(p)?,
+        None => SimConfig::default(),
+    };
+    for p in &args.policy {
+        if !POLICY_NAMES.contains(&p.as_str()) {
+            bail!(
+                "unknown policy `{p}`; known policies: {}",
+                POLICY_NAMES.join(", ")
+            );
+        }
+    }
+    let axes = args
+        .axes
+        .iter()
+        .map(|a| sweep::parse_axis(a))
+        .collect::<Result<Vec<_>>>()?;
+    if args.seeds == 0 {
+        bail!("--seeds 0: expected at least one seed");
+    }
+    let points = sweep::points(&base, &args.policy, &axes, args.seeds)?;
+    if args.list {
+        for p in &points {
+            println!("{}\t{}", p.index, p.rel_dir.display());
+        }
+        return Ok(());
+    }
+    if let Some(file) = &args.emit_slurm {
+        let forwarded: Vec<String> = {
+            let raw: Vec<String> = std::env::args().skip(2).collect();
+            let mut out = Vec::new();
+            let mut skip_next = false;
+            for a in raw {
+                if skip_next {
+                    skip_next = false;
+                    continue;
+                }
+                if a == "--emit-slurm" || a == "--point" {
+                    skip_next = true;
+                    continue;
+                }
+                if a.starts_with("--emit-slurm=") || a.starts_with("--point=") || a == "--list" {
+                    continue;
+                }
+                out.push(a);
+            }
+            out
+        };
+        std::fs::write(file, sweep::slurm_script(&forwarded, points.len()))
+            .with_context(|| format!("writing {}", file.display()))?;
+        println!("wrote {} ({} array tasks)", file.display(), points.len());
+        return Ok(());
+    }
+    let selected: Vec<sweep::Point> = match args.point {
+        Some(k) => vec![points.get(k).cloned().with_context(|| {
+            format!(
+                "--point {k}: the sweep has {} points (0..{})",
+                points.len(),
+                points.len()
+            )
+        })?],
+        None => points,
+    };
+    let jobs = args
+        .jobs
+        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+    let build = BuildInfo {
+        version: env!("CARGO_PKG_VERSION").to_string(),
+        git_commit: Some(env!("MOVI_GIT_COMMIT").to_string()).filter(|s| !s.is_empty()),
+    };
+    let started = std::time::Instant::now();
+    let (ran, skipped) = sweep::run_points(
+        &selected,
+        &args.out,
+        args.scenario.as_deref(),
+        jobs,
+        &build,
+        args.quiet,
+    )?;
+    println!(
+        "movi sweep: {} points into {} ({ran} run, {skipped} already complete) in {:.1} s",
+        selected.len(),
+        args.out.display(),
+        started.elapsed().as_secs_f64()
+    );
     Ok(())
 }
 

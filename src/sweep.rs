@@ -1,0 +1,222 @@
+//! `movi sweep`: the Cartesian product of policies × parameter values × seeds, run in
+//! parallel into a hive-partitioned directory, resumable, and splittable across machines.
+//!
+//! Points are numbered in a fixed order — policy, then each `--set` in the order given,
+//! then seed — so `--list` and `--point K` agree on every machine, and a Slurm job array
+//! (`--emit-slurm`) runs point `$SLURM_ARRAY_TASK_ID` per task into the same layout:
+//! `DIR/policy=rhc/lambda=20/horizon=3/seed=1/{summary,timeseries,...}.parquet`. A point
+//! whose `manifest.json` is complete and records the same configuration is skipped on a
+//! rerun; anything else (a crash, a changed config) is run again.
+
+use anyhow::{Context, Result, bail};
+use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
+use movi_engine::config::SimConfig;
+use movi_engine::scenario::Scenario;
+use movi_systems::{BuildInfo, run_to_dir};
+use rayon::prelude::*;
+use std::io::IsTerminal;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicUsize, Ordering};
+
+/// One axis of the sweep: a config key and its values.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Axis {
+    /// The name used in directory names (`lambda`).
+    pub name: String,
+    /// The dotted config key (`dispatch.lambda`).
+    pub key: String,
+    /// The values, as TOML literals.
+    pub values: Vec<String>,
+}
+
+/// Short names for the keys users sweep most.
+fn resolve_key(name: &str) -> String {
+    match name {
+        "lambda" => "dispatch.lambda".into(),
+        "horizon" => "dispatch.horizon".into(),
+        "cycle" | "cycle_min" => "dispatch.cycle_min".into(),
+        "fleet" | "vehicles" => "fleet.size".into(),
+        "demand_scale" => "demand.scale".into(),
+        other => other.into(),
+    }
+}
+
+/// Parses `--set name=v1,v2,...`.
+pub fn parse_axis(arg: &str) -> Result<Axis> {
+    let (name, values) = arg
+        .split_once('=')
+        .with_context(|| format!("--set {arg}: expected NAME=VALUE[,VALUE...]"))?;
+    let name = name.trim();
+    let values: Vec<String> = values
+        .split(',')
+        .map(|v| v.trim().to_string())
+        .filter(|v| !v.is_empty())
+        .collect();
+    if name.is_empty() || values.is_empty() {
+        bail!("--set {arg}: expected NAME=VALUE[,VALUE...]");
+    }
+    Ok(Axis {
+        name: name.replace('.', "_"),
+        key: resolve_key(name),
+        values,
+    })
+}
+
+/// One point of the sweep.
+#[derive(Debug, Clone)]
+pub struct Point {
+    /// Its index.
+    pub index: usize,
+    /// Its resolved configuration.
+    pub config: SimConfig,
+    /// Its directory, relative to the sweep's.
+    pub rel_dir: PathBuf,
+}
+
+/// Expands the product; every point's config is validated here, before anything runs.
+pub fn points(
+    base: &SimConfig,
+    policies: &[String],
+    axes: &[Axis],
+    seeds: u64,
+) -> Result<Vec<Point>> {
+    let mut combos: Vec<Vec<(usize, usize)>> = vec![Vec::new()];
+    for (a, axis) in axes.iter().enumerate() {
+        combos = combos
+            .into_iter()
+            .flat_map(|c| {
+                (0..axis.values.len()).map(move |v| {
+                    let mut c = c.clone();
+                    c.push((a, v));
+                    c
+                })
+            })
+            .collect();
+    }
+    let mut out = Vec::new();
+    for policy in policies {
+        for combo in &combos {
+            for seed in 1..=seeds {
+                let mut config = base.clone();
+                config.dispatch.policy = policy.clone();
+                config.seed = seed;
+                let mut rel = PathBuf::from(format!("policy={policy}"));
+                for &(a, v) in combo {
+                    let axis = &axes[a];
+                    config
+                        .apply_override(&format!("{}={}", axis.key, axis.values[v]))
+                        .with_context(|| format!("sweep axis {}", axis.name))?;
+                    rel.push(format!("{}={}", axis.name, axis.values[v]));
+                }
+                rel.push(format!("seed={seed}"));
+                out.push(Point {
+                    index: out.len(),
+                    config,
+                    rel_dir: rel,
+                });
+            }
+        }
+    }
+    Ok(out)
+}
+
+/// Whether a point's directory holds a complete run of exactly this configuration.
+pub fn is_done(dir: &Path, config: &SimConfig) -> bool {
+    let Ok(text) = std::fs::read_to_string(dir.join("manifest.json")) else {
+        return false;
+    };
+    let Ok(m) = serde_json::from_str::<serde_json::Value>(&text) else {
+        return false;
+    };
+    m["complete"] == true && m["config_toml"].as_str() == Some(config.to_toml_string().as_str())
+}
+
+/// Runs the given points with `jobs` threads; returns (ran, skipped).
+pub fn run_points(
+    points: &[Point],
+    out: &Path,
+    scenario_dir: Option<&Path>,
+    jobs: usize,
+    build: &BuildInfo,
+    quiet: bool,
+) -> Result<(usize, usize)> {
+    let bar = ProgressBar::new(points.len() as u64);
+    if quiet || !std::io::stderr().is_terminal() {
+        bar.set_draw_target(ProgressDrawTarget::hidden());
+    }
+    bar.set_style(
+        ProgressStyle::with_template("sweep [{bar:40}] {pos}/{len} points (eta {eta})")
+            .expect("valid template"),
+    );
+    let skipped = AtomicUsize::new(0);
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(jobs.max(1))
+        .build()
+        .context("starting the sweep's threads")?;
+    let failures: Vec<String> = pool.install(|| {
+        points
+            .par_iter()
+            .filter_map(|p| {
+                let dir = out.join(&p.rel_dir);
+                let result = (|| -> Result<()> {
+                    if is_done(&dir, &p.config) {
+                        skipped.fetch_add(1, Ordering::Relaxed);
+                        return Ok(());
+                    }
+                    let mut scenario = match scenario_dir {
+                        Some(d) => movi_engine::prepared::load(d, &p.config)?,
+                        None => Scenario::synthetic(&p.config)?,
+                    };
+                    if let Some(k) = p.config.demand.scale {
+                        scenario.apply_demand_scale(k, &p.config)?;
+                    }
+                    run_to_dir(&p.config, &scenario, &dir, build, |_| {})?;
+                    Ok(())
+                })();
+                bar.inc(1);
+                result
+                    .err()
+                    .map(|e| format!("point {} ({}): {e:#}", p.index, p.rel_dir.display()))
+            })
+            .collect()
+    });
+    bar.finish_and_clear();
+    if !failures.is_empty() {
+        bail!(
+            "{} of {} points failed:\n  {}",
+            failures.len(),
+            points.len(),
+            failures.join("\n  ")
+        );
+    }
+    let skipped = skipped.load(Ordering::Relaxed);
+    Ok((points.len() - skipped, skipped))
+}
+
+/// A Slurm job-array script running one point per task with the same arguments.
+pub fn slurm_script(args: &[String], n_points: usize) -> String {
+    let quoted: Vec<String> = args.iter().map(|a| shell_quote(a)).collect();
+    format!(
+        "#!/bin/bash\n\
+         # movi sweep as a Slurm job array: one task per point ({n_points} points).\n\
+         # Submit with: sbatch THIS_FILE   (results land in the sweep's --out directory)\n\
+         #SBATCH --job-name=movi-sweep\n\
+         #SBATCH --array=0-{last}\n\
+         #SBATCH --cpus-per-task=2\n\
+         #SBATCH --output=movi-sweep-%A_%a.log\n\
+         set -euo pipefail\n\
+         exec movi sweep {args} --point \"$SLURM_ARRAY_TASK_ID\"\n",
+        last = n_points.saturating_sub(1),
+        args = quoted.join(" ")
+    )
+}
+
+fn shell_quote(s: &str) -> String {
+    if s.chars()
+        .all(|c| c.is_ascii_alphanumeric() || "-_./=,:".contains(c))
+    {
+        s.to_string()
+    } else {
+        format!("'{}'", s.replace('\'', "'\\''"))
+    }
+}

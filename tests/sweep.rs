@@ -1,0 +1,147 @@
+//! `movi sweep`: the product of points, exactly one point with `--point K`, resumption,
+//! the hive layout, and a valid Slurm job array.
+
+mod common;
+
+use common::temp_dir;
+use std::process::Command;
+
+fn movi() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_movi"))
+}
+
+const AXES: [&str; 8] = [
+    "--set",
+    "lambda=10,20",
+    "--set",
+    "sim.duration_min=90",
+    "--policy",
+    "none,rhc",
+    "--seeds",
+    "2",
+];
+
+fn run(args: &[&str], out: &std::path::Path) -> String {
+    let o = movi()
+        .arg("sweep")
+        .args(AXES)
+        .args(args)
+        .arg("--out")
+        .arg(out)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    String::from_utf8(o.stdout).unwrap()
+}
+
+#[test]
+fn list_point_resume_and_slurm() {
+    let dir = temp_dir("sweep");
+    let out = dir.join("s");
+    let list = run(&["--list"], &out);
+    let lines: Vec<&str> = list.lines().collect();
+    assert_eq!(lines.len(), 2 * 2 * 2);
+    assert_eq!(
+        lines[0],
+        "0\tpolicy=none/lambda=10/sim_duration_min=90/seed=1"
+    );
+    assert_eq!(
+        lines[5],
+        "5\tpolicy=rhc/lambda=10/sim_duration_min=90/seed=2"
+    );
+    assert!(!out.exists(), "--list runs nothing");
+
+    // --point K runs exactly point K.
+    run(&["--point", "5", "-q"], &out);
+    let summaries: Vec<_> = walk(&out)
+        .into_iter()
+        .filter(|p| p.ends_with("summary.parquet"))
+        .collect();
+    assert_eq!(summaries.len(), 1, "{summaries:?}");
+    assert!(
+        summaries[0]
+            .to_string_lossy()
+            .contains("policy=rhc/lambda=10/sim_duration_min=90/seed=2")
+    );
+    let manifest: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(
+            out.join("policy=rhc/lambda=10/sim_duration_min=90/seed=2/manifest.json"),
+        )
+        .unwrap(),
+    )
+    .unwrap();
+    assert_eq!(manifest["seed"], 2);
+    assert_eq!(manifest["config"]["dispatch"]["lambda"], 10.0);
+    assert_eq!(manifest["config"]["dispatch"]["policy"], "rhc");
+
+    // The whole sweep then runs the other seven and skips the finished one; a rerun skips all.
+    let text = run(&["-q", "--jobs", "2"], &out);
+    assert!(text.contains("(7 run, 1 already complete)"), "{text}");
+    let text = run(&["-q"], &out);
+    assert!(text.contains("(0 run, 8 already complete)"), "{text}");
+    // A crashed point (incomplete manifest) is redone.
+    let m = out.join("policy=none/lambda=20/sim_duration_min=90/seed=1/manifest.json");
+    std::fs::remove_file(&m).unwrap();
+    let text = run(&["-q"], &out);
+    assert!(text.contains("(1 run, 7 already complete)"), "{text}");
+
+    let script = dir.join("array.sh");
+    let text = run(&["--emit-slurm", script.to_str().unwrap()], &out);
+    assert!(text.contains("8 array tasks"), "{text}");
+    let s = std::fs::read_to_string(&script).unwrap();
+    assert!(s.starts_with("#!/bin/bash\n"));
+    assert!(s.contains("#SBATCH --array=0-7"), "{s}");
+    assert!(
+        s.contains("movi sweep --set lambda=10,20")
+            && s.contains("--point \"$SLURM_ARRAY_TASK_ID\""),
+        "{s}"
+    );
+    assert!(!s.contains("--emit-slurm"), "{s}");
+    let syntax = Command::new("bash")
+        .arg("-n")
+        .arg(&script)
+        .status()
+        .unwrap();
+    assert!(syntax.success(), "the script parses");
+}
+
+#[test]
+fn bad_axes_and_points_are_clear_errors() {
+    let dir = temp_dir("sweep_bad");
+    let o = movi()
+        .args(["sweep", "--set", "lambda", "--out"])
+        .arg(&dir)
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("NAME=VALUE"));
+    let o = movi()
+        .args(["sweep", "--set", "lambda=-5", "--out"])
+        .arg(&dir)
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("dispatch.lambda"));
+    let o = movi()
+        .args(["sweep", "--point", "3", "--out"])
+        .arg(&dir)
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("1 points"));
+}
+
+fn walk(dir: &std::path::Path) -> Vec<std::path::PathBuf> {
+    let mut out = Vec::new();
+    if let Ok(rd) = std::fs::read_dir(dir) {
+        for e in rd.flatten() {
+            let p = e.path();
+            if p.is_dir() {
+                out.extend(walk(&p));
+            } else {
+                out.push(p);
+            }
+        }
+    }
+    out
+}
