@@ -25,6 +25,7 @@ use movi_systems::policies::POLICY_NAMES;
 use movi_systems::{BuildInfo, run_to_dir};
 use std::io::IsTerminal;
 
+mod compare;
 mod sweep;
 use std::path::PathBuf;
 
@@ -69,6 +70,13 @@ enum Command {
     /// Example: movi sweep --set lambda=0,10,20,30,40 --set horizon=1,2,3 --policy none,rhc
     ///   --seeds 5 --out sweeps/lambda
     Sweep(SweepArgs),
+    /// Print the paper-style comparison of a sweep directory: reject rate, wait, idle
+    /// cruising, mean and minimum utilisation per group as mean ± 95 % CI over seeds, and
+    /// the reject rate's change against `none` and `rhc` in the same setting.
+    Compare {
+        /// The sweep directory (`movi sweep --out DIR`).
+        dir: PathBuf,
+    },
     /// Print the default configuration, every field documented, as TOML.
     Config {
         /// Print the defaults (the only mode today; kept for scripts that name it).
@@ -209,6 +217,10 @@ fn main() -> Result<()> {
         Command::Run(args) => run(args),
         Command::Prepare(args) => prepare(args),
         Command::Sweep(args) => sweep(args),
+        Command::Compare { dir } => {
+            print!("{}", compare::compare(&dir)?);
+            Ok(())
+        }
         Command::Config { print_default: _ } => {
             print!("{DEFAULT_CONFIG}");
             Ok(())

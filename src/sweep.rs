@@ -106,7 +106,12 @@ pub fn points(
                     config
                         .apply_override(&format!("{}={}", axis.key, axis.values[v]))
                         .with_context(|| format!("sweep axis {}", axis.name))?;
-                    rel.push(format!("{}={}", axis.name, axis.values[v]));
+                    // Quotes of TOML strings stay out of directory names.
+                    rel.push(format!(
+                        "{}={}",
+                        axis.name,
+                        axis.values[v].trim_matches('"')
+                    ));
                 }
                 rel.push(format!("seed={seed}"));
                 out.push(Point {

@@ -85,6 +85,26 @@ fn list_point_resume_and_slurm() {
     let text = run(&["-q"], &out);
     assert!(text.contains("(1 run, 7 already complete)"), "{text}");
 
+    // The comparison table: one row per policy × λ, rhc against none in the same setting.
+    let o = movi().arg("compare").arg(&out).output().unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let table = String::from_utf8(o.stdout).unwrap();
+    assert_eq!(table.lines().count(), 1 + 4, "{table}");
+    assert!(
+        table.contains("reject vs none") && table.contains("±"),
+        "{table}"
+    );
+    let rhc_row = table
+        .lines()
+        .find(|l| l.starts_with("policy=rhc/lambda=20"))
+        .unwrap();
+    assert!(
+        // 04:00-05:30 rejects nothing, so no relative change exists; rhc is never compared
+        // with itself.
+        rhc_row.trim_end().ends_with('-'),
+        "{rhc_row}"
+    );
+
     let script = dir.join("array.sh");
     let text = run(&["--emit-slurm", script.to_str().unwrap()], &out);
     assert!(text.contains("8 array tasks"), "{text}");

@@ -1,0 +1,176 @@
+//! `movi compare DIR`: the paper's comparison table from a sweep directory.
+//!
+//! Every `summary.parquet` under DIR is grouped by its hive path without the `seed=`
+//! part (policy and swept values); each metric is shown as mean ± the 95 % confidence
+//! half-width over seeds (Student's t), with the relative change of the means against
+//! `none` and against `rhc` in the same setting (the group with the same path apart from
+//! `policy=`).
+
+use anyhow::{Context, Result, bail};
+use arrow_array::Array;
+use arrow_array::cast::AsArray;
+use arrow_array::types::Float64Type;
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+/// Metrics compared, as (column, label, scale to display units).
+const METRICS: [(&str, &str, f64); 5] = [
+    ("reject_rate", "reject %", 100.0),
+    ("mean_wait_s", "wait min", 1.0 / 60.0),
+    ("idle_cruising_s_per_accepted", "cruise min", 1.0 / 60.0),
+    ("utilisation_mean", "util %", 100.0),
+    ("utilisation_min", "util min %", 100.0),
+];
+
+fn summaries(dir: &Path, out: &mut Vec<PathBuf>) -> Result<()> {
+    for e in std::fs::read_dir(dir).with_context(|| format!("reading {}", dir.display()))? {
+        let p = e?.path();
+        if p.is_dir() {
+            summaries(&p, out)?;
+        } else if p.file_name().is_some_and(|n| n == "summary.parquet") {
+            out.push(p);
+        }
+    }
+    Ok(())
+}
+
+/// Two-sided 95 % Student t quantile for `dof` degrees of freedom.
+fn t95(dof: usize) -> f64 {
+    const T: [f64; 30] = [
+        12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228, 2.201, 2.179, 2.160,
+        2.145, 2.131, 2.120, 2.110, 2.101, 2.093, 2.086, 2.080, 2.074, 2.069, 2.064, 2.060, 2.056,
+        2.052, 2.048, 2.045, 2.042,
+    ];
+    if dof == 0 {
+        f64::NAN
+    } else {
+        T.get(dof - 1).copied().unwrap_or(1.96)
+    }
+}
+
+/// Mean and 95 % half-width.
+pub fn mean_ci(v: &[f64]) -> (f64, f64) {
+    let n = v.len() as f64;
+    let mean = v.iter().sum::<f64>() / n;
+    if v.len() < 2 {
+        return (mean, f64::NAN);
+    }
+    let var = v.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1.0);
+    (mean, t95(v.len() - 1) * (var / n).sqrt())
+}
+
+/// Builds the comparison table as text.
+pub fn compare(dir: &Path) -> Result<String> {
+    let mut files = Vec::new();
+    summaries(dir, &mut files)?;
+    if files.is_empty() {
+        bail!(
+            "{}: no summary.parquet below it (run `movi sweep --out {}` first)",
+            dir.display(),
+            dir.display()
+        );
+    }
+    files.sort();
+    // group (path without seed) -> metric -> values
+    let mut groups: BTreeMap<String, BTreeMap<&str, Vec<f64>>> = BTreeMap::new();
+    for f in &files {
+        let rel = f
+            .parent()
+            .and_then(|p| p.strip_prefix(dir).ok())
+            .unwrap_or(Path::new(""));
+        let key: Vec<String> = rel
+            .components()
+            .map(|c| c.as_os_str().to_string_lossy().to_string())
+            .filter(|c| !c.starts_with("seed="))
+            .collect();
+        let key = if key.is_empty() {
+            "(run)".to_string()
+        } else {
+            key.join("/")
+        };
+        for b in movi_engine::output::read_batches(f)? {
+            for (col, _, _) in METRICS {
+                let a = b
+                    .column_by_name(col)
+                    .with_context(|| format!("{}: no column {col}", f.display()))?;
+                let a = a.as_primitive::<Float64Type>();
+                for i in 0..a.len() {
+                    if !a.is_null(i) {
+                        groups
+                            .entry(key.clone())
+                            .or_default()
+                            .entry(col)
+                            .or_default()
+                            .push(a.value(i));
+                    }
+                }
+            }
+        }
+    }
+    let baseline = |key: &str, policy: &str| -> Option<String> {
+        let parts: Vec<String> = key
+            .split('/')
+            .map(|p| {
+                if p.starts_with("policy=") {
+                    format!("policy={policy}")
+                } else {
+                    p.to_string()
+                }
+            })
+            .collect();
+        let k = parts.join("/");
+        (k != key && groups.contains_key(&k)).then_some(k)
+    };
+    let mut out = String::new();
+    let width = groups.keys().map(|k| k.len()).max().unwrap_or(5).max(5);
+    out.push_str(&format!("{:<width$} {:>3}", "group", "n"));
+    for (_, label, _) in METRICS {
+        out.push_str(&format!(" {label:>17}"));
+    }
+    out.push_str(&format!(
+        " {:>14} {:>14}\n",
+        "reject vs none", "reject vs rhc"
+    ));
+    for (key, m) in &groups {
+        let n = m.get("reject_rate").map_or(0, |v| v.len());
+        out.push_str(&format!("{key:<width$} {n:>3}"));
+        for (col, _, scale) in METRICS {
+            match m.get(col) {
+                Some(v) if !v.is_empty() => {
+                    let (mean, ci) = mean_ci(v);
+                    if ci.is_nan() {
+                        out.push_str(&format!(" {:>17.2}", mean * scale));
+                    } else {
+                        out.push_str(&format!(" {:>9.2} ± {:<5.2}", mean * scale, ci * scale));
+                    }
+                }
+                _ => out.push_str(&format!(" {:>17}", "-")),
+            }
+        }
+        for base in ["none", "rhc"] {
+            let rel = baseline(key, base)
+                .and_then(|b| {
+                    let a = mean_ci(m.get("reject_rate")?).0;
+                    let z = mean_ci(groups[&b].get("reject_rate")?).0;
+                    (z > 0.0).then(|| (a / z - 1.0) * 100.0)
+                })
+                .map_or("-".to_string(), |r| format!("{r:+.1} %"));
+            out.push_str(&format!(" {rel:>14}"));
+        }
+        out.push('\n');
+    }
+    Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn confidence_interval_of_a_known_sample() {
+        let (m, ci) = mean_ci(&[1.0, 2.0, 3.0, 4.0, 5.0]);
+        assert!((m - 3.0).abs() < 1e-12);
+        // s = 1.5811, t(4) = 2.776: 2.776 * 1.5811 / sqrt(5) = 1.963
+        assert!((ci - 1.963).abs() < 1e-3, "{ci}");
+    }
+}
