@@ -507,3 +507,42 @@ fn a_week_scenario_runs_at_full_density_and_loads_only_inside_its_window() {
     let e = prepared::load(&out, &late).unwrap_err().to_string();
     assert!(e.contains("sim.start"), "{e}");
 }
+
+#[test]
+fn a_damaged_scenario_file_is_an_error_naming_file_and_column() {
+    use arrow_array::{ArrayRef, RecordBatch, StringArray, UInt32Array};
+    use std::sync::Arc;
+    let dir = temp_dir("damaged_scenario");
+    let out = dir.join("scenario");
+    let w = DateWindow {
+        from: day("2016-06-09"),
+        to: day("2016-06-09"),
+    };
+    prepared::prepare(&spec(
+        &out,
+        vec![data().join("trips/yellow_tripdata_2016-06.head998.csv")],
+        w,
+    ))
+    .unwrap();
+    let bad = RecordBatch::try_from_iter(vec![
+        (
+            "cell",
+            Arc::new(UInt32Array::from(vec![0u32, 1])) as ArrayRef,
+        ),
+        (
+            "zone",
+            Arc::new(StringArray::from(vec!["a", "b"])) as ArrayRef,
+        ),
+    ])
+    .unwrap();
+    movi_engine::output::write_batch(&out.join("cell_zones.parquet"), &bad).unwrap();
+    let mut c = SimConfig::default();
+    c.sim.start = "2016-06-09T21:05:00".into();
+    c.sim.duration_min = 10;
+    c.sim.warmup_min = 1;
+    let e = prepared::load(&out, &c).unwrap_err().to_string();
+    assert!(
+        e.contains("cell_zones.parquet") && e.contains("`zone`") && e.contains("Utf8"),
+        "{e}"
+    );
+}

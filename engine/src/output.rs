@@ -411,6 +411,15 @@ impl Table for VehicleRow {
     }
 }
 
+/// zstd-compressed Parquet, as every movi table is written.
+fn writer_properties() -> WriterProperties {
+    WriterProperties::builder()
+        .set_compression(Compression::ZSTD(
+            ZstdLevel::try_new(3).expect("zstd level 3 is valid"),
+        ))
+        .build()
+}
+
 /// Rows buffered before a row group is written.
 const ROW_GROUP: usize = 65_536;
 
@@ -438,13 +447,8 @@ impl<R: Table> TableWriter<R> {
             std::fs::remove_file(&path).map_err(|e| err(format!("removing the old file: {e}")))?;
         }
         let file = File::create(&tmp).map_err(|e| err(e.to_string()))?;
-        let props = WriterProperties::builder()
-            .set_compression(Compression::ZSTD(
-                ZstdLevel::try_new(3).expect("zstd level 3 is valid"),
-            ))
-            .build();
-        let writer =
-            ArrowWriter::try_new(file, R::schema(), Some(props)).map_err(|e| err(e.to_string()))?;
+        let writer = ArrowWriter::try_new(file, R::schema(), Some(writer_properties()))
+            .map_err(|e| err(e.to_string()))?;
         Ok(TableWriter {
             path,
             tmp,
@@ -521,13 +525,8 @@ pub fn write_batch(path: &Path, batch: &RecordBatch) -> Result<()> {
     };
     let tmp = path.with_extension("parquet.tmp");
     let file = File::create(&tmp).map_err(|e| err(e.to_string()))?;
-    let props = WriterProperties::builder()
-        .set_compression(Compression::ZSTD(
-            ZstdLevel::try_new(3).expect("zstd level 3 is valid"),
-        ))
-        .build();
-    let mut w =
-        ArrowWriter::try_new(file, batch.schema(), Some(props)).map_err(|e| err(e.to_string()))?;
+    let mut w = ArrowWriter::try_new(file, batch.schema(), Some(writer_properties()))
+        .map_err(|e| err(e.to_string()))?;
     w.write(batch).map_err(|e| err(e.to_string()))?;
     w.close().map_err(|e| err(e.to_string()))?;
     std::fs::rename(&tmp, path).map_err(|e| err(format!("renaming into place: {e}")))
@@ -549,4 +548,33 @@ pub fn read_batches(path: &Path) -> Result<Vec<RecordBatch>> {
         .build()
         .map_err(|e| err(e.to_string()))?;
     reader.map(|b| b.map_err(|e| err(e.to_string()))).collect()
+}
+
+/// The non-null column `name` of a batch read from `path`, as primitive type `T`; a
+/// missing column, another type or a null is an error naming the file and the column.
+pub fn column<T: arrow_array::ArrowPrimitiveType>(
+    batch: &RecordBatch,
+    name: &str,
+    path: &Path,
+) -> Result<arrow_array::PrimitiveArray<T>> {
+    use arrow_array::Array;
+    use arrow_array::cast::AsArray;
+    let err = |m: String| EngineError::Input {
+        path: path.to_path_buf(),
+        message: format!("column `{name}`: {m}"),
+    };
+    let col = batch
+        .column_by_name(name)
+        .ok_or_else(|| err("missing".into()))?;
+    let typed = col.as_primitive_opt::<T>().ok_or_else(|| {
+        err(format!(
+            "type {}, expected {}",
+            col.data_type(),
+            T::DATA_TYPE
+        ))
+    })?;
+    if typed.null_count() > 0 {
+        return Err(err(format!("{} nulls, expected none", typed.null_count())));
+    }
+    Ok(typed.clone())
 }

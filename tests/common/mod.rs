@@ -13,7 +13,6 @@ use movi_engine::road::{RoadEdge, RoadNetwork, RoadNode};
 use movi_engine::scenario::Scenario;
 use movi_engine::travel_time::CongestedRoadTimes;
 use movi_engine::trips::Trip;
-use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
 use rand_chacha::ChaCha8Rng;
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -133,15 +132,9 @@ impl DispatchPolicy for ScriptedPolicy {
     }
 }
 
-/// All record batches of a Parquet file.
+/// All record batches of a Parquet file (the engine's reader; panics in tests).
 pub fn read_parquet(path: &Path) -> Vec<RecordBatch> {
-    let f = std::fs::File::open(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
-    ParquetRecordBatchReaderBuilder::try_new(f)
-        .unwrap()
-        .build()
-        .unwrap()
-        .map(|b| b.unwrap())
-        .collect()
+    movi_engine::output::read_batches(path).unwrap_or_else(|e| panic!("{e}"))
 }
 
 /// A fresh empty directory under the target dir.

@@ -6,15 +6,13 @@ use crate::error::{EngineError, Result};
 use crate::ingest::tlc::CleanTrip;
 use crate::ingest::zones::ZoneGrid;
 use crate::manifest::{InputChecksum, file_sha256};
-use crate::output::read_batches;
+use crate::output::{column, read_batches};
 use crate::road::{RoadEdge, RoadNetwork, RoadNode};
 use crate::scenario::{DemandPool, Scenario};
 use crate::travel_time::CongestedRoadTimes;
 use crate::trips::{self, Trip};
-use arrow_array::Float64Array;
-use arrow_array::cast::AsArray;
 use arrow_array::types::{
-    Float64Type, Int64Type, TimestampMillisecondType, UInt32Type, UInt64Type,
+    Float32Type, Float64Type, Int64Type, TimestampMillisecondType, UInt32Type, UInt64Type,
 };
 use chrono::NaiveDateTime;
 use glam::Vec2;
@@ -24,19 +22,10 @@ use std::path::Path;
 fn read_trip_file(path: &Path, start: i64) -> Result<Vec<(Trip, CleanTrip)>> {
     let mut out = Vec::new();
     for b in read_batches(path)? {
-        let col = |n: &str| {
-            b.column_by_name(n)
-                .cloned()
-                .ok_or_else(|| err(path, format!("missing column `{n}`")))
-        };
-        let (id, pk, dr) = (col("trip_id")?, col("pickup_time")?, col("dropoff_time")?);
-        let (id, pk, dr) = (
-            id.as_primitive::<UInt64Type>(),
-            pk.as_primitive::<TimestampMillisecondType>(),
-            dr.as_primitive::<TimestampMillisecondType>(),
-        );
-        let f =
-            |n: &str| -> Result<Float64Array> { Ok(col(n)?.as_primitive::<Float64Type>().clone()) };
+        let id = column::<UInt64Type>(&b, "trip_id", path)?;
+        let pk = column::<TimestampMillisecondType>(&b, "pickup_time", path)?;
+        let dr = column::<TimestampMillisecondType>(&b, "dropoff_time", path)?;
+        let f = |n: &str| column::<Float64Type>(&b, n, path);
         let (ol, oa, dl, da, dist) = (
             f("pickup_lon")?,
             f("pickup_lat")?,
@@ -128,24 +117,12 @@ pub fn load(dir: &Path, config: &SimConfig) -> Result<Scenario> {
         .collect();
     trips::sort_for_replay(&mut history);
 
-    let nodes_b = read_batches(&dir.join("network_nodes.parquet"))?;
+    let nodes_path = dir.join("network_nodes.parquet");
     let mut nodes = Vec::new();
-    for b in &nodes_b {
-        let sid = b
-            .column_by_name("source_id")
-            .ok_or_else(|| err(dir, "network_nodes.parquet: no source_id"))?
-            .as_primitive::<Int64Type>()
-            .clone();
-        let lon = b
-            .column_by_name("lon")
-            .ok_or_else(|| err(dir, "network_nodes.parquet: no lon"))?
-            .as_primitive::<Float64Type>()
-            .clone();
-        let lat = b
-            .column_by_name("lat")
-            .ok_or_else(|| err(dir, "network_nodes.parquet: no lat"))?
-            .as_primitive::<Float64Type>()
-            .clone();
+    for b in read_batches(&nodes_path)? {
+        let sid = column::<Int64Type>(&b, "source_id", &nodes_path)?;
+        let lon = column::<Float64Type>(&b, "lon", &nodes_path)?;
+        let lat = column::<Float64Type>(&b, "lat", &nodes_path)?;
         for i in 0..b.num_rows() {
             nodes.push(RoadNode {
                 pos: proj.to_local(lon.value(i), lat.value(i)),
@@ -153,19 +130,13 @@ pub fn load(dir: &Path, config: &SimConfig) -> Result<Scenario> {
             });
         }
     }
+    let edges_path = dir.join("network_edges.parquet");
     let mut edges = Vec::new();
-    for b in read_batches(&dir.join("network_edges.parquet"))? {
-        let u = |n: &str| {
-            b.column_by_name(n)
-                .map(|c| c.as_primitive::<UInt32Type>().clone())
-                .ok_or_else(|| err(dir, format!("network_edges.parquet: no {n}")))
-        };
-        let f = |n: &str| {
-            b.column_by_name(n)
-                .map(|c| c.as_primitive::<arrow_array::types::Float32Type>().clone())
-                .ok_or_else(|| err(dir, format!("network_edges.parquet: no {n}")))
-        };
-        let (from, to, len, time) = (u("from")?, u("to")?, f("length_m")?, f("time_s")?);
+    for b in read_batches(&edges_path)? {
+        let from = column::<UInt32Type>(&b, "from", &edges_path)?;
+        let to = column::<UInt32Type>(&b, "to", &edges_path)?;
+        let len = column::<Float32Type>(&b, "length_m", &edges_path)?;
+        let time = column::<Float32Type>(&b, "time_s", &edges_path)?;
         for i in 0..b.num_rows() {
             edges.push((
                 from.value(i),
@@ -179,17 +150,10 @@ pub fn load(dir: &Path, config: &SimConfig) -> Result<Scenario> {
     }
     let (network, _) = RoadNetwork::from_parts(nodes, edges)?;
     let mut cell_zone = vec![0u32; meta.grid.len()];
-    for b in read_batches(&dir.join("cell_zones.parquet"))? {
-        let c = b
-            .column_by_name("cell")
-            .ok_or_else(|| err(dir, "cell_zones.parquet: no cell"))?
-            .as_primitive::<UInt32Type>()
-            .clone();
-        let z = b
-            .column_by_name("zone")
-            .ok_or_else(|| err(dir, "cell_zones.parquet: no zone"))?
-            .as_primitive::<UInt32Type>()
-            .clone();
+    let cz_path = dir.join("cell_zones.parquet");
+    for b in read_batches(&cz_path)? {
+        let c = column::<UInt32Type>(&b, "cell", &cz_path)?;
+        let z = column::<UInt32Type>(&b, "zone", &cz_path)?;
         for i in 0..b.num_rows() {
             if let Some(slot) = cell_zone.get_mut(c.value(i) as usize) {
                 *slot = z.value(i);
@@ -253,17 +217,9 @@ pub fn load(dir: &Path, config: &SimConfig) -> Result<Scenario> {
 pub fn read_table(path: &Path) -> Result<BTreeMap<(u32, u32), f32>> {
     let mut out = BTreeMap::new();
     for b in read_batches(path)? {
-        let u = |n: &str| {
-            b.column_by_name(n)
-                .map(|c| c.as_primitive::<UInt32Type>().clone())
-                .ok_or_else(|| err(path, format!("no column `{n}`")))
-        };
-        let (from, to) = (u("from")?, u("to")?);
-        let s = b
-            .column_by_name("seconds")
-            .ok_or_else(|| err(path, "no column `seconds`"))?
-            .as_primitive::<arrow_array::types::Float32Type>()
-            .clone();
+        let from = column::<UInt32Type>(&b, "from", path)?;
+        let to = column::<UInt32Type>(&b, "to", path)?;
+        let s = column::<Float32Type>(&b, "seconds", path)?;
         for i in 0..b.num_rows() {
             out.insert((from.value(i), to.value(i)), s.value(i));
         }
