@@ -1,0 +1,129 @@
+#!/usr/bin/env bash
+# The MOVI paper's evaluation protocol on the real NYC data (README: "Reproducing the paper").
+#
+#   assets/experiments/paper-protocol.sh             # prepare, sweep, figures, table
+#   PREPARE_ONLY=1 assets/experiments/paper-protocol.sh
+#   SMOKE=1 assets/experiments/paper-protocol.sh     # 2 simulated hours, 1 seed: checks the chain
+#
+# 1. prepare the scenario: test week Mon 2016-06-06 .. Sun 2016-06-12 (each day 4 a.m. to
+#    4 a.m.), trained on May 2016, as the paper; Manhattan road network; TLC taxi zones;
+# 2. sweep none and rhc (λ = 20), then dqn and dqn-star (λ = 10, the paper's DQN value)
+#    over the whole week with 8000 vehicles at full density (the base config
+#    assets/experiments/paper-protocol.toml: demand.scale = 500 turns the shared 0.2 %
+#    samples back into the full trip rate; the comments there explain the factor);
+# 3. optionally (LAMBDA_SWEEP=1) RHC and DQN over λ on the week's Monday, for the λ figure;
+# 4. the figures (analysis/figures.py) and the paper-style table (movi compare, and the
+#    changes the paper reports: DQN vs none and vs RHC).
+#
+# Cost: a full-density Manhattan day without dispatch takes about 24 s in a release build
+# (README, Speed); RHC adds 96 LP solves a day over 233 zones; a point is a week, so expect
+# tens of minutes per point. Points run in parallel (JOBS, default the number of cores).
+#
+# Environment (all optional):
+#   MOVI          the movi command (default: cargo run --release --quiet --)
+#   MOVI_DATA     the shared data (default ../shared/data/nyc)
+#   SCENARIO      prepared scenario directory (default out/paper-protocol/scenario)
+#   SWEEP, FIGS   sweep and figure directories (default out/paper-protocol/{sweep,figures})
+#   SEEDS         seeds 1..=N per point (default 3; a seed fixes the resampled demand)
+#   JOBS          points run at once
+#   DQN_ARGS      extra sweep arguments for the DQN points, e.g. the trained model's path
+#                 (TODO-DQN: set by the trainer's documentation, see issue #6)
+#   TRAINING      DQN training log(s) (Parquet) for the training-curve figure
+set -euo pipefail
+cd "$(dirname "$0")/../.."
+
+read -r -a MOVI_CMD <<< "${MOVI:-cargo run --release --quiet --}"
+movi() { "${MOVI_CMD[@]}" "$@"; }
+DATA=${MOVI_DATA:-../shared/data/nyc}
+CONFIG=assets/experiments/paper-protocol.toml
+SCENARIO=${SCENARIO:-out/paper-protocol/scenario}
+SWEEP=${SWEEP:-out/paper-protocol/sweep}
+FIGS=${FIGS:-out/paper-protocol/figures}
+SEEDS=${SEEDS:-3}
+read -r -a DQN_EXTRA <<< "${DQN_ARGS:-}"
+read -r -a TRAIN_LOGS <<< "${TRAINING:-}"
+COMMON=(--config "$CONFIG" --scenario "$SCENARIO" --quiet)
+[[ -n "${JOBS:-}" ]] && COMMON+=(--jobs "$JOBS")
+if [[ -n "${SMOKE:-}" ]]; then
+  # Two simulated hours and one seed, into separate directories (an extra sweep axis).
+  SWEEP=${SWEEP}-smoke FIGS=${FIGS}-smoke SEEDS=1
+  COMMON+=(--set sim.duration_min=120)
+fi
+
+echo "== prepare $SCENARIO (test week 2016-06-06..12, training May 2016)"
+# --to is inclusive: the last test day is Sunday 12 June (its day ends Monday 4 a.m.).
+# The May and June 0.2 % samples: May trains the forecast and RHC's P(d|o); June's test
+# week is replayed (resampled at full density by demand.scale).
+movi prepare \
+  --trips "$DATA/trips/yellow_tripdata_2016-05.sample.csv" \
+          "$DATA/trips/yellow_tripdata_2016-06.sample.csv" \
+  --network "$DATA/osm/manhattan.nodes.csv" \
+  --zones "$DATA/zones/taxi_zones.geojson" \
+  --from 2016-06-06 --to 2016-06-12 \
+  --train-from 2016-05-01 --train-to 2016-05-31 \
+  --cache target/travel-time-cache \
+  --name paper-june --out "$SCENARIO"
+python3 - "$SCENARIO/prepare_report.json" "$CONFIG" <<'EOF'
+import json, sys, tomllib
+report = json.load(open(sys.argv[1]))
+scale = tomllib.load(open(sys.argv[2], "rb"))["demand"]["scale"]
+n = report["requests"]
+print(f"test-week requests in the sample: {n}; × demand.scale {scale:g} ≈ {n * scale / 1e6:.2f} M "
+      f"a week at full density (the paper: ≈ 2.8 M in its larger area)")
+EOF
+[[ -n "${PREPARE_ONLY:-}" ]] && exit 0
+
+echo "== sweep: none and rhc at λ = 20"
+movi sweep "${COMMON[@]}" --policy none,rhc --set lambda=20 --seeds "$SEEDS" --out "$SWEEP"
+
+if movi policies | grep -qx dqn; then
+  echo "== sweep: dqn and dqn-star at λ = 10"
+  movi sweep "${COMMON[@]}" --policy dqn,dqn-star --set lambda=10 --seeds "$SEEDS" \
+    "${DQN_EXTRA[@]}" --out "$SWEEP"
+else
+  echo "!! this movi has no dqn policy yet (movi policies): the DQN points are left out"
+fi
+
+if [[ -n "${LAMBDA_SWEEP:-}" ]]; then
+  echo "== λ sweep on Monday 6 June (one day): rhc and dqn at λ = 0..40"
+  pols=rhc
+  movi policies | grep -qx dqn && pols=rhc,dqn
+  day=(--set sim.duration_min=1440)
+  [[ -n "${SMOKE:-}" ]] && day=()  # SMOKE already shortened the runs
+  movi sweep "${COMMON[@]}" "${day[@]}" --policy none,$pols \
+    --set lambda=0,10,20,30,40 --seeds "$SEEDS" "${DQN_EXTRA[@]}" --out "$SWEEP-lambda"
+  python3 analysis/figures.py "$SWEEP-lambda" --out "$FIGS-lambda"
+fi
+
+echo "== figures"
+TRAIN_ARGS=()
+[[ ${#TRAIN_LOGS[@]} -gt 0 ]] && TRAIN_ARGS=(--training "${TRAIN_LOGS[@]}")
+python3 analysis/figures.py "$SWEEP" --out "$FIGS" "${TRAIN_ARGS[@]}"
+
+echo "== table"
+movi compare "$SWEEP"
+python3 - "$SWEEP" <<'EOF'
+# The paper's headline changes (Section V) from the sweep: mean over seeds per policy.
+import sys
+from pathlib import Path
+import polars as pl
+rows = [pl.read_parquet(f) for f in Path(sys.argv[1]).rglob("summary.parquet")]
+s = (pl.concat(rows, how="diagonal_relaxed").group_by("policy")
+     .agg(pl.col("reject_rate", "mean_wait_s", "idle_cruising_s_per_accepted").mean(),
+          n=pl.len()))
+m = {r["policy"]: r for r in s.iter_rows(named=True)}
+paper = {("dqn", "none"): ("−76 %", "−34 %", "+1.3 %"), ("dqn", "rhc"): ("−20 %", "−12 %", "+4.0 %"),
+         ("dqn-star", "rhc"): ("≈ 0 %", "", ""),
+         # Not stated by the paper; implied by its two DQN changes, e.g. 0.24 / 0.80 − 1.
+         ("rhc", "none"): ("≈ −70 % implied", "≈ −25 % implied", "≈ −2.6 % implied")}
+cols = ["reject_rate", "mean_wait_s", "idle_cruising_s_per_accepted"]
+print("policy (seeds): reject %, wait min, idle cruising min per accepted")
+for p, r in sorted(m.items()):
+    print(f"  {p} ({r['n']}): {100 * r['reject_rate']:.2f}, {r['mean_wait_s'] / 60:.2f}, "
+          f"{r['idle_cruising_s_per_accepted'] / 60:.2f}")
+print("change (ours | paper): reject, wait, idle cruising")
+for (a, b), ref in paper.items():
+    if a in m and b in m:
+        ch = [f"{100 * (m[a][c] / m[b][c] - 1):+.1f} %" if m[b][c] else "n/a" for c in cols]
+        print(f"  {a} vs {b}: " + ", ".join(f"{o} | {q or '-'}" for o, q in zip(ch, ref)))
+EOF
