@@ -27,6 +27,7 @@ use std::io::IsTerminal;
 
 mod compare;
 mod sweep;
+mod train;
 use std::path::PathBuf;
 
 /// The documented default configuration (kept equal to `SimConfig::default()` by a test).
@@ -85,6 +86,27 @@ enum Command {
     },
     /// List the dispatch policies.
     Policies,
+    /// Train a learned model and write its checkpoint (safetensors + JSON sidecar), loss
+    /// curve (Parquet) and a report against a baseline. Seeded and deterministic.
+    ///
+    /// The shipped weights in assets/models/ come from these commands (see the README).
+    #[command(subcommand)]
+    Train(TrainCommand),
+}
+
+#[derive(Subcommand, Debug)]
+enum TrainCommand {
+    /// The ETA perceptron (trip time from calendar, both ends and distance) on a random
+    /// 70/30 split, against a distance/speed regression.
+    ///
+    /// Example: movi train eta --trips yellow_tripdata_2016-05.csv
+    ///   --evaluate yellow_tripdata_2016-06.csv --out models/eta-nyc.safetensors
+    Eta(train::EtaArgs),
+    /// The demand CNN (next half-hour per cell from the last two) on the first 70 % of
+    /// half-hours, validated on the rest, against the historical average.
+    ///
+    /// Example: movi train demand --history-days 28 --out assets/models/demand-synthetic.safetensors
+    Demand(train::DemandArgs),
 }
 
 #[derive(clap::Args, Debug)]
@@ -225,6 +247,8 @@ fn main() -> Result<()> {
             print!("{DEFAULT_CONFIG}");
             Ok(())
         }
+        Command::Train(TrainCommand::Eta(a)) => train::eta(a),
+        Command::Train(TrainCommand::Demand(a)) => train::demand(a),
         Command::Policies => {
             for p in POLICY_NAMES {
                 println!("{p}");
@@ -431,16 +455,20 @@ fn window(flag: &str, from: &Option<String>, to: &Option<String>) -> Result<Opti
     }
 }
 
-fn prepare(args: PrepareArgs) -> Result<()> {
-    let rules = match &args.rules {
+/// Cleaning rules from a TOML file, or the defaults.
+pub(crate) fn read_rules(path: &Option<PathBuf>) -> Result<CleaningRules> {
+    match path {
         Some(p) => {
             let text =
                 std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
-            toml::from_str(&text)
-                .with_context(|| format!("invalid cleaning rules {}", p.display()))?
+            toml::from_str(&text).with_context(|| format!("invalid cleaning rules {}", p.display()))
         }
-        None => CleaningRules::default(),
-    };
+        None => Ok(CleaningRules::default()),
+    }
+}
+
+fn prepare(args: PrepareArgs) -> Result<()> {
+    let rules = read_rules(&args.rules)?;
     let name = args.name.clone().unwrap_or_else(|| {
         args.out
             .file_name()

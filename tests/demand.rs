@@ -34,6 +34,7 @@ fn historical_average_recovers_the_synthetic_rate() {
                 horizon_s: 1800,
                 grid: &scenario.grid,
                 recent: &recent,
+                previous: &recent,
             })
             .iter()
             .sum();

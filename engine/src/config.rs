@@ -32,6 +32,99 @@ pub struct SimConfig {
     pub synthetic: SyntheticConfig,
     /// What is written to the output directory.
     pub output: OutputConfig,
+    /// Which learned models run (ETA, demand CNN, Q-network).
+    pub models: ModelsConfig,
+    /// The DQN policy (`dqn`, `dqn-star`) and its training.
+    pub dqn: DqnConfig,
+}
+
+/// Which learned models a run uses. Each is `auto`, a built-in alternative, or the path of a
+/// checkpoint written by `movi train` (`FILE.safetensors` with `FILE.json` beside it).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ModelsConfig {
+    /// Travel times of empty legs: `auto` (the shipped ETA perceptron when the scenario is
+    /// the synthetic city it was trained on, otherwise `road`), `road` (free-flow road time
+    /// × the scenario's hourly congestion) or a checkpoint path (default `auto`).
+    pub eta: String,
+    /// Demand forecast: `auto` (the shipped demand CNN when the scenario is the synthetic
+    /// city it was trained on, otherwise `historical`), `historical` (historical average of
+    /// the training trips) or a checkpoint path (default `auto`).
+    pub demand: String,
+    /// Q-network of the `dqn` policies: `auto` (the weights shipped in `assets/models/`,
+    /// trained on the synthetic city) or a checkpoint path (default `auto`).
+    pub dqn: String,
+}
+
+/// The DQN policy and its training (`movi train dqn`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct DqnConfig {
+    /// A vehicle decides at most once per this many minutes, δ (default 10). `dqn-star`
+    /// additionally decides only on the dispatch cycle (`dispatch.cycle_min`).
+    pub action_cycle_min: u32,
+    /// Moves whose region-to-region driving time exceeds this many minutes are masked as
+    /// not sensible (default 20).
+    pub max_move_min: f32,
+    /// Exploration rate while running (not training) (default 0: greedy).
+    pub epsilon: f64,
+    /// Discount per simulated minute, γ (default 0.98).
+    pub gamma_per_min: f64,
+    /// Training: gradient steps, one per simulation step (default 20000, the paper's).
+    pub train_steps: u32,
+    /// Training: minibatch size (default 32).
+    pub batch_size: u32,
+    /// Training: transitions kept in the replay memory, the most recent (default 10000).
+    pub replay_capacity: u32,
+    /// Training: RMSProp learning rate (default 0.00025).
+    pub learning_rate: f64,
+    /// Training: steps between target-network syncs (default 50).
+    pub target_sync_steps: u32,
+    /// Training: ε at the start, decaying linearly to `epsilon_end` (default 1.0).
+    pub epsilon_start: f64,
+    /// Training: final ε (default 0.05).
+    pub epsilon_end: f64,
+    /// Training: steps over which ε decays (default 3000).
+    pub epsilon_steps: u32,
+    /// Training: share of deciding vehicles that act at the start, α (default 0.3), rising
+    /// linearly to 1 over `alpha_steps`.
+    pub alpha_start: f64,
+    /// Training: steps over which α rises to 1 (default 5000, the paper's).
+    pub alpha_steps: u32,
+    /// Training: transitions gathered before the first gradient step (default 500).
+    pub learn_start: u32,
+}
+
+impl Default for ModelsConfig {
+    fn default() -> Self {
+        ModelsConfig {
+            eta: "auto".into(),
+            demand: "auto".into(),
+            dqn: "auto".into(),
+        }
+    }
+}
+
+impl Default for DqnConfig {
+    fn default() -> Self {
+        DqnConfig {
+            action_cycle_min: 10,
+            max_move_min: 20.0,
+            epsilon: 0.0,
+            gamma_per_min: 0.98,
+            train_steps: 20_000,
+            batch_size: 32,
+            replay_capacity: 10_000,
+            learning_rate: 2.5e-4,
+            target_sync_steps: 50,
+            epsilon_start: 1.0,
+            epsilon_end: 0.05,
+            epsilon_steps: 3000,
+            alpha_start: 0.3,
+            alpha_steps: 5000,
+            learn_start: 500,
+        }
+    }
 }
 
 /// Clock settings.
@@ -247,6 +340,8 @@ impl Default for SimConfig {
             rhc: RhcConfig::default(),
             synthetic: SyntheticConfig::default(),
             output: OutputConfig::default(),
+            models: ModelsConfig::default(),
+            dqn: DqnConfig::default(),
         }
     }
 }
@@ -582,6 +677,48 @@ impl SimConfig {
                 y.hotspot_share,
                 "a share in 0..=1",
             );
+        }
+        for (field, v) in [
+            ("models.eta", &self.models.eta),
+            ("models.demand", &self.models.demand),
+            ("models.dqn", &self.models.dqn),
+        ] {
+            if v.trim().is_empty() {
+                return bad(field, v, "`auto`, a built-in name or a checkpoint path");
+            }
+        }
+        let q = &self.dqn;
+        if q.action_cycle_min == 0 {
+            return bad("dqn.action_cycle_min", 0, "at least 1 minute");
+        }
+        if !(q.max_move_min > 0.0 && q.max_move_min.is_finite()) {
+            return bad("dqn.max_move_min", q.max_move_min, "a positive number of minutes");
+        }
+        for (field, v) in [
+            ("dqn.epsilon", q.epsilon),
+            ("dqn.epsilon_start", q.epsilon_start),
+            ("dqn.epsilon_end", q.epsilon_end),
+            ("dqn.alpha_start", q.alpha_start),
+        ] {
+            if !(0.0..=1.0).contains(&v) {
+                return bad(field, v, "a share in [0, 1]");
+            }
+        }
+        if !(q.gamma_per_min > 0.0 && q.gamma_per_min <= 1.0) {
+            return bad("dqn.gamma_per_min", q.gamma_per_min, "a discount in (0, 1]");
+        }
+        if !(q.learning_rate > 0.0 && q.learning_rate.is_finite()) {
+            return bad("dqn.learning_rate", q.learning_rate, "a positive rate");
+        }
+        if q.batch_size == 0 || q.replay_capacity < q.batch_size {
+            return bad(
+                "dqn.replay_capacity",
+                q.replay_capacity,
+                "at least dqn.batch_size (> 0) transitions",
+            );
+        }
+        if q.target_sync_steps == 0 {
+            return bad("dqn.target_sync_steps", 0, "at least 1 step");
         }
         if self.output.timeseries_bin_min == 0
             || !(self.output.timeseries_bin_min * 60).is_multiple_of(s.step_s)

@@ -29,6 +29,8 @@ pub struct DemandInput<'a> {
     pub grid: &'a ServiceGrid,
     /// Requests per cell in the last horizon (observed).
     pub recent: &'a [u32],
+    /// Requests per cell in the horizon before that (observed; zeros early in a run).
+    pub previous: &'a [u32],
 }
 
 /// Something that forecasts requests per cell.
@@ -53,6 +55,11 @@ pub struct DemandMaps {
     pub recent: Vec<u32>,
     /// Per-tick arrival cells of the last horizon, oldest first (to slide `recent`).
     pub window: std::collections::VecDeque<Vec<CellId>>,
+    /// Requests per cell in the horizon before `recent` (demand models that read two
+    /// consecutive maps, as the paper's CNN does).
+    pub previous: Vec<u32>,
+    /// Per-tick arrival cells of that earlier horizon, oldest first.
+    pub previous_window: std::collections::VecDeque<Vec<CellId>>,
     /// Idle vehicles per cell, as of the last InferDemand.
     pub idle: Vec<u32>,
     /// Forecast requests per cell in the next `horizon_s`.
@@ -75,6 +82,8 @@ impl DemandMaps {
             arrivals: Vec::new(),
             recent: vec![0; cells],
             window: Default::default(),
+            previous: vec![0; cells],
+            previous_window: Default::default(),
             idle: vec![0; cells],
             forecast: vec![0.0; cells],
             horizon_s,
@@ -228,6 +237,7 @@ mod tests {
             horizon_s: 1800,
             grid: &grid,
             recent: &recent,
+            previous: &recent,
         });
         assert_eq!(f, vec![3.0, 0.0]);
         // 04:15-04:45: half of slot 04:00 (1.5) and half of slot 04:30 (0.25 in cell 1).
@@ -237,6 +247,7 @@ mod tests {
             horizon_s: 1800,
             grid: &grid,
             recent: &recent,
+            previous: &recent,
         });
         assert_eq!(f, vec![1.5, 0.25]);
     }

@@ -15,6 +15,9 @@ pub enum SystemsError {
     /// The schedule could not be built (a missing ordering between systems).
     #[error("schedule: {0}")]
     Schedule(String),
+    /// A learned model could not be loaded, trained or run.
+    #[error(transparent)]
+    Model(#[from] movi_models::ModelError),
     /// The scenario cannot be simulated as configured.
     #[error("scenario: {0}")]
     Scenario(String),

@@ -37,8 +37,16 @@ pub fn infer_demand(
     maps.window.push_back(arrivals);
     let keep = (maps.horizon_s / clock.dt).max(1) as usize;
     while maps.window.len() > keep {
-        for c in maps.window.pop_front().expect("non-empty") {
+        let old = maps.window.pop_front().expect("non-empty");
+        for &c in &old {
             maps.recent[c as usize] -= 1;
+            maps.previous[c as usize] += 1;
+        }
+        maps.previous_window.push_back(old);
+    }
+    while maps.previous_window.len() > keep {
+        for c in maps.previous_window.pop_front().expect("non-empty") {
+            maps.previous[c as usize] -= 1;
         }
     }
 
@@ -57,6 +65,7 @@ pub fn infer_demand(
             horizon_s: maps.horizon_s,
             grid: &space.grid,
             recent: &maps.recent,
+            previous: &maps.previous,
         });
         assert_eq!(
             forecast.len(),
@@ -74,6 +83,7 @@ pub fn infer_demand(
                 horizon_s: maps.slot_s,
                 grid: &space.grid,
                 recent: &maps.recent,
+                previous: &maps.previous,
             });
             maps.slots[k] = slot;
         }

@@ -30,6 +30,7 @@
 pub mod dispatch;
 pub mod error;
 pub mod infer_demand;
+pub mod learned;
 pub mod load_requests;
 pub mod matching;
 pub mod movement;

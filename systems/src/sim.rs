@@ -21,7 +21,7 @@ use glam::Vec2;
 use movi_engine::clock::SimClock;
 use movi_engine::components::{Cell, CellCounts, Motion, Position, Vehicle, VehicleStatus};
 use movi_engine::config::{InitialPlacement, SimConfig};
-use movi_engine::demand::{Demand, DemandMaps, DemandModel, HistoricalAverage};
+use movi_engine::demand::{Demand, DemandMaps, DemandModel};
 use movi_engine::events::*;
 use movi_engine::grid::RegionGrid;
 use movi_engine::policy::{DispatchPolicy, Policy};
@@ -172,20 +172,15 @@ impl<'a> SimulationBuilder<'a> {
             Some(dir) => Some(Writers::create(dir, config.output.requests)?),
             None => None,
         };
-        let demand = self.demand.unwrap_or_else(|| {
-            Box::new(
-                HistoricalAverage::from_trips(
-                    &scenario.history,
-                    start,
-                    &grid,
-                    scenario.history_span,
-                )
-                .scaled(scenario.history_weight),
-            )
-        });
-        let travel = self
-            .travel
-            .unwrap_or_else(|| Box::new(scenario.travel_times.clone()));
+        // Unless the caller plugged models in, `models.demand` / `models.eta` choose them.
+        let demand = match self.demand {
+            Some(d) => d,
+            None => crate::learned::demand_model(config, scenario)?,
+        };
+        let travel = match self.travel {
+            Some(t) => t,
+            None => crate::learned::travel_times(config, scenario)?,
+        };
         let labels = RunLabels {
             scenario: scenario.name.clone(),
             policy: policy.name().to_string(),

@@ -1,0 +1,328 @@
+//! `movi train`: fit the ETA perceptron, the demand CNN or the DQN, write the checkpoint
+//! (safetensors + JSON sidecar), its loss curve as Parquet, and a report of the model's
+//! RMSE next to an honest baseline.
+
+use anyhow::{Context, Result, bail};
+use arrow_array::{ArrayRef, Float64Array, Int64Array, RecordBatch};
+use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
+use movi_engine::config::SimConfig;
+use movi_engine::ingest::clean::CleaningReport;
+use movi_engine::ingest::tlc::{TripFilter, read_trips};
+use movi_engine::scenario::Scenario;
+use movi_models::eta::{EtaSample, EtaTraining};
+use movi_models::fit::EpochLoss;
+use movi_systems::learned::{self, ScenarioStamp};
+use std::io::IsTerminal;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+/// Where training data comes from, shared by `train eta` and `train demand`.
+#[derive(clap::Args, Debug)]
+pub struct DataArgs {
+    /// TLC trip files (CSV or Parquet) to train on, cleaned with --rules (ETA only).
+    #[arg(long, num_args = 1.., conflicts_with = "scenario")]
+    trips: Vec<PathBuf>,
+    /// A prepared scenario directory: train on its training trips (default: the synthetic
+    /// city, with --history-days of generated history).
+    #[arg(long)]
+    scenario: Option<PathBuf>,
+    /// Days of synthetic history to train on (synthetic city only).
+    #[arg(long, default_value_t = 28)]
+    history_days: u32,
+    /// TOML configuration (the synthetic city's parameters, seed).
+    #[arg(long, short)]
+    config: Option<PathBuf>,
+    /// Override any config field: `--set section.key=value` (repeatable).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    overrides: Vec<String>,
+    /// Cleaning rules for --trips as TOML (default: the README's).
+    #[arg(long)]
+    rules: Option<PathBuf>,
+}
+
+/// Options common to every trainer.
+#[derive(clap::Args, Debug)]
+pub struct FitArgs {
+    /// Passes over the training data.
+    #[arg(long)]
+    epochs: Option<usize>,
+    /// Seed of the initial weights, the split and the batches.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Checkpoint to write (`FILE.safetensors`; `FILE.json` and `FILE.curve.parquet`
+    /// are written beside it).
+    #[arg(long, short)]
+    out: PathBuf,
+    /// No progress bar.
+    #[arg(long, short)]
+    quiet: bool,
+}
+
+/// `movi train eta`.
+#[derive(clap::Args, Debug)]
+pub struct EtaArgs {
+    #[command(flatten)]
+    data: DataArgs,
+    #[command(flatten)]
+    fit: FitArgs,
+    /// TLC trip files to evaluate the trained model and its baseline on (e.g. another
+    /// month), reported beside the validation split.
+    #[arg(long, num_args = 1..)]
+    evaluate: Vec<PathBuf>,
+}
+
+/// `movi train demand`.
+#[derive(clap::Args, Debug)]
+pub struct DemandArgs {
+    #[command(flatten)]
+    data: DataArgs,
+    #[command(flatten)]
+    fit: FitArgs,
+}
+
+fn config_of(data: &DataArgs) -> Result<SimConfig> {
+    let mut config = match &data.config {
+        Some(p) => SimConfig::from_file(p)?,
+        None => SimConfig::default(),
+    };
+    config.demand.history_days = data.history_days;
+    for o in &data.overrides {
+        config.apply_override(o)?;
+    }
+    config.validate()?;
+    Ok(config)
+}
+
+fn scenario_of(data: &DataArgs, config: &SimConfig) -> Result<Scenario> {
+    match &data.scenario {
+        Some(dir) => movi_engine::prepared::load(dir, config)
+            .with_context(|| format!("loading scenario {}", dir.display())),
+        None => Scenario::synthetic(config).context("building the synthetic city"),
+    }
+}
+
+fn read_tlc(files: &[PathBuf], rules: &Option<PathBuf>) -> Result<(Vec<EtaSample>, CleaningReport)> {
+    let rules = crate::read_rules(rules)?;
+    let filter = TripFilter {
+        rules: &rules,
+        window: None,
+        zones: None,
+        on_network: None,
+        seed: 1,
+    };
+    let mut report = CleaningReport::default();
+    let mut all = Vec::new();
+    for (i, f) in files.iter().enumerate() {
+        let trips = read_trips(f, i as u64, &filter, &mut report)
+            .with_context(|| format!("reading {}", f.display()))?;
+        all.extend(learned::eta::samples_from_clean(&trips));
+    }
+    Ok((all, report))
+}
+
+fn print_cleaning(label: &str, r: &CleaningReport) {
+    eprintln!(
+        "{label}: {} rows read, {} kept, {} dropped",
+        r.rows_read,
+        r.rows_kept,
+        r.dropped_total()
+    );
+    for (reason, n) in &r.dropped {
+        eprintln!("  dropped {reason}: {n}");
+    }
+    for b in &r.bad_rows {
+        eprintln!("  malformed {}:{}: {}", b.file, b.line, b.problem);
+    }
+}
+
+fn bar(total: u64, quiet: bool, what: &str) -> ProgressBar {
+    let bar = ProgressBar::new(total);
+    if quiet || !std::io::stderr().is_terminal() {
+        bar.set_draw_target(ProgressDrawTarget::hidden());
+    }
+    bar.set_style(
+        ProgressStyle::with_template(&format!(
+            "{{spinner}} {what} [{{bar:40}}] {{pos}}/{{len}} {{msg}} (eta {{eta}})"
+        ))
+        .expect("the progress template is valid")
+        .progress_chars("=> "),
+    );
+    bar
+}
+
+/// `FILE.curve.parquet` beside a checkpoint.
+pub fn curve_path(out: &Path) -> PathBuf {
+    out.with_extension("curve.parquet")
+}
+
+fn write_curve(out: &Path, curve: &[EpochLoss]) -> Result<PathBuf> {
+    let path = curve_path(out);
+    let cols: Vec<(&str, ArrayRef)> = vec![
+        (
+            "epoch",
+            Arc::new(Int64Array::from_iter_values(curve.iter().map(|e| e.epoch as i64))),
+        ),
+        (
+            "train_loss",
+            Arc::new(Float64Array::from_iter_values(curve.iter().map(|e| e.train_loss))),
+        ),
+        (
+            "validation_loss",
+            Arc::new(Float64Array::from_iter_values(
+                curve.iter().map(|e| e.validation_loss),
+            )),
+        ),
+    ];
+    let batch = RecordBatch::try_from_iter(cols).expect("columns of equal length");
+    movi_engine::output::write_batch(&path, &batch)?;
+    Ok(path)
+}
+
+fn version() -> &'static str {
+    env!("CARGO_PKG_VERSION")
+}
+
+/// Trains the ETA perceptron.
+pub fn eta(args: EtaArgs) -> Result<()> {
+    let mut training = EtaTraining::default();
+    training.fit.seed = args.fit.seed;
+    if let Some(e) = args.fit.epochs {
+        training.fit.epochs = e;
+    }
+    let (samples, stamp) = if !args.data.trips.is_empty() {
+        let (samples, report) = read_tlc(&args.data.trips, &args.data.rules)?;
+        print_cleaning("training trips", &report);
+        (samples, None)
+    } else {
+        let config = config_of(&args.data)?;
+        let scenario = scenario_of(&args.data, &config)?;
+        let start = config.start_time()?;
+        let samples = learned::eta::samples(&scenario.history, start, &scenario.projection);
+        (samples, Some(ScenarioStamp::of(&scenario)))
+    };
+    if samples.is_empty() {
+        bail!("no training trips left after cleaning");
+    }
+    eprintln!("training the ETA perceptron on {} trips", samples.len());
+    let pb = bar(training.fit.epochs as u64, args.fit.quiet, "epochs");
+    let (mut model, report) = movi_models::eta::train(&samples, &training, version(), &mut |e| {
+        pb.inc(1);
+        pb.set_message(format!("val loss {:.4}", e.validation_loss));
+    })?;
+    pb.finish_and_clear();
+    let mut extra = serde_json::Map::new();
+    if let Some(stamp) = &stamp {
+        extra.insert("scenario".into(), serde_json::to_value(stamp)?);
+    }
+    if !args.evaluate.is_empty() {
+        let (eval, rep) = read_tlc(&args.evaluate, &args.data.rules)?;
+        print_cleaning("evaluation trips", &rep);
+        let refs: Vec<&EtaSample> = eval.iter().collect();
+        let rows: Vec<[f32; 9]> = eval.iter().map(|s| s.features).collect();
+        let pred = model.predict_minutes(&rows)?;
+        let base: Vec<f32> = eval
+            .iter()
+            .map(|s| (report.baseline[0] + report.baseline[1] * s.features[8] as f64) as f32)
+            .collect();
+        let (m, b) = (
+            movi_models::eta::rmse(&refs, &pred),
+            movi_models::eta::rmse(&refs, &base),
+        );
+        println!(
+            "evaluation ({} trips): model RMSE {m:.3} min, baseline {b:.3} min",
+            eval.len()
+        );
+        extra.insert(
+            "evaluation".into(),
+            serde_json::json!({
+                "files": args.evaluate, "trips": eval.len(),
+                "rmse_min": m, "baseline_rmse_min": b,
+            }),
+        );
+    }
+    if let serde_json::Value::Object(map) = &mut model.sidecar.training {
+        map.extend(extra);
+    }
+    model.save(&args.fit.out)?;
+    let curve = write_curve(&args.fit.out, &report.curve)?;
+    println!(
+        "ETA RMSE, minutes: train {:.3}, validation {:.3} ({} / {} trips); distance/speed \
+         baseline ({:.2} min + {:.2} min/km): train {:.3}, validation {:.3}. Paper: 4.740 / 4.739.",
+        report.train_rmse_min,
+        report.validation_rmse_min,
+        report.train_rows,
+        report.validation_rows,
+        report.baseline[0],
+        report.baseline[1],
+        report.baseline_train_rmse_min,
+        report.baseline_validation_rmse_min,
+    );
+    println!(
+        "wrote {} (+ .json) and {}",
+        args.fit.out.display(),
+        curve.display()
+    );
+    Ok(())
+}
+
+/// Trains the demand CNN.
+pub fn demand(args: DemandArgs) -> Result<()> {
+    if !args.data.trips.is_empty() {
+        bail!(
+            "train demand reads a scenario's grid: prepare the trips with `movi prepare` and \
+             pass --scenario DIR (or nothing, for the synthetic city)"
+        );
+    }
+    let config = config_of(&args.data)?;
+    let scenario = scenario_of(&args.data, &config)?;
+    let start = config.start_time()?;
+    let series = learned::demand::series(
+        &scenario.history,
+        start,
+        &scenario.grid,
+        scenario.history_span,
+    );
+    let mut training = movi_models::demand_cnn::DemandTraining::default();
+    training.fit.seed = args.fit.seed;
+    if let Some(e) = args.fit.epochs {
+        training.fit.epochs = e;
+    }
+    eprintln!(
+        "training the demand CNN on {} half-hours of a {} × {} grid",
+        series.maps.len(),
+        series.rows,
+        series.cols
+    );
+    let pb = bar(training.fit.epochs as u64, args.fit.quiet, "epochs");
+    let (mut model, report) =
+        movi_models::demand_cnn::train(&series, &training, version(), &mut |e| {
+            pb.inc(1);
+            pb.set_message(format!("val loss {:.4}", e.validation_loss));
+        })?;
+    pb.finish_and_clear();
+    if let serde_json::Value::Object(map) = &mut model.sidecar.training {
+        map.insert(
+            "scenario".into(),
+            serde_json::to_value(ScenarioStamp::of(&scenario))?,
+        );
+    }
+    model.save(&args.fit.out)?;
+    let curve = write_curve(&args.fit.out, &report.curve)?;
+    println!(
+        "demand RMSE, requests per cell and half-hour: train {:.3}, validation {:.3} \
+         ({} / {} half-hours); historical average of the half-hour of the week: train {:.3}, \
+         validation {:.3}. Paper: 1.047 / 0.980.",
+        report.train_rmse,
+        report.validation_rmse,
+        report.train_slots,
+        report.validation_slots,
+        report.baseline_train_rmse,
+        report.baseline_validation_rmse,
+    );
+    println!(
+        "wrote {} (+ .json) and {}",
+        args.fit.out.display(),
+        curve.display()
+    );
+    Ok(())
+}

@@ -1,0 +1,129 @@
+//! The learned models in the simulator: adapters from the engine's traits to the Candle
+//! networks of `movi-models`, the training data they learn from, and how a run picks them.
+//!
+//! - [`eta::LearnedEta`] is a [`TravelTimeProvider`]: every empty leg of a tick goes
+//!   through the ETA perceptron in one forward pass.
+//! - [`demand::CnnDemand`] is a [`DemandModel`]: on each forecast update the demand CNN
+//!   reads the last two half-hour maps and predicts the next half-hour per cell.
+//! - The Q-network is used by the `dqn` policies (`crate::policies::dqn`).
+//!
+//! `models.eta`, `models.demand` and `models.dqn` choose them: `auto` takes the weights
+//! shipped in `assets/models/` (embedded at build time) when the scenario is the one they
+//! were trained on — same road network checksum and grid — and the non-learned model
+//! otherwise; a path loads a checkpoint, refusing one of another kind, feature set or grid.
+
+pub mod demand;
+pub mod eta;
+
+use crate::error::SystemsError;
+use movi_engine::config::SimConfig;
+use movi_engine::demand::{DemandModel, HistoricalAverage};
+use movi_engine::scenario::Scenario;
+use movi_engine::travel_time::TravelTimeProvider;
+use movi_models::checkpoint::{self, Loaded};
+use std::path::Path;
+
+/// Weights embedded at build time from `assets/models/`.
+pub mod builtin {
+    include!(concat!(env!("OUT_DIR"), "/builtin_models.rs"));
+}
+
+/// The scenario a checkpoint was trained on, as recorded in its sidecar's `training`.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct ScenarioStamp {
+    /// Scenario name.
+    pub name: String,
+    /// SHA-256 of its road network.
+    pub network_sha256: String,
+    /// Its service grid, rows × columns.
+    pub grid: [usize; 2],
+}
+
+impl ScenarioStamp {
+    /// The stamp of `scenario`.
+    pub fn of(scenario: &Scenario) -> Self {
+        ScenarioStamp {
+            name: scenario.name.clone(),
+            network_sha256: scenario.network.checksum(),
+            grid: [scenario.grid.rows as usize, scenario.grid.cols as usize],
+        }
+    }
+
+    /// The stamp recorded in a sidecar, if any.
+    pub fn recorded(loaded: &Loaded) -> Option<Self> {
+        serde_json::from_value(loaded.sidecar.training.get("scenario")?.clone()).ok()
+    }
+}
+
+/// Loads built-in weights by their `assets/models` stem.
+pub fn load_builtin(entry: (&str, &[u8], &str)) -> Result<Loaded, SystemsError> {
+    let (stem, weights, sidecar) = entry;
+    let label = Path::new("assets/models").join(format!("{stem}.safetensors"));
+    Ok(checkpoint::load_bytes(weights, sidecar, &label)?)
+}
+
+/// The built-in checkpoint if it was trained on `scenario`.
+fn builtin_for(
+    entry: Option<(&'static str, &'static [u8], &'static str)>,
+    scenario: &Scenario,
+) -> Result<Option<Loaded>, SystemsError> {
+    let Some(entry) = entry else { return Ok(None) };
+    let loaded = load_builtin(entry)?;
+    let here = ScenarioStamp::of(scenario);
+    Ok((ScenarioStamp::recorded(&loaded).as_ref() == Some(&here)).then_some(loaded))
+}
+
+/// The travel-time provider `models.eta` names.
+pub fn travel_times(
+    config: &SimConfig,
+    scenario: &Scenario,
+) -> Result<Box<dyn TravelTimeProvider>, SystemsError> {
+    let road = || -> Box<dyn TravelTimeProvider> { Box::new(scenario.travel_times.clone()) };
+    match config.models.eta.as_str() {
+        "road" => Ok(road()),
+        "auto" => match builtin_for(builtin::ETA, scenario)? {
+            Some(loaded) => Ok(Box::new(eta::LearnedEta::new(loaded, scenario)?)),
+            None => Ok(road()),
+        },
+        path => {
+            let loaded = checkpoint::load_file(Path::new(path))?;
+            Ok(Box::new(eta::LearnedEta::new(loaded, scenario)?))
+        }
+    }
+}
+
+/// The demand model `models.demand` names.
+pub fn demand_model(
+    config: &SimConfig,
+    scenario: &Scenario,
+) -> Result<Box<dyn DemandModel>, SystemsError> {
+    let start = config.start_time()?;
+    let ha = || {
+        HistoricalAverage::from_trips(
+            &scenario.history,
+            start,
+            &scenario.grid,
+            scenario.history_span,
+        )
+        .scaled(scenario.history_weight)
+    };
+    match config.models.demand.as_str() {
+        "historical" => Ok(Box::new(ha())),
+        "auto" => match builtin_for(builtin::DEMAND, scenario)? {
+            // The shipped CNN learned counts at the synthetic city's own density.
+            Some(loaded) if scenario.history_weight == 1.0 => Ok(Box::new(
+                demand::CnnDemand::new(loaded, config, scenario, ha())?,
+            )),
+            _ => Ok(Box::new(ha())),
+        },
+        path => {
+            let loaded = checkpoint::load_file(Path::new(path))?;
+            Ok(Box::new(demand::CnnDemand::new(
+                loaded,
+                config,
+                scenario,
+                ha(),
+            )?))
+        }
+    }
+}
