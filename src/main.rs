@@ -107,6 +107,13 @@ enum TrainCommand {
     ///
     /// Example: movi train demand --history-days 28 --out assets/models/demand-synthetic.safetensors
     Demand(train::DemandArgs),
+    /// The DQN dispatch policy: Double DQN with a target network, replay of the last
+    /// 10 000 transitions, RMSProp, ε-greedy exploration and the α schedule, one gradient
+    /// step per simulated minute, on simulated days (synthetic, or a prepared scenario's
+    /// training days).
+    ///
+    /// Example: movi train dqn --steps 20000 --lambda 10 --out assets/models/dqn-synthetic.safetensors
+    Dqn(train::DqnArgs),
 }
 
 #[derive(clap::Args, Debug)]
@@ -249,6 +256,7 @@ fn main() -> Result<()> {
         }
         Command::Train(TrainCommand::Eta(a)) => train::eta(a),
         Command::Train(TrainCommand::Demand(a)) => train::demand(a),
+        Command::Train(TrainCommand::Dqn(a)) => train::dqn(a),
         Command::Policies => {
             for p in POLICY_NAMES {
                 println!("{p}");

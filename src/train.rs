@@ -101,7 +101,10 @@ fn scenario_of(data: &DataArgs, config: &SimConfig) -> Result<Scenario> {
     }
 }
 
-fn read_tlc(files: &[PathBuf], rules: &Option<PathBuf>) -> Result<(Vec<EtaSample>, CleaningReport)> {
+fn read_tlc(
+    files: &[PathBuf],
+    rules: &Option<PathBuf>,
+) -> Result<(Vec<EtaSample>, CleaningReport)> {
     let rules = crate::read_rules(rules)?;
     let filter = TripFilter {
         rules: &rules,
@@ -160,11 +163,15 @@ fn write_curve(out: &Path, curve: &[EpochLoss]) -> Result<PathBuf> {
     let cols: Vec<(&str, ArrayRef)> = vec![
         (
             "epoch",
-            Arc::new(Int64Array::from_iter_values(curve.iter().map(|e| e.epoch as i64))),
+            Arc::new(Int64Array::from_iter_values(
+                curve.iter().map(|e| e.epoch as i64),
+            )),
         ),
         (
             "train_loss",
-            Arc::new(Float64Array::from_iter_values(curve.iter().map(|e| e.train_loss))),
+            Arc::new(Float64Array::from_iter_values(
+                curve.iter().map(|e| e.train_loss),
+            )),
         ),
         (
             "validation_loss",
@@ -323,6 +330,154 @@ pub fn demand(args: DemandArgs) -> Result<()> {
         "wrote {} (+ .json) and {}",
         args.fit.out.display(),
         curve.display()
+    );
+    Ok(())
+}
+
+/// `movi train dqn`.
+#[derive(clap::Args, Debug)]
+pub struct DqnArgs {
+    /// A prepared scenario directory: train on its training days (default: synthetic days
+    /// of the built-in city).
+    #[arg(long)]
+    scenario: Option<PathBuf>,
+    /// TOML configuration (fleet, λ in `dispatch.lambda`, the `[dqn]` schedule).
+    #[arg(long, short)]
+    config: Option<PathBuf>,
+    /// Override any config field: `--set dqn.train_steps=5000` (repeatable).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    overrides: Vec<String>,
+    /// Gradient steps (one per simulated minute); overrides `dqn.train_steps`.
+    #[arg(long)]
+    steps: Option<u32>,
+    /// Reject penalty λ of the reward; overrides `dispatch.lambda`.
+    #[arg(long)]
+    lambda: Option<f32>,
+    /// Seed of the initial weights, exploration, replay sampling and training days.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Checkpoint to write (`FILE.safetensors`; `FILE.json` and `FILE.training.parquet`
+    /// with loss, mean max Q, ε and α per step are written beside it).
+    #[arg(long, short)]
+    out: PathBuf,
+    /// No progress bar.
+    #[arg(long, short)]
+    quiet: bool,
+}
+
+/// `FILE.training.parquet` beside a DQN checkpoint.
+pub fn training_log_path(out: &Path) -> PathBuf {
+    out.with_extension("training.parquet")
+}
+
+/// Trains the DQN.
+pub fn dqn(args: DqnArgs) -> Result<()> {
+    use movi_systems::policies::dqn::train;
+    let mut config = match &args.config {
+        Some(p) => SimConfig::from_file(p)?,
+        None => SimConfig::default(),
+    };
+    for o in &args.overrides {
+        config.apply_override(o)?;
+    }
+    if let Some(s) = args.steps {
+        config.dqn.train_steps = s;
+    }
+    if let Some(l) = args.lambda {
+        config.dispatch.lambda = l;
+    }
+    config.validate()?;
+    let scenario = match &args.scenario {
+        Some(dir) => movi_engine::prepared::load(dir, &config)
+            .with_context(|| format!("loading scenario {}", dir.display()))?,
+        None => Scenario::synthetic(&config).context("building the synthetic city")?,
+    };
+    let net = movi_models::qnet::Config::default();
+    let pb = bar(config.dqn.train_steps as u64, args.quiet, "steps");
+    let started = std::time::Instant::now();
+    let trained = train::train(&config, &scenario, &net, args.seed, |step| {
+        pb.set_position(step);
+    })?;
+    pb.finish_and_clear();
+    let wall = started.elapsed().as_secs_f64();
+    let log = &trained.log;
+    let learned: Vec<_> = log.iter().filter(|l| l.loss.is_some()).collect();
+    let tail = &learned[learned.len().saturating_sub(500)..];
+    let mean = |f: fn(&train::StepLog) -> Option<f32>| {
+        tail.iter()
+            .filter_map(|l| f(l))
+            .map(|v| v as f64)
+            .sum::<f64>()
+            / tail.len().max(1) as f64
+    };
+    let mut model = trained.model;
+    model.sidecar.training = serde_json::json!({
+        "scenario": ScenarioStamp::of(&scenario),
+        "seed": args.seed,
+        "steps": log.len(),
+        "episodes": trained.episodes,
+        "lambda": config.dispatch.lambda,
+        "dqn": config.dqn,
+        "fleet": config.fleet.size,
+        "final_loss_mean_500": mean(|l| l.loss),
+        "final_mean_max_q_500": mean(|l| l.mean_max_q),
+        "wall_seconds": wall,
+    });
+    model.save(&args.out)?;
+    let path = training_log_path(&args.out);
+    let cols: Vec<(&str, ArrayRef)> = vec![
+        (
+            "step",
+            Arc::new(Int64Array::from_iter_values(
+                learned.iter().map(|l| l.step as i64),
+            )),
+        ),
+        (
+            "loss",
+            Arc::new(Float64Array::from_iter_values(
+                learned.iter().map(|l| l.loss.unwrap_or(f32::NAN) as f64),
+            )),
+        ),
+        (
+            "mean_max_q",
+            Arc::new(Float64Array::from_iter_values(
+                learned
+                    .iter()
+                    .map(|l| l.mean_max_q.unwrap_or(f32::NAN) as f64),
+            )),
+        ),
+        (
+            "epsilon",
+            Arc::new(Float64Array::from_iter_values(
+                learned.iter().map(|l| l.epsilon),
+            )),
+        ),
+        (
+            "alpha",
+            Arc::new(Float64Array::from_iter_values(
+                learned.iter().map(|l| l.alpha),
+            )),
+        ),
+        (
+            "replay",
+            Arc::new(Int64Array::from_iter_values(
+                learned.iter().map(|l| l.replay as i64),
+            )),
+        ),
+    ];
+    let batch = RecordBatch::try_from_iter(cols).expect("columns of equal length");
+    movi_engine::output::write_batch(&path, &batch)?;
+    println!(
+        "DQN: {} steps over {} simulated days in {wall:.0} s; last 500 steps: loss {:.4}, mean max Q {:.3}",
+        log.len(),
+        trained.episodes,
+        mean(|l| l.loss),
+        mean(|l| l.mean_max_q),
+    );
+    println!(
+        "wrote {} (+ .json) and {}",
+        args.out.display(),
+        path.display()
     );
     Ok(())
 }

@@ -72,7 +72,7 @@ pub struct DqnConfig {
     pub gamma_per_min: f64,
     /// Training: gradient steps, one per simulation step (default 20000, the paper's).
     pub train_steps: u32,
-    /// Training: minibatch size (default 32).
+    /// Training: minibatch size (default 16).
     pub batch_size: u32,
     /// Training: transitions kept in the replay memory, the most recent (default 10000).
     pub replay_capacity: u32,
@@ -113,7 +113,7 @@ impl Default for DqnConfig {
             epsilon: 0.0,
             gamma_per_min: 0.98,
             train_steps: 20_000,
-            batch_size: 32,
+            batch_size: 16,
             replay_capacity: 10_000,
             learning_rate: 2.5e-4,
             target_sync_steps: 50,
@@ -692,7 +692,11 @@ impl SimConfig {
             return bad("dqn.action_cycle_min", 0, "at least 1 minute");
         }
         if !(q.max_move_min > 0.0 && q.max_move_min.is_finite()) {
-            return bad("dqn.max_move_min", q.max_move_min, "a positive number of minutes");
+            return bad(
+                "dqn.max_move_min",
+                q.max_move_min,
+                "a positive number of minutes",
+            );
         }
         for (field, v) in [
             ("dqn.epsilon", q.epsilon),

@@ -27,6 +27,7 @@
 
 pub mod checkpoint;
 pub mod demand_cnn;
+pub mod dqn;
 pub mod error;
 pub mod eta;
 pub mod fit;

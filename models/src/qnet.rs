@@ -82,17 +82,18 @@ pub fn feature_names() -> Vec<&'static str> {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Config {
-    /// Filters of the three hidden layers (default 8, 16, 16).
+    /// Filters of the three hidden layers (default 8, 8, 8: the paper gives no widths, and
+    /// on a CPU every filter costs decisions per second).
     pub filters: [usize; 3],
-    /// Their kernel sizes, summing to 11 (default 5, 3, 3).
+    /// Their kernel sizes, odd, shrinking 23 to 15 (default 3, 5, 3).
     pub kernels: [usize; 3],
 }
 
 impl Default for Config {
     fn default() -> Self {
         Config {
-            filters: [8, 16, 16],
-            kernels: [5, 3, 3],
+            filters: [8, 8, 8],
+            kernels: [3, 5, 3],
         }
     }
 }
@@ -157,10 +158,149 @@ impl QNetwork {
         q.flatten_from(1)
     }
 
+    /// The same Q-values as [`QNetwork::forward`], with every convolution written as
+    /// shifted windows and a matrix product. Used for training: candle differentiates a
+    /// convolution through a transposed convolution whose CPU kernel is slow, while the
+    /// gradient of a matrix product is two more matrix products.
+    pub fn forward_train(&self, main: &Tensor, aux: &Tensor) -> candle_core::Result<Tensor> {
+        let mut h = main.clone();
+        for conv in &self.hidden {
+            h = conv_as_matmul(&h, conv)?.relu()?;
+        }
+        let q = (conv_as_matmul(&h, &self.out_main)? + conv_as_matmul(aux, &self.out_aux)?)?;
+        q.flatten_from(1)
+    }
+
     /// The output layer's weights on the auxiliary planes (for the per-vehicle term of a
     /// whole-map evaluation).
     pub fn aux_weights(&self) -> candle_core::Result<Vec<f32>> {
         self.out_aux.weight().flatten_all()?.to_vec1::<f32>()
+    }
+}
+
+/// A valid, stride-1 convolution as im2col (shifted narrows, stacked) and one batched
+/// matrix product.
+fn conv_as_matmul(x: &Tensor, conv: &Conv2d) -> candle_core::Result<Tensor> {
+    let w = conv.weight();
+    let (b, c, h, wd) = x.dims4()?;
+    let (o, _, k, _) = w.dims4()?;
+    let (ho, wo) = (h + 1 - k, wd + 1 - k);
+    // Channels first, batch folded into the columns: one (o × c·k·k) · (c·k·k × b·ho·wo)
+    // product instead of b small ones.
+    let xc = x.transpose(0, 1)?; // (c, b, h, w)
+    let cols = if k == 1 {
+        xc.contiguous()?.reshape((c, b * h * wd))?
+    } else {
+        let mut patches = Vec::with_capacity(k * k);
+        for dy in 0..k {
+            for dx in 0..k {
+                patches.push(xc.narrow(2, dy, ho)?.narrow(3, dx, wo)?);
+            }
+        }
+        // (c, k·k, b, ho, wo): the (c, dy, dx) order of the weight's (o, c, ky, kx) layout.
+        Tensor::stack(&patches, 1)?.reshape((c * k * k, b * ho * wo))?
+    };
+    let y = w.reshape((o, c * k * k))?.matmul(&cols)?; // (o, b·ho·wo)
+    let y = y.reshape((o, b, ho, wo))?.transpose(0, 1)?;
+    match conv.bias() {
+        Some(bias) => y.broadcast_add(&bias.reshape((1, o, 1, 1))?),
+        None => Ok(y),
+    }
+}
+
+/// The main branch of a [`QNetwork`] as plain loops over copied weights, for one window at
+/// a time. A single 23 × 23 window is too small for candle's batched kernels to pay off
+/// (their per-call overhead is most of the cost), and after a move each decision needs
+/// exactly one. Same function as [`QNetwork::main_map`] on a window, to float rounding.
+#[derive(Debug, Clone)]
+pub struct WindowNet {
+    layers: Vec<DirectConv>,
+    out_w: Vec<f32>,
+    out_b: f32,
+}
+
+#[derive(Debug, Clone)]
+struct DirectConv {
+    w: Vec<f32>,
+    b: Vec<f32>,
+    out: usize,
+    inp: usize,
+    k: usize,
+}
+
+impl WindowNet {
+    /// Copies the weights of `net`.
+    pub fn new(net: &QNetwork) -> candle_core::Result<Self> {
+        let mut layers = Vec::new();
+        for conv in &net.hidden {
+            let (out, inp, k, _) = conv.weight().dims4()?;
+            layers.push(DirectConv {
+                w: conv.weight().flatten_all()?.to_vec1()?,
+                b: conv
+                    .bias()
+                    .map(|b| b.to_vec1())
+                    .transpose()?
+                    .unwrap_or_else(|| vec![0.0; out]),
+                out,
+                inp,
+                k,
+            });
+        }
+        let out_b = match net.out_main.bias() {
+            Some(b) => b.to_vec1::<f32>()?[0],
+            None => 0.0,
+        };
+        Ok(WindowNet {
+            layers,
+            out_w: net.out_main.weight().flatten_all()?.to_vec1()?,
+            out_b,
+        })
+    }
+
+    /// The main-branch Q-map (225 values) of one 23 × 23 window of the 15 main planes.
+    pub fn main_q(&self, window: &[f32]) -> Vec<f32> {
+        assert_eq!(
+            window.len(),
+            MAIN_PLANES.len() * MAIN_SIDE * MAIN_SIDE,
+            "window size"
+        );
+        let mut x = window.to_vec();
+        let mut side = MAIN_SIDE;
+        for l in &self.layers {
+            assert_eq!(x.len(), l.inp * side * side, "layer input size");
+            let so = side + 1 - l.k;
+            let mut y = vec![0f32; l.out * so * so];
+            for o in 0..l.out {
+                let yo = &mut y[o * so * so..(o + 1) * so * so];
+                yo.iter_mut().for_each(|v| *v = l.b[o]);
+                for c in 0..l.inp {
+                    let xc = &x[c * side * side..(c + 1) * side * side];
+                    for ky in 0..l.k {
+                        for kx in 0..l.k {
+                            let wv = l.w[((o * l.inp + c) * l.k + ky) * l.k + kx];
+                            for r in 0..so {
+                                let src = &xc[(r + ky) * side + kx..][..so];
+                                let dst = &mut yo[r * so..][..so];
+                                for (d, s) in dst.iter_mut().zip(src) {
+                                    *d += wv * s;
+                                }
+                            }
+                        }
+                    }
+                }
+                yo.iter_mut().for_each(|v| *v = v.max(0.0));
+            }
+            x = y;
+            side = so;
+        }
+        let plane = side * side;
+        let mut q = vec![self.out_b; plane];
+        for (c, w) in self.out_w.iter().enumerate() {
+            for (qa, h) in q.iter_mut().zip(&x[c * plane..(c + 1) * plane]) {
+                *qa += w * h;
+            }
+        }
+        q
     }
 }
 
@@ -321,6 +461,56 @@ mod tests {
                 );
             }
             let _ = mh;
+        }
+    }
+
+    #[test]
+    fn the_training_forward_equals_the_convolution_forward() {
+        let model = QModel::new(&Config::default(), 11, "test").unwrap();
+        let mut rng = ChaCha8Rng::seed_from_u64(2);
+        let b = 3;
+        let main: Vec<f32> = (0..b * 15 * 23 * 23)
+            .map(|_| rng.random_range(0.0..2.0))
+            .collect();
+        let aux: Vec<f32> = (0..b * 11 * ACTIONS)
+            .map(|_| rng.random_range(-1.0..1.0))
+            .collect();
+        let m = Tensor::from_slice(&main, (b, 15, 23, 23), &device()).unwrap();
+        let a = Tensor::from_slice(&aux, (b, 11, 15, 15), &device()).unwrap();
+        let x = model
+            .net
+            .forward(&m, &a)
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .to_vec1::<f32>()
+            .unwrap();
+        let y = model
+            .net
+            .forward_train(&m, &a)
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .to_vec1::<f32>()
+            .unwrap();
+        assert_eq!(x.len(), y.len());
+        for (p, q) in x.iter().zip(&y) {
+            assert!((p - q).abs() < 1e-4, "{p} vs {q}");
+        }
+    }
+
+    #[test]
+    fn the_window_net_equals_candle() {
+        let model = QModel::new(&Config::default(), 4, "test").unwrap();
+        let mut rng = ChaCha8Rng::seed_from_u64(8);
+        let main: Vec<f32> = (0..15 * 23 * 23)
+            .map(|_| rng.random_range(0.0..2.0))
+            .collect();
+        let zeros = vec![0f32; 11 * ACTIONS];
+        let a = model.q_values(&main, &zeros).unwrap();
+        let b = WindowNet::new(&model.net).unwrap().main_q(&main);
+        for (x, y) in a.iter().zip(&b) {
+            assert!((x - y).abs() < 1e-4, "{x} vs {y}");
         }
     }
 

@@ -65,9 +65,9 @@ impl TravelTimeProvider for LearnedEta {
     }
 
     fn leg_times(&self, legs: &[LegQuery]) -> Vec<f32> {
-        let predicted = self.predict_s(legs).unwrap_or_else(|e| {
-            panic!("ETA forward pass over {} legs failed: {e}", legs.len())
-        });
+        let predicted = self
+            .predict_s(legs)
+            .unwrap_or_else(|e| panic!("ETA forward pass over {} legs failed: {e}", legs.len()));
         predicted
             .into_iter()
             .zip(legs)
@@ -81,7 +81,11 @@ impl TravelTimeProvider for LearnedEta {
 
 /// Training samples from trips (times relative to `start`): the recorded duration against
 /// the calendar, both ends and the recorded distance.
-pub fn samples(trips: &[Trip], start: chrono::NaiveDateTime, projection: &Projection) -> Vec<EtaSample> {
+pub fn samples(
+    trips: &[Trip],
+    start: chrono::NaiveDateTime,
+    projection: &Projection,
+) -> Vec<EtaSample> {
     trips
         .iter()
         .map(|t| {

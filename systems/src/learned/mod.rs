@@ -109,13 +109,15 @@ pub fn demand_model(
     };
     match config.models.demand.as_str() {
         "historical" => Ok(Box::new(ha())),
-        "auto" => match builtin_for(builtin::DEMAND, scenario)? {
-            // The shipped CNN learned counts at the synthetic city's own density.
-            Some(loaded) if scenario.history_weight == 1.0 => Ok(Box::new(
-                demand::CnnDemand::new(loaded, config, scenario, ha())?,
-            )),
-            _ => Ok(Box::new(ha())),
-        },
+        "auto" => {
+            match builtin_for(builtin::DEMAND, scenario)? {
+                // The shipped CNN learned counts at the synthetic city's own density.
+                Some(loaded) if scenario.history_weight == 1.0 => Ok(Box::new(
+                    demand::CnnDemand::new(loaded, config, scenario, ha())?,
+                )),
+                _ => Ok(Box::new(ha())),
+            }
+        }
         path => {
             let loaded = checkpoint::load_file(Path::new(path))?;
             Ok(Box::new(demand::CnnDemand::new(

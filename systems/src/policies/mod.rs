@@ -4,6 +4,7 @@
 //! place that knows their names. The environment holds whichever it is given as a boxed
 //! trait object and never asks which one it runs.
 
+pub mod dqn;
 mod none;
 pub mod rhc;
 
@@ -15,7 +16,7 @@ use movi_engine::policy::DispatchPolicy;
 use movi_engine::scenario::Scenario;
 
 /// Names accepted by [`build`] (and `--policy`).
-pub const POLICY_NAMES: &[&str] = &["none", "rhc"];
+pub const POLICY_NAMES: &[&str] = &["none", "rhc", "dqn", "dqn-star"];
 
 /// An unknown policy name.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -53,6 +54,15 @@ pub fn build(
     match name {
         "none" => Ok(Box::new(NoDispatch)),
         "rhc" => Ok(Box::new(Rhc::new(config, scenario)?)),
+        "dqn" | "dqn-star" => {
+            let model = dqn::load_model(config)?;
+            Ok(Box::new(dqn::Dqn::new(
+                config,
+                scenario,
+                model,
+                name == "dqn-star",
+            )))
+        }
         _ => Err(UnknownPolicy {
             name: name.to_string(),
             known: POLICY_NAMES.join(", "),

@@ -1,0 +1,433 @@
+//! Double DQN learning: the replay memory, the target computation and one gradient step.
+//!
+//! Oda & Joe-Wong, Section IV and "Streamlined DQN Training": experience replay of the
+//! most recent 10,000 transitions, a target network, RMSProp. A transition is
+//! semi-Markov — a vehicle decides, then earns `λ·pickups − dispatch minutes` until it
+//! next decides, `Δ` minutes later — so its discount is `γ^Δ`. The Double-DQN target
+//! picks the next action with the online network and values it with the target network,
+//! both over the next state's sensible moves only:
+//!
+//! `y = r + γ^Δ · Q_target(s', argmax_{a' sensible} Q_online(s', a'))`
+//!
+//! and the loss is the Huber loss of `Q_online(s, a) − y`.
+
+use crate::qnet::{ACTIONS, AUX_PLANES, MAIN_PLANES, MAIN_SIDE, QModel};
+use crate::rmsprop::{RmsProp, RmsPropConfig};
+use crate::{Result, device};
+use candle_core::{D, Tensor};
+use candle_nn::Optimizer;
+use half::f16;
+use rand::Rng;
+use rand_chacha::ChaCha8Rng;
+
+/// Values in one state's main planes.
+pub const MAIN_LEN: usize = MAIN_PLANES.len() * MAIN_SIDE * MAIN_SIDE;
+/// Values in one state's auxiliary planes.
+pub const AUX_LEN: usize = AUX_PLANES.len() * ACTIONS;
+/// Index of the sensibleness plane among the auxiliary planes.
+pub const SENSIBLE_PLANE: usize = AUX_PLANES.len() - 1;
+
+/// One vehicle's input, stored at half precision (a 10,000-transition memory of f32
+/// states would take 0.8 GB).
+#[derive(Debug, Clone, PartialEq)]
+pub struct State {
+    main: Vec<f16>,
+    aux: Vec<f16>,
+}
+
+impl State {
+    /// From f32 planes (`MAIN_LEN` and `AUX_LEN` values).
+    pub fn new(main: &[f32], aux: &[f32]) -> Self {
+        assert_eq!(
+            (main.len(), aux.len()),
+            (MAIN_LEN, AUX_LEN),
+            "state planes have the wrong size"
+        );
+        State {
+            main: main.iter().map(|&v| f16::from_f32(v)).collect(),
+            aux: aux.iter().map(|&v| f16::from_f32(v)).collect(),
+        }
+    }
+
+    /// Whether action `a` is sensible in this state.
+    pub fn sensible(&self, a: usize) -> bool {
+        self.aux[SENSIBLE_PLANE * ACTIONS + a].to_f32() > 0.5
+    }
+}
+
+/// One transition.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Transition {
+    /// The state decided in.
+    pub state: State,
+    /// The action taken (0..225).
+    pub action: usize,
+    /// Reward earned until the next decision.
+    pub reward: f32,
+    /// `γ^Δ` for the Δ minutes until the next decision.
+    pub discount: f32,
+    /// The state of the next decision.
+    pub next: State,
+}
+
+/// The replay memory: the most recent `capacity` transitions, in a ring.
+#[derive(Debug, Clone)]
+pub struct ReplayBuffer {
+    items: Vec<Transition>,
+    capacity: usize,
+    next: usize,
+    pushed: u64,
+}
+
+impl ReplayBuffer {
+    /// An empty memory of `capacity` (> 0) transitions.
+    pub fn new(capacity: usize) -> Self {
+        assert!(capacity > 0, "replay capacity must be positive");
+        ReplayBuffer {
+            items: Vec::with_capacity(capacity.min(4096)),
+            capacity,
+            next: 0,
+            pushed: 0,
+        }
+    }
+
+    /// Adds a transition, evicting the oldest when full.
+    pub fn push(&mut self, t: Transition) {
+        if self.items.len() < self.capacity {
+            self.items.push(t);
+        } else {
+            self.items[self.next] = t;
+        }
+        self.next = (self.next + 1) % self.capacity;
+        self.pushed += 1;
+    }
+
+    /// Transitions held.
+    pub fn len(&self) -> usize {
+        self.items.len()
+    }
+
+    /// Whether it is empty.
+    pub fn is_empty(&self) -> bool {
+        self.items.is_empty()
+    }
+
+    /// Transitions ever pushed.
+    pub fn pushed(&self) -> u64 {
+        self.pushed
+    }
+
+    /// `n` transitions drawn uniformly with replacement.
+    pub fn sample<'a>(&'a self, n: usize, rng: &mut ChaCha8Rng) -> Vec<&'a Transition> {
+        assert!(!self.items.is_empty(), "sampling an empty replay memory");
+        (0..n)
+            .map(|_| &self.items[rng.random_range(0..self.items.len())])
+            .collect()
+    }
+}
+
+/// The Double-DQN targets of a batch, given the online and target networks' Q-values of
+/// the next states (`b × 225`, row-major) and their sensible masks.
+pub fn double_dqn_targets(
+    rewards: &[f32],
+    discounts: &[f32],
+    q_online_next: &[f32],
+    q_target_next: &[f32],
+    sensible_next: &[bool],
+) -> Vec<f32> {
+    rewards
+        .iter()
+        .zip(discounts)
+        .enumerate()
+        .map(|(i, (r, g))| {
+            let row = i * ACTIONS..(i + 1) * ACTIONS;
+            let best = row.clone().filter(|&j| sensible_next[j]).max_by(|&a, &b| {
+                q_online_next[a]
+                    .total_cmp(&q_online_next[b])
+                    .then(b.cmp(&a))
+            });
+            match best {
+                Some(j) => r + g * q_target_next[j],
+                None => *r,
+            }
+        })
+        .collect()
+}
+
+/// Statistics of one gradient step.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StepStats {
+    /// Huber loss of the batch.
+    pub loss: f32,
+    /// Mean over the batch of the largest sensible Q-value of its states.
+    pub mean_max_q: f32,
+}
+
+/// Online and target networks with their optimiser.
+pub struct DqnLearner {
+    /// The network being trained (and acting).
+    pub online: QModel,
+    /// The slowly synced copy that values next states.
+    pub target: QModel,
+    opt: RmsProp,
+    steps: u64,
+    sync_every: u64,
+}
+
+impl std::fmt::Debug for DqnLearner {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("DqnLearner")
+            .field("steps", &self.steps)
+            .field("sync_every", &self.sync_every)
+            .finish_non_exhaustive()
+    }
+}
+
+fn stack(states: &[&State]) -> (Vec<f32>, Vec<f32>) {
+    let mut main = Vec::with_capacity(states.len() * MAIN_LEN);
+    let mut aux = Vec::with_capacity(states.len() * AUX_LEN);
+    for s in states {
+        main.extend(s.main.iter().map(|v| v.to_f32()));
+        aux.extend(s.aux.iter().map(|v| v.to_f32()));
+    }
+    (main, aux)
+}
+
+impl DqnLearner {
+    /// A learner around `online` (the target starts as its copy).
+    pub fn new(online: QModel, lr: f64, sync_every: u64) -> Result<Self> {
+        let target = QModel::new(&online.config(), 0, &online.sidecar.movi_version)?;
+        target.copy_from(&online)?;
+        let opt = RmsProp::new(
+            online.vars(),
+            RmsPropConfig {
+                lr,
+                ..Default::default()
+            },
+        )?;
+        Ok(DqnLearner {
+            online,
+            target,
+            opt,
+            steps: 0,
+            sync_every: sync_every.max(1),
+        })
+    }
+
+    /// Gradient steps taken.
+    pub fn steps(&self) -> u64 {
+        self.steps
+    }
+
+    /// One gradient step on a batch; syncs the target network every `sync_every` steps.
+    pub fn train_step(&mut self, batch: &[&Transition]) -> Result<StepStats> {
+        let b = batch.len();
+        let states: Vec<&State> = batch.iter().map(|t| &t.state).collect();
+        let nexts: Vec<&State> = batch.iter().map(|t| &t.next).collect();
+        let (nm, na) = stack(&nexts);
+        let q_online_next = self.online.q_values(&nm, &na)?;
+        let q_target_next = self.target.q_values(&nm, &na)?;
+        let sensible: Vec<bool> = nexts
+            .iter()
+            .flat_map(|s| (0..ACTIONS).map(|a| s.sensible(a)))
+            .collect();
+        let rewards: Vec<f32> = batch.iter().map(|t| t.reward).collect();
+        let discounts: Vec<f32> = batch.iter().map(|t| t.discount).collect();
+        let y = double_dqn_targets(
+            &rewards,
+            &discounts,
+            &q_online_next,
+            &q_target_next,
+            &sensible,
+        );
+
+        let (sm, sa) = stack(&states);
+        let dev = device();
+        let main = Tensor::from_vec(sm, (b, MAIN_PLANES.len(), MAIN_SIDE, MAIN_SIDE), &dev)?;
+        let aux = Tensor::from_vec(sa, (b, AUX_PLANES.len(), 15, 15), &dev)?;
+        let q = self.online.net.forward_train(&main, &aux)?;
+        let actions: Vec<u32> = batch.iter().map(|t| t.action as u32).collect();
+        let idx = Tensor::from_vec(actions, (b, 1), &dev)?;
+        let q_sa = q.gather(&idx, D::Minus1)?.squeeze(D::Minus1)?;
+        let y = Tensor::from_vec(y, b, &dev)?;
+        let diff = (q_sa - y)?;
+        // Huber with δ = 1: 0.5·d² inside, |d| − 0.5 outside.
+        let abs = diff.abs()?;
+        let quad = abs.clamp(0f32, 1f32)?;
+        let lin = (&abs - &quad)?;
+        let loss = ((quad.sqr()? * 0.5)? + lin)?.mean_all()?;
+        self.opt.backward_step(&loss)?;
+
+        // Mean max sensible Q of the batch's states (the paper's training curve).
+        let qv = q.flatten_all()?.to_vec1::<f32>()?;
+        let mut max_sum = 0f64;
+        for (i, s) in states.iter().enumerate() {
+            let m = (0..ACTIONS)
+                .filter(|&a| s.sensible(a))
+                .map(|a| qv[i * ACTIONS + a])
+                .fold(f32::NEG_INFINITY, f32::max);
+            if m.is_finite() {
+                max_sum += m as f64;
+            }
+        }
+        self.steps += 1;
+        if self.steps % self.sync_every == 0 {
+            self.target.copy_from(&self.online)?;
+        }
+        Ok(StepStats {
+            loss: loss.to_scalar::<f32>()?,
+            mean_max_q: (max_sum / b.max(1) as f64) as f32,
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::qnet::{Config, STAY};
+    use rand::SeedableRng;
+
+    fn state(fill: f32, sensible: &[usize]) -> State {
+        let main = vec![fill; MAIN_LEN];
+        let mut aux = vec![0.0; AUX_LEN];
+        for &a in sensible {
+            aux[SENSIBLE_PLANE * ACTIONS + a] = 1.0;
+        }
+        State::new(&main, &aux)
+    }
+
+    #[test]
+    fn replay_keeps_the_most_recent_and_samples_within() {
+        let mut r = ReplayBuffer::new(3);
+        for i in 0..5 {
+            r.push(Transition {
+                state: state(0.0, &[STAY]),
+                action: i,
+                reward: i as f32,
+                discount: 1.0,
+                next: state(0.0, &[STAY]),
+            });
+        }
+        assert_eq!((r.len(), r.pushed()), (3, 5));
+        let mut rewards: Vec<f32> = r.items.iter().map(|t| t.reward).collect();
+        rewards.sort_by(f32::total_cmp);
+        assert_eq!(rewards, vec![2.0, 3.0, 4.0]);
+        let mut rng = ChaCha8Rng::seed_from_u64(1);
+        let s = r.sample(100, &mut rng);
+        assert_eq!(s.len(), 100);
+        assert!(s.iter().all(|t| t.reward >= 2.0));
+        // Same seed, same draws.
+        let mut rng2 = ChaCha8Rng::seed_from_u64(1);
+        let a: Vec<usize> = s.iter().map(|t| t.action).collect();
+        let b: Vec<usize> = r.sample(100, &mut rng2).iter().map(|t| t.action).collect();
+        assert_eq!(a, b);
+    }
+
+    #[test]
+    fn double_dqn_target_picks_with_online_and_values_with_target() {
+        // Two samples. Online prefers action 3 in sample 0, but it is not sensible there:
+        // the choice falls to action 5 (online's best sensible), valued by the target net.
+        let mut on = vec![0.0; 2 * ACTIONS];
+        let mut tg = vec![0.0; 2 * ACTIONS];
+        on[3] = 9.0;
+        on[5] = 4.0;
+        on[7] = 1.0;
+        tg[3] = 100.0;
+        tg[5] = 2.0;
+        tg[7] = 50.0;
+        // Sample 1: nothing sensible — a terminal-like next state.
+        let mut sensible = vec![false; 2 * ACTIONS];
+        sensible[5] = true;
+        sensible[7] = true;
+        let y = double_dqn_targets(&[1.0, 3.0], &[0.5, 0.9], &on, &tg, &sensible);
+        assert_eq!(y, vec![1.0 + 0.5 * 2.0, 3.0]);
+    }
+
+    #[test]
+    fn learning_fits_a_fixed_target_and_is_deterministic() {
+        let run = || {
+            let online = QModel::new(&Config::default(), 3, "test").unwrap();
+            let mut l = DqnLearner::new(online, 1e-3, 10).unwrap();
+            // Reward 1 for STAY with no future (discount 0): Q(s, STAY) → 1.
+            let t = Transition {
+                state: state(0.5, &[STAY]),
+                action: STAY,
+                reward: 1.0,
+                discount: 0.0,
+                next: state(0.5, &[]),
+            };
+            let batch = vec![&t; 4];
+            let first = l.train_step(&batch).unwrap();
+            let mut last = first;
+            for _ in 0..150 {
+                last = l.train_step(&batch).unwrap();
+            }
+            (first, last)
+        };
+        let (first, last) = run();
+        assert!(last.loss < first.loss * 0.1, "{first:?} -> {last:?}");
+        assert!((last.mean_max_q - 1.0).abs() < 0.2, "{last:?}");
+        assert_eq!(run(), (first, last));
+    }
+}
+
+#[cfg(test)]
+mod timing {
+    use super::*;
+    use crate::qnet::Config;
+
+    #[test]
+    #[ignore = "timing probe"]
+    fn time_parts() {
+        let online = QModel::new(&Config::default(), 3, "t").unwrap();
+        let b = 32;
+        let main = vec![0.3f32; b * MAIN_LEN];
+        let aux = vec![0.1f32; b * AUX_LEN];
+        let t = std::time::Instant::now();
+        for _ in 0..5 {
+            online.q_values(&main, &aux).unwrap();
+        }
+        eprintln!("q_values b=32: {:?}", t.elapsed() / 5);
+        let dev = device();
+        let m = Tensor::from_slice(&main, (b, 15, 23, 23), &dev).unwrap();
+        let a = Tensor::from_slice(&aux, (b, 11, 15, 15), &dev).unwrap();
+        let t = std::time::Instant::now();
+        for _ in 0..5 {
+            online.net.forward_train(&m, &a).unwrap();
+        }
+        eprintln!("forward_train b=32: {:?}", t.elapsed() / 5);
+        let t = std::time::Instant::now();
+        for _ in 0..5 {
+            let q = online.net.forward_train(&m, &a).unwrap();
+            let l = q.sqr().unwrap().mean_all().unwrap();
+            l.backward().unwrap();
+        }
+        eprintln!("forward_train+backward b=32: {:?}", t.elapsed() / 5);
+        let t = std::time::Instant::now();
+        for _ in 0..5 {
+            let q = online.net.forward(&m, &a).unwrap();
+            let l = q.sqr().unwrap().mean_all().unwrap();
+            l.backward().unwrap();
+        }
+        eprintln!("conv forward+backward b=32: {:?}", t.elapsed() / 5);
+        let canvas = vec![0.2f32; 15 * 51 * 28];
+        let t = std::time::Instant::now();
+        for _ in 0..20 {
+            online.main_map(&canvas, 51, 28).unwrap();
+        }
+        eprintln!("main_map 51x28: {:?}", t.elapsed() / 20);
+        let one_m = vec![0.3f32; MAIN_LEN];
+        let wn = crate::qnet::WindowNet::new(&online.net).unwrap();
+        let t = std::time::Instant::now();
+        for _ in 0..50 {
+            std::hint::black_box(wn.main_q(&one_m));
+        }
+        eprintln!("window net b=1: {:?}", t.elapsed() / 50);
+        let one_a = vec![0.1f32; AUX_LEN];
+        let t = std::time::Instant::now();
+        for _ in 0..50 {
+            online.q_values(&one_m, &one_a).unwrap();
+        }
+        eprintln!("q_values b=1: {:?}", t.elapsed() / 50);
+    }
+}

@@ -1,0 +1,300 @@
+//! The DQN's inputs: region maps, the padded whole-map canvas of main planes, each
+//! vehicle's auxiliary planes, and the sensibleness of each move.
+//!
+//! The paper's feature table: five main features per region — forecast requests in the
+//! next 30 minutes, vehicles expected available now, in 15 and in 30 minutes, and idle
+//! vehicles — each seen around the vehicle as a 23 × 23 crop, a 15 × 15 average and a
+//! 30 × 30 average (stride 1; zeros outside the map). Because crops and averages are the
+//! same for every vehicle at a given map position, they are computed once for the whole
+//! map on a canvas padded by 11 regions: a vehicle in region (r, c) reads the 23 × 23
+//! window whose top-left corner is canvas (r, c). Each map is divided by its mean over
+//! reachable regions at the start of the tick, so the network sees relative supply and
+//! demand whatever the fleet size (the paper's η is relative too).
+
+use movi_engine::grid::RegionGrid;
+use movi_engine::tables::TravelTable;
+use movi_models::qnet::{ACTION_SIDE, ACTIONS, AUX_PLANES, MAIN_PLANES, MAIN_SIDE};
+
+/// Regions the canvas adds on every side.
+pub const PAD: usize = MAIN_SIDE / 2;
+/// Moves reach this many regions each way.
+pub const REACH: i64 = (ACTION_SIDE / 2) as i64;
+/// The five main features.
+pub const MAIN_FEATURES: usize = 5;
+/// Index of each main feature.
+pub const DEMAND: usize = 0;
+/// Vehicles available now.
+pub const SUPPLY_0: usize = 1;
+/// Vehicles available in 15 minutes.
+pub const SUPPLY_15: usize = 2;
+/// Vehicles available in 30 minutes.
+pub const SUPPLY_30: usize = 3;
+/// Idle vehicles deciding this tick.
+pub const IDLE: usize = 4;
+
+/// The DQN's region layout: which regions can be driven to, and how long it takes.
+#[derive(Debug, Clone)]
+pub struct RegionLayout {
+    /// The region grid (`dispatch.region_cells` cells a side).
+    pub regions: RegionGrid,
+    /// Region rows (south to north).
+    pub rows: usize,
+    /// Region columns (west to east).
+    pub cols: usize,
+    /// Each region's row in `table`, if the road network reaches it.
+    pub table_index: Vec<Option<usize>>,
+    /// Free-flow seconds between reachable regions' centres.
+    pub table: TravelTable,
+}
+
+impl RegionLayout {
+    /// Region id at (row, col), if inside the map.
+    pub fn at(&self, row: i64, col: i64) -> Option<usize> {
+        (row >= 0 && col >= 0 && (row as usize) < self.rows && (col as usize) < self.cols)
+            .then(|| row as usize * self.cols + col as usize)
+    }
+
+    /// (row, col) of a region.
+    pub fn row_col(&self, region: usize) -> (usize, usize) {
+        (region / self.cols, region % self.cols)
+    }
+
+    /// The target region of action `a` from `region` (None outside the map).
+    pub fn target(&self, region: usize, a: usize) -> Option<usize> {
+        let (r, c) = self.row_col(region);
+        let dy = (a / ACTION_SIDE) as i64 - REACH;
+        let dx = (a % ACTION_SIDE) as i64 - REACH;
+        self.at(r as i64 + dy, c as i64 + dx)
+    }
+
+    /// Which of the 225 moves from `region` are sensible: inside the map, into a region
+    /// the roads reach, and no longer than `max_move_s` at the current congestion
+    /// `factor`. Staying is always sensible.
+    pub fn sensible(&self, region: usize, factor: f32, max_move_s: f32) -> [bool; ACTIONS] {
+        let mut out = [false; ACTIONS];
+        out[ACTIONS / 2] = true;
+        let Some(from) = self.table_index[region] else {
+            return out;
+        };
+        for (a, ok) in out.iter_mut().enumerate() {
+            if let Some(t) = self.target(region, a)
+                && let Some(to) = self.table_index[t]
+            {
+                let s = self.table.get(from, to) * factor;
+                if s.is_finite() && s <= max_move_s {
+                    *ok = true;
+                }
+            }
+        }
+        out[ACTIONS / 2] = true;
+        out
+    }
+}
+
+/// The five region maps a tick's decisions read and update.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RegionMaps {
+    /// `[feature][region]`, already divided by `scale`.
+    pub maps: [Vec<f32>; MAIN_FEATURES],
+    /// What each raw map was divided by (its mean over reachable regions, or 1).
+    pub scale: [f32; MAIN_FEATURES],
+}
+
+impl RegionMaps {
+    /// Normalises raw counts per region.
+    pub fn new(raw: [Vec<f32>; MAIN_FEATURES], reachable: &[bool]) -> Self {
+        let n = reachable.iter().filter(|r| **r).count().max(1) as f32;
+        let mut scale = [1f32; MAIN_FEATURES];
+        let mut maps = raw;
+        for (f, m) in maps.iter_mut().enumerate() {
+            let mean: f32 = m
+                .iter()
+                .zip(reachable)
+                .filter(|(_, r)| **r)
+                .map(|(v, _)| *v)
+                .sum::<f32>()
+                / n;
+            if mean > 0.0 {
+                scale[f] = mean;
+                m.iter_mut().for_each(|v| *v /= mean);
+            }
+        }
+        RegionMaps { maps, scale }
+    }
+
+    /// Adds `count` raw vehicles to `feature` at `region`.
+    pub fn add(&mut self, feature: usize, region: usize, count: f32) {
+        self.maps[feature][region] += count / self.scale[feature];
+    }
+}
+
+/// The padded canvas of the 15 main planes: `(15, rows + 22, cols + 22)`, row-major.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Canvas {
+    /// Canvas rows.
+    pub h: usize,
+    /// Canvas columns.
+    pub w: usize,
+    /// The planes.
+    pub data: Vec<f32>,
+}
+
+/// Box sums over a map zero-padded by `pad`: `sat` is its summed-area table.
+struct Sat {
+    w: usize,
+    sums: Vec<f64>,
+    pad: i64,
+    rows: i64,
+    cols: i64,
+}
+
+impl Sat {
+    fn new(map: &[f32], rows: usize, cols: usize) -> Self {
+        let w = cols + 1;
+        let mut sums = vec![0f64; (rows + 1) * w];
+        for r in 0..rows {
+            let mut run = 0f64;
+            for c in 0..cols {
+                run += map[r * cols + c] as f64;
+                sums[(r + 1) * w + c + 1] = sums[r * w + c + 1] + run;
+            }
+        }
+        Sat {
+            w,
+            sums,
+            pad: 0,
+            rows: rows as i64,
+            cols: cols as i64,
+        }
+    }
+
+    /// Sum of map rows `r0..r1`, cols `c0..c1` (half-open, clipped to the map).
+    fn sum(&self, r0: i64, r1: i64, c0: i64, c1: i64) -> f64 {
+        let (r0, r1) = (r0.clamp(0, self.rows), r1.clamp(0, self.rows));
+        let (c0, c1) = (c0.clamp(0, self.cols), c1.clamp(0, self.cols));
+        if r0 >= r1 || c0 >= c1 {
+            return 0.0;
+        }
+        let at = |r: i64, c: i64| self.sums[r as usize * self.w + c as usize];
+        let _ = self.pad;
+        at(r1, c1) - at(r0, c1) - at(r1, c0) + at(r0, c0)
+    }
+}
+
+impl Canvas {
+    /// Crops and averages of every map, on the padded canvas.
+    pub fn build(maps: &RegionMaps, rows: usize, cols: usize) -> Self {
+        let (h, w) = (rows + 2 * PAD, cols + 2 * PAD);
+        let plane = h * w;
+        let mut data = vec![0f32; MAIN_PLANES.len() * plane];
+        for (f, m) in maps.maps.iter().enumerate() {
+            let sat = Sat::new(m, rows, cols);
+            for y in 0..h {
+                let r = y as i64 - PAD as i64;
+                for x in 0..w {
+                    let c = x as i64 - PAD as i64;
+                    let i = y * w + x;
+                    if r >= 0 && c >= 0 && (r as usize) < rows && (c as usize) < cols {
+                        data[f * plane + i] = m[r as usize * cols + c as usize];
+                    }
+                    // 15 × 15 centred; 30 × 30 from 15 before to 14 after.
+                    data[(MAIN_FEATURES + f) * plane + i] =
+                        (sat.sum(r - 7, r + 8, c - 7, c + 8) / 225.0) as f32;
+                    data[(2 * MAIN_FEATURES + f) * plane + i] =
+                        (sat.sum(r - 15, r + 15, c - 15, c + 15) / 900.0) as f32;
+                }
+            }
+        }
+        Canvas { h, w, data }
+    }
+
+    /// The 23 × 23 window of every plane around region (row, col), plane-major.
+    pub fn crop(&self, row: usize, col: usize, out: &mut Vec<f32>) {
+        out.clear();
+        let plane = self.h * self.w;
+        for p in 0..MAIN_PLANES.len() {
+            for y in row..row + MAIN_SIDE {
+                let start = p * plane + y * self.w + col;
+                out.extend_from_slice(&self.data[start..start + MAIN_SIDE]);
+            }
+        }
+    }
+}
+
+/// The 11 auxiliary planes of a vehicle in `region` (plane-major, 15 × 15 each).
+pub fn aux_planes(
+    layout: &RegionLayout,
+    region: usize,
+    calendar: [f32; 4],
+    sensible: &[bool; ACTIONS],
+    out: &mut Vec<f32>,
+) {
+    out.clear();
+    out.resize(AUX_PLANES.len() * ACTIONS, 0.0);
+    let (r, c) = layout.row_col(region);
+    let norm_r = |v: f32| v / layout.rows.max(1) as f32;
+    let norm_c = |v: f32| v / layout.cols.max(1) as f32;
+    let max_d = (2.0 * (REACH * REACH) as f32).sqrt();
+    for a in 0..ACTIONS {
+        let dy = (a / ACTION_SIDE) as i64 - REACH;
+        let dx = (a % ACTION_SIDE) as i64 - REACH;
+        let vals = [
+            calendar[0],
+            calendar[1],
+            calendar[2],
+            calendar[3],
+            if a == ACTIONS / 2 { 1.0 } else { 0.0 },
+            norm_r(r as f32),
+            norm_c(c as f32),
+            norm_r(r as f32 + dy as f32),
+            norm_c(c as f32 + dx as f32),
+            ((dy * dy + dx * dx) as f32).sqrt() / max_d,
+            if sensible[a] { 1.0 } else { 0.0 },
+        ];
+        for (k, v) in vals.into_iter().enumerate() {
+            out[k * ACTIONS + a] = v;
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn canvas_crops_and_averages_match_direct_sums() {
+        let (rows, cols) = (9, 6);
+        let raw: [Vec<f32>; 5] =
+            std::array::from_fn(|f| (0..rows * cols).map(|i| (i * (f + 1) % 7) as f32).collect());
+        let maps = RegionMaps {
+            maps: raw.clone(),
+            scale: [1.0; 5],
+        };
+        let canvas = Canvas::build(&maps, rows, cols);
+        let mut crop = Vec::new();
+        let (r, c) = (4usize, 2usize);
+        canvas.crop(r, c, &mut crop);
+        let at = |f: usize, rr: i64, cc: i64| -> f32 {
+            if rr < 0 || cc < 0 || rr >= rows as i64 || cc >= cols as i64 {
+                0.0
+            } else {
+                raw[f][rr as usize * cols + cc as usize]
+            }
+        };
+        // The crop's centre is the vehicle's region.
+        for f in 0..5 {
+            assert_eq!(crop[f * 529 + 11 * 23 + 11], at(f, r as i64, c as i64));
+        }
+        // A 15 × 15 average two regions north-east of the centre.
+        let (wy, wx) = (13usize, 12usize);
+        let (cr, cc) = (r as i64 + wy as i64 - 11, c as i64 + wx as i64 - 11);
+        let mut s = 0.0;
+        for y in cr - 7..=cr + 7 {
+            for x in cc - 7..=cc + 7 {
+                s += at(2, y, x);
+            }
+        }
+        let got = crop[(5 + 2) * 529 + wy * 23 + wx];
+        assert!((got - s / 225.0).abs() < 1e-5, "{got} vs {}", s / 225.0);
+    }
+}

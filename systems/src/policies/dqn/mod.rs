@@ -1,0 +1,495 @@
+//! The DQN policy (`dqn`, and `dqn-star` on RHC's dispatch cycle): every idle vehicle
+//! picks its own move with a Q-network, as in Oda & Joe-Wong's Algorithm 2.
+//!
+//! Each tick, idle vehicles that have not decided for `dqn.action_cycle_min` minutes
+//! decide, one after another in id order. A vehicle reads the main planes around its
+//! region and its auxiliary planes, takes the sensible move with the highest Q-value
+//! (ε-greedy when exploring), and — if it moves — is sent to the cell of the target region
+//! with the lowest η (the paper's mismatch placement). Its move then updates the supply
+//! maps the next vehicle reads (it leaves its region now, and arrives in the target region
+//! in 15 or 30 minutes if the drive is that short): the sequential update is exact.
+//!
+//! ## Speed
+//! The network is convolutional, so at the start of a tick one pass over the whole padded
+//! region map gives every region's Q-map (see `movi_models::qnet`); each vehicle adds only
+//! its auxiliary term. After a move the supply maps differ, so the next vehicle's Q-map
+//! comes from a pass over its own 23 × 23 window of the updated canvas (plain loops over
+//! the weights, `movi_models::qnet::WindowNet`: a lone window is too small for candle's
+//! batched kernels), cached per region until the next move. Vehicles that stay change nothing, so their neighbours reuse the
+//! same pass.
+//!
+//! ## Learning
+//! Under `movi train dqn` the same policy acts with exploration and the α schedule, turns
+//! each decision and the vehicle's next one into a transition (reward `λ·pickups −
+//! dispatch minutes` in between, discount `γ^minutes`), and takes one Double-DQN step per
+//! simulation step (see [`train`]).
+
+pub mod features;
+pub mod train;
+
+use crate::placement::MismatchMap;
+use crate::policies::PolicyBuildError;
+use features::{
+    Canvas, DEMAND, IDLE, MAIN_FEATURES, RegionLayout, RegionMaps, SUPPLY_0, SUPPLY_15, SUPPLY_30,
+    aux_planes,
+};
+use movi_engine::components::VehicleId;
+use movi_engine::config::{SimConfig, VehicleStateKind};
+use movi_engine::policy::{DispatchCommand, DispatchPolicy, FleetObservation, PolicyError};
+use movi_engine::scenario::Scenario;
+use movi_engine::tables::TravelTable;
+use movi_engine::travel_time::CongestedRoadTimes;
+use movi_models::dqn::State;
+use movi_models::qnet::{ACTIONS, AUX_PLANES, QModel, STAY, WindowNet};
+use rand::Rng;
+use rand_chacha::ChaCha8Rng;
+use std::sync::{Arc, Mutex};
+use train::Trainer;
+
+/// Counters of a run's decisions (`dqn_decisions.parquet` is one row per tick with any).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct DecisionCounts {
+    /// Vehicles that decided.
+    pub decisions: u64,
+    /// Of which moved.
+    pub moves: u64,
+    /// Whole-map forward passes.
+    pub map_passes: u64,
+    /// Single-window forward passes (after a move).
+    pub window_passes: u64,
+}
+
+/// Who picks the actions.
+enum Brain {
+    Fixed(QModel),
+    Learning(Arc<Mutex<Trainer>>),
+}
+
+/// A decision awaiting its outcome (training).
+#[derive(Debug, Clone)]
+struct Pending {
+    state: State,
+    action: usize,
+    at_s: f64,
+    pickups: u32,
+    dispatch_s: f64,
+}
+
+/// The DQN policy.
+pub struct Dqn {
+    name: &'static str,
+    layout: RegionLayout,
+    reachable: Vec<bool>,
+    brain: Brain,
+    lambda: f32,
+    action_cycle_s: f64,
+    cycle_s: Option<i64>,
+    max_move_s: f32,
+    epsilon: f64,
+    gamma_per_min: f64,
+    congestion: CongestedRoadTimes,
+    last_decision: Vec<f64>,
+    previous_state: Vec<VehicleStateKind>,
+    pending: Vec<Option<Pending>>,
+    counts: DecisionCounts,
+    per_tick: Vec<(i64, DecisionCounts)>,
+}
+
+impl std::fmt::Debug for Dqn {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Dqn")
+            .field("name", &self.name)
+            .field("regions", &(self.layout.rows, self.layout.cols))
+            .field("counts", &self.counts)
+            .finish_non_exhaustive()
+    }
+}
+
+/// The region layout of a scenario for `dispatch.region_cells`.
+pub fn layout(config: &SimConfig, scenario: &Scenario) -> RegionLayout {
+    let regions = movi_engine::grid::RegionGrid::new(scenario.grid, config.dispatch.region_cells);
+    let net = &scenario.network;
+    let mut has = vec![false; regions.len()];
+    for n in net.graph().node_weights() {
+        if let Some(c) = scenario.grid.cell_of(n.pos) {
+            has[regions.region_of_cell(c) as usize] = true;
+        }
+    }
+    let ids: Vec<u32> = (0..regions.len() as u32)
+        .filter(|r| has[*r as usize])
+        .collect();
+    let places: Vec<(u32, glam::Vec2)> = ids.iter().map(|&r| (r, regions.center(r))).collect();
+    let table = TravelTable::build(net, &places);
+    let mut table_index = vec![None; regions.len()];
+    for (i, &r) in ids.iter().enumerate() {
+        table_index[r as usize] = Some(i);
+    }
+    RegionLayout {
+        regions,
+        rows: regions.rows as usize,
+        cols: regions.cols as usize,
+        table_index,
+        table,
+    }
+}
+
+/// The Q-network `models.dqn` names.
+pub fn load_model(config: &SimConfig) -> Result<QModel, PolicyBuildError> {
+    let fail = |m: String| PolicyBuildError::Scenario {
+        policy: "dqn".into(),
+        message: m,
+    };
+    let loaded = match config.models.dqn.as_str() {
+        "auto" => {
+            let entry = crate::learned::builtin::DQN.ok_or_else(|| {
+                fail("no Q-network was shipped in assets/models/ at build time; train one with `movi train dqn` and set models.dqn = PATH".into())
+            })?;
+            crate::learned::load_builtin(entry).map_err(|e| fail(e.to_string()))?
+        }
+        path => movi_models::checkpoint::load_file(std::path::Path::new(path))
+            .map_err(|e| fail(e.to_string()))?,
+    };
+    QModel::from_loaded(loaded).map_err(|e| fail(e.to_string()))
+}
+
+impl Dqn {
+    /// `dqn` (or `dqn-star` when `star`) acting greedily with `model`.
+    pub fn new(config: &SimConfig, scenario: &Scenario, model: QModel, star: bool) -> Self {
+        Self::with_brain(config, scenario, Brain::Fixed(model), star)
+    }
+
+    /// The learning policy of `movi train dqn`.
+    pub fn learning(config: &SimConfig, scenario: &Scenario, trainer: Arc<Mutex<Trainer>>) -> Self {
+        Self::with_brain(config, scenario, Brain::Learning(trainer), false)
+    }
+
+    fn with_brain(config: &SimConfig, scenario: &Scenario, brain: Brain, star: bool) -> Self {
+        let layout = layout(config, scenario);
+        let reachable = layout.table_index.iter().map(|i| i.is_some()).collect();
+        Dqn {
+            name: if star { "dqn-star" } else { "dqn" },
+            layout,
+            reachable,
+            brain,
+            lambda: config.dispatch.lambda,
+            action_cycle_s: config.dqn.action_cycle_min as f64 * 60.0,
+            cycle_s: star.then_some(config.dispatch.cycle_min as i64 * 60),
+            max_move_s: config.dqn.max_move_min * 60.0,
+            epsilon: config.dqn.epsilon,
+            gamma_per_min: config.dqn.gamma_per_min,
+            congestion: scenario.travel_times.clone(),
+            last_decision: Vec::new(),
+            previous_state: Vec::new(),
+            pending: Vec::new(),
+            counts: DecisionCounts::default(),
+            per_tick: Vec::new(),
+        }
+    }
+
+    /// Decisions so far.
+    pub fn counts(&self) -> DecisionCounts {
+        self.counts
+    }
+
+    fn raw_maps(&self, obs: &FleetObservation<'_>, due: &[usize]) -> [Vec<f32>; MAIN_FEATURES] {
+        let n = self.layout.regions.len();
+        let mut raw: [Vec<f32>; MAIN_FEATURES] = std::array::from_fn(|_| vec![0f32; n]);
+        let regions = &self.layout.regions;
+        for (cell, f) in obs.forecast_per_cell.iter().enumerate() {
+            raw[DEMAND][regions.region_of_cell(cell as u32) as usize] += *f;
+        }
+        let now = obs.now_s as f64;
+        for v in obs.vehicles {
+            let r = regions.region_of(v.free_at) as usize;
+            for (k, feature) in [(0.0, SUPPLY_0), (900.0, SUPPLY_15), (1800.0, SUPPLY_30)] {
+                if v.free_at_s <= now + k {
+                    raw[feature][r] += 1.0;
+                }
+            }
+        }
+        for &i in due {
+            raw[IDLE][regions.region_of(obs.vehicles[i].pos) as usize] += 1.0;
+        }
+        raw
+    }
+
+    /// Rewards of open transitions: dispatch driving time, and pickups (an idle or
+    /// dispatched vehicle that turns en route has been matched).
+    fn observe_outcomes(&mut self, obs: &FleetObservation<'_>) {
+        let dt = obs.clock.dt as f64;
+        for v in obs.vehicles {
+            let i = v.id as usize;
+            let prev = self.previous_state[i];
+            if let Some(p) = self.pending[i].as_mut() {
+                if v.state == VehicleStateKind::Dispatched {
+                    p.dispatch_s += dt;
+                }
+                let was_free =
+                    matches!(prev, VehicleStateKind::Idle | VehicleStateKind::Dispatched);
+                let now_busy = matches!(
+                    v.state,
+                    VehicleStateKind::EnRoute | VehicleStateKind::Occupied
+                );
+                if was_free && now_busy {
+                    p.pickups += 1;
+                }
+            }
+            self.previous_state[i] = v.state;
+        }
+    }
+}
+
+/// Q-values for one region: from the whole-map pass if no move has changed the maps since,
+/// else from a pass over the region's window of the current canvas.
+struct QCache {
+    map: Option<(Vec<f32>, usize)>,
+    windows: Vec<Option<Vec<f32>>>,
+}
+
+impl DispatchPolicy for Dqn {
+    fn name(&self) -> &str {
+        self.name
+    }
+
+    fn parameters(&self) -> Vec<(&'static str, f64)> {
+        vec![
+            ("lambda", self.lambda as f64),
+            ("action_cycle_min", self.action_cycle_s / 60.0),
+        ]
+    }
+
+    fn tables(&mut self) -> Vec<(&'static str, arrow_array::RecordBatch)> {
+        use arrow_array::{ArrayRef, Int64Array, UInt64Array};
+        let rows = std::mem::take(&mut self.per_tick);
+        let col = |f: fn(&DecisionCounts) -> u64| -> ArrayRef {
+            Arc::new(UInt64Array::from_iter_values(
+                rows.iter().map(|(_, c)| f(c)),
+            ))
+        };
+        let batch = arrow_array::RecordBatch::try_from_iter(vec![
+            (
+                "time_s",
+                Arc::new(Int64Array::from_iter_values(rows.iter().map(|r| r.0))) as ArrayRef,
+            ),
+            ("decisions", col(|c| c.decisions)),
+            ("moves", col(|c| c.moves)),
+            ("map_passes", col(|c| c.map_passes)),
+            ("window_passes", col(|c| c.window_passes)),
+        ])
+        .expect("columns of equal length");
+        vec![("dqn_decisions.parquet", batch)]
+    }
+
+    fn decide(
+        &mut self,
+        obs: &FleetObservation<'_>,
+        rng: &mut ChaCha8Rng,
+    ) -> Result<Vec<DispatchCommand>, PolicyError> {
+        let n = obs.vehicles.len();
+        if self.last_decision.len() < n {
+            self.last_decision.resize(n, f64::NEG_INFINITY);
+            self.previous_state.resize(n, VehicleStateKind::Idle);
+            self.pending.resize(n, None);
+        }
+        let learning = matches!(self.brain, Brain::Learning(_));
+        if learning {
+            self.observe_outcomes(obs);
+        }
+        let on_cycle = self.cycle_s.is_none_or(|c| obs.now_s % c == 0);
+        let now = obs.now_s as f64;
+        let due: Vec<usize> = if on_cycle {
+            (0..n)
+                .filter(|&i| {
+                    let v = &obs.vehicles[i];
+                    v.state == VehicleStateKind::Idle
+                        && now - self.last_decision[v.id as usize] >= self.action_cycle_s
+                })
+                .collect()
+        } else {
+            Vec::new()
+        };
+        let mut commands = Vec::new();
+        if !due.is_empty() {
+            commands = self.decide_due(obs, &due, rng)?;
+        }
+        if let Brain::Learning(trainer) = &self.brain {
+            trainer
+                .lock()
+                .expect("trainer lock poisoned")
+                .end_of_step()
+                .map_err(|e| PolicyError(format!("DQN training step: {e}")))?;
+        }
+        Ok(commands)
+    }
+}
+
+impl Dqn {
+    fn decide_due(
+        &mut self,
+        obs: &FleetObservation<'_>,
+        due: &[usize],
+        rng: &mut ChaCha8Rng,
+    ) -> Result<Vec<DispatchCommand>, PolicyError> {
+        let fail = |e: movi_models::ModelError| PolicyError(format!("Q-network: {e}"));
+        let layout = &self.layout;
+        let mut maps = RegionMaps::new(self.raw_maps(obs, due), &self.reachable);
+        let mut canvas = Canvas::build(&maps, layout.rows, layout.cols);
+        let factor = self.congestion.factor(obs.calendar.hour);
+        let calendar = obs.calendar.cyclic();
+        let now = obs.now_s as f64;
+        let (epsilon, alpha) = match &self.brain {
+            Brain::Fixed(_) => (self.epsilon, 1.0),
+            Brain::Learning(t) => t.lock().expect("trainer lock poisoned").schedules(),
+        };
+        let trainer = match &self.brain {
+            Brain::Learning(t) => Some(t.clone()),
+            Brain::Fixed(_) => None,
+        };
+        let mut guard = trainer
+            .as_ref()
+            .map(|t| t.lock().expect("trainer lock poisoned"));
+        let model: &QModel = match (&self.brain, &guard) {
+            (Brain::Fixed(m), _) => m,
+            (Brain::Learning(_), Some(g)) => &g.learner.online,
+            _ => unreachable!("a learning brain holds its trainer"),
+        };
+        let aux_w = model.net.aux_weights().map_err(|e| fail(e.into()))?;
+        let mut window_net: Option<WindowNet> = None;
+        let mut cache = QCache {
+            map: None,
+            windows: vec![None; layout.regions.len()],
+        };
+        let mut mismatch = MismatchMap::new(obs.idle_per_cell, obs.forecast_per_cell);
+        let mut tick = DecisionCounts::default();
+        let mut commands = Vec::new();
+        let (mut crop, mut aux) = (Vec::new(), Vec::new());
+        let mut transitions = Vec::new();
+
+        for &i in due {
+            let v = obs.vehicles[i];
+            let vid = v.id as usize;
+            if alpha < 1.0 && rng.random::<f64>() >= alpha {
+                // Sits this step out (the α schedule): no decision, no transition.
+                continue;
+            }
+            self.last_decision[vid] = now;
+            let region = layout.regions.region_of(v.pos) as usize;
+            let (row, col) = layout.row_col(region);
+            let sensible = layout.sensible(region, factor, self.max_move_s);
+            aux_planes(layout, region, calendar, &sensible, &mut aux);
+            // The main-branch Q-map of this region, current with every earlier move.
+            if cache.windows[region].is_none() {
+                let q_main: Vec<f32> = if let Some((map, mw)) = &cache.map {
+                    (0..ACTIONS)
+                        .map(|a| map[(row + a / 15) * mw + col + a % 15])
+                        .collect()
+                } else if tick.moves == 0 {
+                    let map = model
+                        .main_map(&canvas.data, canvas.h, canvas.w)
+                        .map_err(fail)?;
+                    tick.map_passes += 1;
+                    let mw = canvas.w - 8;
+                    let q = (0..ACTIONS)
+                        .map(|a| map[(row + a / 15) * mw + col + a % 15])
+                        .collect();
+                    cache.map = Some((map, mw));
+                    q
+                } else {
+                    canvas.crop(row, col, &mut crop);
+                    tick.window_passes += 1;
+                    if window_net.is_none() {
+                        window_net = Some(WindowNet::new(&model.net).map_err(|e| fail(e.into()))?);
+                    }
+                    window_net.as_ref().expect("just built").main_q(&crop)
+                };
+                cache.windows[region] = Some(q_main);
+            }
+            let q_main = cache.windows[region].as_ref().expect("just filled");
+            let q: Vec<f32> = (0..ACTIONS)
+                .map(|a| {
+                    q_main[a]
+                        + (0..AUX_PLANES.len())
+                            .map(|k| aux_w[k] * aux[k * ACTIONS + a])
+                            .sum::<f32>()
+                })
+                .collect();
+            let legal: Vec<usize> = (0..ACTIONS).filter(|&a| sensible[a]).collect();
+            let action = if epsilon > 0.0 && rng.random::<f64>() < epsilon {
+                legal[rng.random_range(0..legal.len())]
+            } else {
+                *legal
+                    .iter()
+                    .max_by(|&&a, &&b| q[a].total_cmp(&q[b]).then(b.cmp(&a)))
+                    .expect("staying is always sensible")
+            };
+            tick.decisions += 1;
+            if guard.is_some() {
+                canvas.crop(row, col, &mut crop);
+                let state = State::new(&crop, &aux);
+                if let Some(p) = self.pending[vid].take() {
+                    let minutes = (now - p.at_s) / 60.0;
+                    transitions.push(movi_models::dqn::Transition {
+                        state: p.state,
+                        action: p.action,
+                        reward: self.lambda * p.pickups as f32 - (p.dispatch_s / 60.0) as f32,
+                        discount: self.gamma_per_min.powf(minutes) as f32,
+                        next: state.clone(),
+                    });
+                }
+                self.pending[vid] = Some(Pending {
+                    state,
+                    action,
+                    at_s: now,
+                    pickups: 0,
+                    dispatch_s: 0.0,
+                });
+            }
+            if action == STAY {
+                continue;
+            }
+            let target = layout
+                .target(region, action)
+                .expect("sensible moves stay on the map");
+            let cells = layout.regions.cells_of(target as u32);
+            let Some(dst) = mismatch.target_cell(&cells) else {
+                continue;
+            };
+            let src = v.cell;
+            mismatch.move_vehicle(src, dst);
+            commands.push(DispatchCommand {
+                vehicle: v.id as VehicleId,
+                target: obs.grid.center(dst),
+            });
+            tick.moves += 1;
+            // The exact sequential update: the vehicle leaves now and arrives later.
+            let travel_s = layout.table_index[region]
+                .zip(layout.table_index[target])
+                .map_or(f32::INFINITY, |(a, b)| layout.table.get(a, b) * factor);
+            maps.add(SUPPLY_0, region, -1.0);
+            maps.add(SUPPLY_15, region, -1.0);
+            maps.add(SUPPLY_30, region, -1.0);
+            if travel_s <= 900.0 {
+                maps.add(SUPPLY_15, target, 1.0);
+            }
+            if travel_s <= 1800.0 {
+                maps.add(SUPPLY_30, target, 1.0);
+            }
+            canvas = Canvas::build(&maps, layout.rows, layout.cols);
+            cache.map = None;
+            cache.windows.iter_mut().for_each(|w| *w = None);
+        }
+        if let Some(g) = guard.as_mut() {
+            for t in transitions {
+                g.replay.push(t);
+            }
+        }
+        self.counts.decisions += tick.decisions;
+        self.counts.moves += tick.moves;
+        self.counts.map_passes += tick.map_passes;
+        self.counts.window_passes += tick.window_passes;
+        if tick.decisions > 0 {
+            self.per_tick.push((obs.now_s, tick));
+        }
+        Ok(commands)
+    }
+}
