@@ -68,6 +68,10 @@ pub struct DqnConfig {
     pub max_move_min: f32,
     /// Exploration rate while running (not training) (default 0: greedy).
     pub epsilon: f64,
+    /// Recompute the Q-maps after every this many moves within a tick (default 1: every
+    /// vehicle sees every earlier move, the paper's exact sequential update; larger values
+    /// trade that for speed — one whole-map pass per k moves).
+    pub refresh_after_moves: u32,
     /// Discount per simulated minute, γ (default 0.98).
     pub gamma_per_min: f64,
     /// Training: gradient steps, one per simulation step (default 20000, the paper's).
@@ -111,6 +115,7 @@ impl Default for DqnConfig {
             action_cycle_min: 10,
             max_move_min: 20.0,
             epsilon: 0.0,
+            refresh_after_moves: 1,
             gamma_per_min: 0.98,
             train_steps: 20_000,
             batch_size: 16,
@@ -720,6 +725,9 @@ impl SimConfig {
                 q.replay_capacity,
                 "at least dqn.batch_size (> 0) transitions",
             );
+        }
+        if q.refresh_after_moves == 0 {
+            return bad("dqn.refresh_after_moves", 0, "at least 1 (1: exact)");
         }
         if q.target_sync_steps == 0 {
             return bad("dqn.target_sync_steps", 0, "at least 1 step");

@@ -271,7 +271,7 @@ impl DqnLearner {
             }
         }
         self.steps += 1;
-        if self.steps % self.sync_every == 0 {
+        if self.steps.is_multiple_of(self.sync_every) {
             self.target.copy_from(&self.online)?;
         }
         Ok(StepStats {

@@ -61,7 +61,7 @@ pub struct DecisionCounts {
 
 /// Who picks the actions.
 enum Brain {
-    Fixed(QModel),
+    Fixed(Box<QModel>),
     Learning(Arc<Mutex<Trainer>>),
 }
 
@@ -87,6 +87,7 @@ pub struct Dqn {
     max_move_s: f32,
     epsilon: f64,
     gamma_per_min: f64,
+    refresh_after_moves: u32,
     congestion: CongestedRoadTimes,
     last_decision: Vec<f64>,
     previous_state: Vec<VehicleStateKind>,
@@ -155,7 +156,7 @@ pub fn load_model(config: &SimConfig) -> Result<QModel, PolicyBuildError> {
 impl Dqn {
     /// `dqn` (or `dqn-star` when `star`) acting greedily with `model`.
     pub fn new(config: &SimConfig, scenario: &Scenario, model: QModel, star: bool) -> Self {
-        Self::with_brain(config, scenario, Brain::Fixed(model), star)
+        Self::with_brain(config, scenario, Brain::Fixed(Box::new(model)), star)
     }
 
     /// The learning policy of `movi train dqn`.
@@ -177,6 +178,7 @@ impl Dqn {
             max_move_s: config.dqn.max_move_min * 60.0,
             epsilon: config.dqn.epsilon,
             gamma_per_min: config.dqn.gamma_per_min,
+            refresh_after_moves: config.dqn.refresh_after_moves.max(1),
             congestion: scenario.travel_times.clone(),
             last_decision: Vec::new(),
             previous_state: Vec::new(),
@@ -364,6 +366,10 @@ impl Dqn {
         let mut commands = Vec::new();
         let (mut crop, mut aux) = (Vec::new(), Vec::new());
         let mut transitions = Vec::new();
+        // Whole-map passes at the start and, when refreshing every k > 1 moves, after each
+        // refresh; window passes after every move in the exact mode (k = 1).
+        let mut map_mode = true;
+        let mut moves_since_refresh = 0u32;
 
         for &i in due {
             let v = obs.vehicles[i];
@@ -383,7 +389,7 @@ impl Dqn {
                     (0..ACTIONS)
                         .map(|a| map[(row + a / 15) * mw + col + a % 15])
                         .collect()
-                } else if tick.moves == 0 {
+                } else if map_mode {
                     let map = model
                         .main_map(&canvas.data, canvas.h, canvas.w)
                         .map_err(fail)?;
@@ -474,9 +480,14 @@ impl Dqn {
             if travel_s <= 1800.0 {
                 maps.add(SUPPLY_30, target, 1.0);
             }
-            canvas = Canvas::build(&maps, layout.rows, layout.cols);
-            cache.map = None;
-            cache.windows.iter_mut().for_each(|w| *w = None);
+            moves_since_refresh += 1;
+            if moves_since_refresh >= self.refresh_after_moves {
+                moves_since_refresh = 0;
+                canvas = Canvas::build(&maps, layout.rows, layout.cols);
+                cache.map = None;
+                cache.windows.iter_mut().for_each(|w| *w = None);
+                map_mode = self.refresh_after_moves > 1;
+            }
         }
         if let Some(g) = guard.as_mut() {
             for t in transitions {
