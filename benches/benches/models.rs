@@ -1,7 +1,7 @@
 //! The learned models' inference costs: the ETA perceptron per leg at a batch of 1000, the
 //! demand CNN over a whole city grid (Manhattan's 169 × 223 and the paper's 212 × 219),
 //! and the Q-network — one pass over a whole padded region map (the paper's 43 × 44) and
-//! one 23 × 23 window (a decision after a move).
+//! one 23 × 23 window (a decision after a move), through candle and through `WindowNet`.
 
 use criterion::{BenchmarkId, Criterion, Throughput, criterion_group, criterion_main};
 use movi_models::demand_cnn::{DemandSeries, DemandTraining};
@@ -77,6 +77,10 @@ fn qnet(c: &mut Criterion) {
     let aux = vec![0.1f32; movi_models::dqn::AUX_LEN];
     g.bench_function("one_window", |b| {
         b.iter(|| model.q_values(black_box(&main), black_box(&aux)).unwrap())
+    });
+    let window = movi_models::qnet::WindowNet::new(&model.net).unwrap();
+    g.bench_function("one_window_plain_loops", |b| {
+        b.iter(|| window.main_q(black_box(&main)))
     });
     g.finish();
 }
