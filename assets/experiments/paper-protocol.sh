@@ -76,21 +76,33 @@ EOF
 echo "== sweep: none and rhc at λ = 20"
 movi sweep "${COMMON[@]}" --policy none,rhc --set lambda=20 --seeds "$SEEDS" --out "$SWEEP"
 
-if movi policies | grep -qx dqn; then
-  echo "== sweep: dqn and dqn-star at λ = 10"
-  movi sweep "${COMMON[@]}" --policy dqn,dqn-star --set lambda=10 --seeds "$SEEDS" \
-    "${DQN_EXTRA[@]}" --out "$SWEEP"
-else
-  echo "!! this movi has no dqn policy yet (movi policies): the DQN points are left out"
+echo "== DQN: the Q-network trained on the scenario's training days (May), λ = 10"
+# Trained at the protocol's own scale (8000 vehicles, demand.scale) unless DQN_MODEL names
+# one; the training log feeds the training-curve figure.
+OUTDIR=$(dirname "$SWEEP")
+mkdir -p "$OUTDIR"
+if [[ -z "${DQN_MODEL:-}" ]]; then
+  DQN_MODEL=$OUTDIR/dqn-paper-june.safetensors
+  steps=${DQN_STEPS:-20000}
+  [[ -n "${SMOKE:-}" ]] && steps=${DQN_STEPS:-120}
+  movi train dqn --scenario "$SCENARIO" --config "$CONFIG" --lambda 10 --steps "$steps" \
+    --quiet --out "$DQN_MODEL"
+  TRAIN_LOGS+=("${DQN_MODEL%.safetensors}.training.parquet")
 fi
+# The DQN points read the network from their config (a path is no sweep axis).
+DQN_CONFIG=$OUTDIR/paper-protocol-dqn.toml
+cp "$CONFIG" "$DQN_CONFIG"
+printf '\n[models]\ndqn = "%s"\n' "$(realpath "$DQN_MODEL")" >> "$DQN_CONFIG"
+DQN_COMMON=(--config "$DQN_CONFIG" "${COMMON[@]:2}")
+echo "== sweep: dqn and dqn-star at λ = 10"
+movi sweep "${DQN_COMMON[@]}" --policy dqn,dqn-star --set lambda=10 --seeds "$SEEDS" \
+  "${DQN_EXTRA[@]}" --out "$SWEEP"
 
 if [[ -n "${LAMBDA_SWEEP:-}" ]]; then
   echo "== λ sweep on Monday 6 June (one day): rhc and dqn at λ = 0..40"
-  pols=rhc
-  movi policies | grep -qx dqn && pols=rhc,dqn
   day=(--set sim.duration_min=1440)
   [[ -n "${SMOKE:-}" ]] && day=()  # SMOKE already shortened the runs
-  movi sweep "${COMMON[@]}" "${day[@]}" --policy none,$pols \
+  movi sweep "${DQN_COMMON[@]}" "${day[@]}" --policy none,rhc,dqn \
     --set lambda=0,10,20,30,40 --seeds "$SEEDS" "${DQN_EXTRA[@]}" --out "$SWEEP-lambda"
   python3 analysis/figures.py "$SWEEP-lambda" --out "$FIGS-lambda"
 fi
