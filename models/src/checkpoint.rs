@@ -190,6 +190,19 @@ pub fn load_bytes(weights: &[u8], sidecar_json: &str, source: &Path) -> Result<L
 }
 
 impl Loaded {
+    /// The model configuration recorded in the sidecar, after checking kind and features.
+    pub fn config<C: serde::de::DeserializeOwned>(
+        &self,
+        kind: &str,
+        features: &[&str],
+    ) -> Result<C> {
+        self.sidecar.expect(&self.source, kind, features)?;
+        serde_json::from_value(self.sidecar.config.clone()).map_err(|e| ModelError::Checkpoint {
+            path: self.source.clone(),
+            problem: format!("config: {e}"),
+        })
+    }
+
     /// Copies the tensors into a model's freshly built variables: every variable must be
     /// present with its shape, and no tensor may be left over.
     pub fn install(&self, varmap: &VarMap) -> Result<()> {

@@ -151,14 +151,7 @@ impl DemandCnnModel {
 
     /// Builds from checkpoint contents, checking kind, features and shapes.
     pub fn from_loaded(loaded: Loaded) -> Result<Self> {
-        loaded.sidecar.expect(&loaded.source, KIND, &FEATURES)?;
-        let config: Config =
-            serde_json::from_value(loaded.sidecar.config.clone()).map_err(|e| {
-                ModelError::Checkpoint {
-                    path: loaded.source.clone(),
-                    problem: format!("config: {e}"),
-                }
-            })?;
+        let config: Config = loaded.config(KIND, &FEATURES)?;
         if loaded.sidecar.grid.is_none() {
             return Err(ModelError::Checkpoint {
                 path: loaded.source.clone(),

@@ -353,16 +353,7 @@ impl QModel {
 
     /// Builds from checkpoint contents, checking kind, planes and shapes.
     pub fn from_loaded(loaded: Loaded) -> Result<Self> {
-        loaded
-            .sidecar
-            .expect(&loaded.source, KIND, &feature_names())?;
-        let config: Config =
-            serde_json::from_value(loaded.sidecar.config.clone()).map_err(|e| {
-                ModelError::Checkpoint {
-                    path: loaded.source.clone(),
-                    problem: format!("config: {e}"),
-                }
-            })?;
+        let config: Config = loaded.config(KIND, &feature_names())?;
         let mut model = QModel::new(&config, 0, &loaded.sidecar.movi_version)?;
         loaded.install(&model.varmap)?;
         model.sidecar = loaded.sidecar;
