@@ -145,3 +145,37 @@ fn a_demand_checkpoint_for_another_grid_is_a_clear_error() {
         .to_string();
     assert!(err.contains("demand.json"), "{err}");
 }
+
+#[test]
+fn the_manifest_records_the_checksums_of_the_models_a_run_used() {
+    use sha2::{Digest, Sha256};
+    let mut c = SimConfig::default();
+    c.sim.duration_min = 60;
+    let s = Scenario::synthetic(&c).unwrap();
+    let dir = common::temp_dir("models-manifest");
+    let report =
+        movi_systems::run_to_dir(&c, &s, &dir, &movi_systems::BuildInfo::default(), |_| {})
+            .unwrap();
+    let asset = |f: &str| {
+        let bytes = std::fs::read(std::path::Path::new("assets/models").join(f)).unwrap();
+        format!("{:x}", Sha256::digest(bytes))
+    };
+    let find = |n: &str| {
+        report
+            .manifest
+            .inputs
+            .iter()
+            .find(|i| i.name == n)
+            .map(|i| i.sha256.clone())
+    };
+    assert_eq!(
+        find("model.eta (auto)"),
+        Some(asset("eta-synthetic.safetensors"))
+    );
+    assert_eq!(
+        find("model.demand (auto)"),
+        Some(asset("demand-synthetic.safetensors"))
+    );
+    // No DQN ran, so none is recorded.
+    assert_eq!(find("model.dqn (auto)"), None);
+}

@@ -69,6 +69,12 @@ pub fn run_to_dir(
             sha256: file_sha256(&out_dir.join(file))?,
         });
     }
+    let inputs = scenario
+        .inputs
+        .iter()
+        .cloned()
+        .chain(crate::learned::model_inputs(config, scenario, &policy)?)
+        .collect();
     let manifest = Manifest {
         format: "movi-run/1",
         movi_version: build.version.clone(),
@@ -78,7 +84,7 @@ pub fn run_to_dir(
         scenario: scenario.name.clone(),
         config: config.clone(),
         config_toml: config.to_toml_string(),
-        inputs: scenario.inputs.clone(),
+        inputs,
         network: scenario.network_report.clone(),
         requests: scenario.trips.len() as u64,
         history_trips: scenario.history.len() as u64,

@@ -129,3 +129,55 @@ pub fn demand_model(
         }
     }
 }
+
+/// Checksums of the checkpoints a run of `policy` uses (`model.eta`, `model.demand`,
+/// `model.dqn`: SHA-256 of the safetensors bytes), for the manifest's inputs.
+pub fn model_inputs(
+    config: &SimConfig,
+    scenario: &Scenario,
+    policy: &str,
+) -> Result<Vec<movi_engine::manifest::InputChecksum>, SystemsError> {
+    use sha2::{Digest, Sha256};
+    let digest = |bytes: &[u8]| format!("{:x}", Sha256::digest(bytes));
+    let mut out = Vec::new();
+    let mut add = |name: &str,
+                   choice: &str,
+                   builtin: Option<(&str, &[u8], &str)>,
+                   auto_applies: bool|
+     -> Result<(), SystemsError> {
+        let sha = match choice {
+            "auto" => builtin.filter(|_| auto_applies).map(|b| digest(b.1)),
+            "road" | "historical" => None,
+            path => Some(movi_engine::manifest::file_sha256(Path::new(path))?),
+        };
+        if let Some(sha256) = sha {
+            out.push(movi_engine::manifest::InputChecksum {
+                name: format!("{name} ({choice})"),
+                sha256,
+            });
+        }
+        Ok(())
+    };
+    let here = ScenarioStamp::of(scenario);
+    let trained_here = |b: Option<(&'static str, &'static [u8], &'static str)>| {
+        b.and_then(|e| load_builtin(e).ok())
+            .and_then(|l| ScenarioStamp::recorded(&l))
+            .is_some_and(|s| s == here)
+    };
+    add(
+        "model.eta",
+        &config.models.eta,
+        builtin::ETA,
+        trained_here(builtin::ETA),
+    )?;
+    add(
+        "model.demand",
+        &config.models.demand,
+        builtin::DEMAND,
+        trained_here(builtin::DEMAND) && scenario.history_weight == 1.0,
+    )?;
+    if policy.starts_with("dqn") {
+        add("model.dqn", &config.models.dqn, builtin::DQN, true)?;
+    }
+    Ok(out)
+}
