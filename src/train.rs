@@ -106,13 +106,7 @@ fn read_tlc(
     rules: &Option<PathBuf>,
 ) -> Result<(Vec<EtaSample>, CleaningReport)> {
     let rules = crate::read_rules(rules)?;
-    let filter = TripFilter {
-        rules: &rules,
-        window: None,
-        zones: None,
-        on_network: None,
-        seed: 1,
-    };
+    let filter = TripFilter::rules_only(&rules);
     let mut report = CleaningReport::default();
     let mut all = Vec::new();
     for (i, f) in files.iter().enumerate() {

@@ -15,13 +15,7 @@ use movi_systems::learned;
 
 fn tlc_samples(file: &str) -> (Vec<EtaSample>, CleaningReport) {
     let rules = CleaningRules::default();
-    let filter = TripFilter {
-        rules: &rules,
-        window: None,
-        zones: None,
-        on_network: None,
-        seed: 1,
-    };
+    let filter = TripFilter::rules_only(&rules);
     let mut report = CleaningReport::default();
     let path = common::data().join("trips").join(file);
     let trips = read_trips(&path, 0, &filter, &mut report).unwrap();

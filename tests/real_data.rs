@@ -21,13 +21,7 @@ fn sample(month: u32) -> PathBuf {
 }
 
 fn clean(path: &Path, rules: &CleaningRules) -> CleaningReport {
-    let filter = TripFilter {
-        rules,
-        window: None,
-        zones: None,
-        on_network: None,
-        seed: 1,
-    };
+    let filter = TripFilter::rules_only(rules);
     let mut report = CleaningReport::default();
     let trips = read_trips(path, 0, &filter, &mut report).unwrap();
     assert_eq!(trips.len() as u64, report.rows_kept);
@@ -87,13 +81,7 @@ fn malformed_rows_are_counted_with_file_and_line_and_never_abort() {
 fn missing_columns_and_empty_files_are_errors_naming_them() {
     let dir = temp_dir("tlc_bad_files");
     let rules = CleaningRules::default();
-    let filter = TripFilter {
-        rules: &rules,
-        window: None,
-        zones: None,
-        on_network: None,
-        seed: 1,
-    };
+    let filter = TripFilter::rules_only(&rules);
     let empty = dir.join("empty.csv");
     std::fs::write(&empty, "").unwrap();
     let e = read_trips(&empty, 0, &filter, &mut CleaningReport::default())
@@ -167,13 +155,7 @@ fn parquet_and_csv_give_the_same_trips() {
     let csv = dir.join("march.csv");
     std::fs::write(&csv, text.lines().take(3001).collect::<Vec<_>>().join("\n")).unwrap();
     let rules = CleaningRules::default();
-    let filter = TripFilter {
-        rules: &rules,
-        window: None,
-        zones: None,
-        on_network: None,
-        seed: 1,
-    };
+    let filter = TripFilter::rules_only(&rules);
     let a = read_trips(&pq, 0, &filter, &mut CleaningReport::default()).unwrap();
     let b = read_trips(&csv, 0, &filter, &mut CleaningReport::default()).unwrap();
     assert_eq!(a.len(), b.len());

@@ -30,13 +30,7 @@ fn ingest(c: &mut Criterion) {
     g.throughput(Throughput::Elements(rows));
     g.bench_function(format!("tlc_csv_read_and_clean/{rows}_rows"), |b| {
         b.iter(|| {
-            let filter = TripFilter {
-                rules: &rules,
-                window: None,
-                zones: None,
-                on_network: None,
-                seed: 1,
-            };
+            let filter = TripFilter::rules_only(&rules);
             let mut report = CleaningReport::default();
             black_box(read_trips(&path, 0, &filter, &mut report).unwrap().len())
         })

@@ -156,6 +156,20 @@ pub struct TripFilter<'a> {
     pub seed: u64,
 }
 
+impl<'a> TripFilter<'a> {
+    /// Cleaning rules only: no date window, no zones, no network test (files with
+    /// coordinates; seed 1 for any zone draws).
+    pub fn rules_only(rules: &'a CleaningRules) -> Self {
+        TripFilter {
+            rules,
+            window: None,
+            zones: None,
+            on_network: None,
+            seed: 1,
+        }
+    }
+}
+
 /// Raw fields of one row before cleaning.
 struct RawRow {
     pickup: i64,
