@@ -19,7 +19,7 @@ use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use movi_engine::config::SimConfig;
 use movi_engine::ingest::clean::CleaningRules;
 use movi_engine::output::SummaryRow;
-use movi_engine::prepared::{DateWindow, PrepareSpec};
+use movi_engine::prepared::{CellSpec, DateWindow, PrepareSpec};
 use movi_engine::scenario::Scenario;
 use movi_systems::policies::POLICY_NAMES;
 use movi_systems::{BuildInfo, run_to_dir};
@@ -122,9 +122,15 @@ struct PrepareArgs {
     #[arg(long, required = true, num_args = 1..)]
     trips: Vec<PathBuf>,
     /// Road network: an OSM PBF (`*.osm.pbf`) or a CSV pair (`X.nodes.csv`, with
-    /// `X.edges.csv` beside it).
+    /// `X.edges.csv` beside it). Without one the scenario is a straight-line one: the whole
+    /// service area, every borough, vehicles moving on straight lines at a detour factor
+    /// and speed (the authors' original simulator; `movement.*` in the run config).
     #[arg(long)]
-    network: PathBuf,
+    network: Option<PathBuf>,
+    /// Service-grid cells: `paper` (squares of 0.3 / 218 degrees, the authors' original
+    /// grid: 212 x 219 cells on the default area) or a side in metres (e.g. `150`).
+    #[arg(long, default_value = "paper")]
+    cells: String,
     /// TLC taxi-zone GeoJSON.
     #[arg(long)]
     zones: PathBuf,
@@ -153,7 +159,7 @@ struct PrepareArgs {
     /// Scenario name (default: the output directory's name).
     #[arg(long)]
     name: Option<String>,
-    /// Side of a dispatch region in 150 m cells.
+    /// Side of a dispatch region in cells (5: the paper's 43 x 44 regions).
     #[arg(long, default_value_t = 5)]
     region_cells: u32,
     /// Directory caching travel-time tables by checksum (default: none).
@@ -487,6 +493,15 @@ fn prepare(args: PrepareArgs) -> Result<()> {
         name,
         trips: args.trips.clone(),
         network: args.network.clone(),
+        cells: match args.cells.as_str() {
+            "paper" => CellSpec::Degrees(movi_engine::prepared::PAPER_CELL_DEG),
+            m => match m.parse::<f32>() {
+                Ok(v) if v.is_finite() && v >= 10.0 => CellSpec::Metres(v),
+                _ => anyhow::bail!(
+                    "--cells {m}: expected `paper` or a cell side in metres (at least 10)"
+                ),
+            },
+        },
         zones: args.zones.clone(),
         out: args.out.clone(),
         test: window("--from/--to", &args.from, &args.to)?,
@@ -514,13 +529,33 @@ fn prepare(args: PrepareArgs) -> Result<()> {
     for b in &t.bad_rows {
         println!("  malformed: {}:{}: {}", b.file, b.line, b.problem);
     }
+    match &report.network {
+        Some(n) => println!(
+            "  road network      {} nodes, {} edges, {:.0} km (of {} nodes given)",
+            n.nodes_kept, n.edges_kept, n.length_km, n.nodes_in
+        ),
+        None => println!("  movement          straight lines (no road network given)"),
+    }
+    let p = &report.pool;
     println!(
-        "  road network      {} nodes, {} edges, {:.0} km (of {} nodes given)",
-        report.network.nodes_kept,
-        report.network.edges_kept,
-        report.network.length_km,
-        report.network.nodes_in
+        "  resampler pool    {} trips; distinct per day type x half-hour: min {}, median {}",
+        p.trips, p.min_per_bin, p.median_per_bin
     );
+    if !p.thin_bins.is_empty() {
+        println!(
+            "  warning: {} pool bins hold fewer than {} trips (e.g. {}); --demand-scale draws their origins and destinations from few trips",
+            p.thin_bins.len(),
+            movi_engine::resample::THIN_BIN,
+            p.thin_bins[..p.thin_bins.len().min(3)].join(", ")
+        );
+    }
+    if !p.borrowed.is_empty() {
+        println!(
+            "  note: {} empty pool bins borrow from neighbouring half-hours ({})",
+            p.borrowed.len(),
+            p.borrowed[..p.borrowed.len().min(3)].join("; ")
+        );
+    }
     println!("  zones in area     {:>10}", report.zones_in_area);
     println!(
         "  grid              {} x {} cells, {} x {} regions",

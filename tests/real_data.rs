@@ -316,7 +316,8 @@ fn spec(out: &Path, trips: Vec<PathBuf>, test: DateWindow) -> PrepareSpec {
     PrepareSpec {
         name: "test".into(),
         trips,
-        network: data().join("osm/manhattan.nodes.csv"),
+        network: Some(data().join("osm/manhattan.nodes.csv")),
+        cells: prepared::CellSpec::Degrees(prepared::PAPER_CELL_DEG),
         zones: data().join("zones/taxi_zones.geojson"),
         out: out.to_path_buf(),
         test: Some(test),
@@ -427,7 +428,7 @@ fn prepare_failures_leave_no_scenario_behind() {
         .collect();
     assert_eq!(leftovers.len(), 1, "only bad.csv remains: {leftovers:?}");
     let mut s = spec(&out, vec![sample(6)], w);
-    s.network = dir.join("missing.nodes.csv");
+    s.network = Some(dir.join("missing.nodes.csv"));
     assert!(prepared::prepare(&s).is_err());
     assert!(!out.exists());
     // A training window without a test window would replay the training trips.

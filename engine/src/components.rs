@@ -138,6 +138,25 @@ impl Trajectory {
         *self.points.last().expect("non-empty")
     }
 
+    /// The same trajectory ending at time `t` where the vehicle is then (unchanged if it
+    /// arrives by `t`): a dispatch move that may last at most so long.
+    pub fn cut_at(mut self, t: f64) -> Self {
+        if t >= self.arrive_s() || t <= self.depart_s() {
+            return self;
+        }
+        let at = {
+            self.cursor = 0;
+            self.position_at(t)
+        };
+        let keep = self.times.iter().take_while(|&&x| x < t).count();
+        self.points.truncate(keep);
+        self.times.truncate(keep);
+        self.points.push(at);
+        self.times.push(t);
+        self.cursor = 0;
+        self
+    }
+
     /// Position at time `t` (clamped to the ends), interpolated along the segment.
     /// Calls must come with non-decreasing `t` for the cursor to stay valid.
     pub fn position_at(&mut self, t: f64) -> Vec2 {
@@ -222,6 +241,24 @@ pub fn whole_seconds(t: f64) -> SimSeconds {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_cut_trajectory_ends_where_the_vehicle_is_at_the_cut() {
+        let pts = vec![Vec2::ZERO, Vec2::new(100.0, 0.0), Vec2::new(100.0, 100.0)];
+        let t = Trajectory::stretched(pts, &[0.0, 10.0, 20.0], 50.0, 200.0);
+        let c = t.clone().cut_at(200.0);
+        assert_eq!(c.arrive_s(), 200.0);
+        assert!(
+            (c.end() - Vec2::new(100.0, 50.0)).length() < 1e-3,
+            "{}",
+            c.end()
+        );
+        assert_eq!(c.points.len(), 3);
+        assert_eq!(t.clone().cut_at(400.0), t);
+        let early = t.cut_at(100.0);
+        assert_eq!(early.points.len(), 2);
+        assert!((early.end() - Vec2::new(50.0, 0.0)).length() < 1e-3);
+    }
 
     #[test]
     fn trajectory_interpolates_in_stretched_time() {

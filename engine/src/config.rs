@@ -10,6 +10,8 @@ use chrono::NaiveDateTime;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
+pub use crate::movement::{MovementConfig, MovementModel, StraightPace};
+
 /// The whole configuration of one simulation run.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -36,6 +38,8 @@ pub struct SimConfig {
     pub models: ModelsConfig,
     /// The DQN policy (`dqn`, `dqn-star`) and its training.
     pub dqn: DqnConfig,
+    /// How vehicles move: road network or straight lines (see [`crate::movement`]).
+    pub movement: MovementConfig,
 }
 
 /// Which learned models a run uses. Each is `auto`, a built-in alternative, or the path of a
@@ -236,6 +240,10 @@ pub struct DispatchConfig {
     /// Side of a dispatch region in service-grid cells (default 5, i.e. 750 m on 150 m
     /// cells; the paper's DQN regions are about 800 m).
     pub region_cells: u32,
+    /// A dispatch move lasts at most this many minutes: a vehicle whose drive to its
+    /// target would take longer stops (idle) where it is when the time is up (default 15,
+    /// the RHC cycle, as in the authors' original simulator).
+    pub max_move_min: f32,
 }
 
 /// Settings of the RHC policy (the paper's Section III); λ, T and the cycle are in
@@ -279,6 +287,26 @@ pub struct DemandConfig {
     /// of their rate per hour of the week (default unset: replay the trips as recorded;
     /// 500 turns a 0.2 % TLC sample into full density). `--demand-scale` sets it.
     pub scale: Option<f64>,
+    /// How `scale` resamples (see [`crate::resample`]): `pooled` (volume from the run's own
+    /// sample per hour of the week; origins and destinations drawn from every trip of the
+    /// scenario — test and training — of the same day type and half-hour, both ends moved
+    /// by a Gaussian kernel of `kernel_m`) or `hour_of_week` (movi's earlier resampler:
+    /// copies of the run's own sample trips of the same hour of the week, ends jittered
+    /// within their cell) (default `pooled`).
+    pub resampler: Resampler,
+    /// Standard deviation of the `pooled` resampler's kernel, metres, per axis
+    /// (default 150: the closest to the dense June slice of those measured, README).
+    pub kernel_m: f32,
+}
+
+/// The demand resampler of `demand.resampler`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Resampler {
+    /// Every trip of the scenario by day type and half-hour, ends moved by a kernel.
+    Pooled,
+    /// The run's own trips of the same hour of the week, ends jittered within the cell.
+    HourOfWeek,
 }
 
 /// The synthetic city generator's parameters. The generator and its defaults are described
@@ -347,6 +375,7 @@ impl Default for SimConfig {
             output: OutputConfig::default(),
             models: ModelsConfig::default(),
             dqn: DqnConfig::default(),
+            movement: MovementConfig::default(),
         }
     }
 }
@@ -389,6 +418,7 @@ impl Default for DispatchConfig {
             horizon: 3,
             cycle_min: 15,
             region_cells: 5,
+            max_move_min: 15.0,
         }
     }
 }
@@ -413,6 +443,8 @@ impl Default for DemandConfig {
             update_min: 15,
             history_days: 7,
             scale: None,
+            resampler: Resampler::Pooled,
+            kernel_m: 150.0,
         }
     }
 }
@@ -599,6 +631,14 @@ impl SimConfig {
         if d.region_cells == 0 {
             return bad("dispatch.region_cells", 0, "at least one cell");
         }
+        if !(d.max_move_min.is_finite() && d.max_move_min > 0.0) {
+            return bad(
+                "dispatch.max_move_min",
+                d.max_move_min,
+                "a positive number of minutes",
+            );
+        }
+        self.movement.validate()?;
         let dm = &self.demand;
         if dm.horizon_min == 0
             || dm.update_min == 0
@@ -617,6 +657,13 @@ impl SimConfig {
                 "demand.scale",
                 k,
                 "a positive multiple of the recorded rate",
+            );
+        }
+        if !(dm.kernel_m.is_finite() && dm.kernel_m >= 0.0) {
+            return bad(
+                "demand.kernel_m",
+                dm.kernel_m,
+                "a non-negative distance in metres",
             );
         }
         if !self.dispatch.cycle_min.is_multiple_of(dm.update_min) {

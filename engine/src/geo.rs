@@ -61,13 +61,37 @@ pub struct LonLatBox {
 }
 
 impl LonLatBox {
-    /// The paper's (and the authors' later code's) New York service area.
+    /// The authors' later code's New York box (lon −74.05..−73.75, lat 40.60..40.90).
     pub const NYC: LonLatBox = LonLatBox {
         lon_min: -74.05,
         lon_max: -73.75,
         lat_min: 40.60,
         lat_max: 40.90,
     };
+
+    /// The service area of the authors' original simulator, the one behind the paper's
+    /// numbers: lon −74.0407..−73.7501, lat 40.6003..40.9003 (its 212 × 219 grid of
+    /// 0.3 / 218 ° cells; `shared/reference/NOTES.md`). The default of `movi prepare`.
+    pub const PAPER: LonLatBox = LonLatBox {
+        lon_min: -74.0407,
+        lon_max: -73.7501,
+        lat_min: 40.6003,
+        lat_max: 40.9003,
+    };
+
+    /// Whether the box is a real one: finite, west below east, south below north, on Earth.
+    pub fn is_valid(&self) -> bool {
+        let finite = [self.lon_min, self.lon_max, self.lat_min, self.lat_max]
+            .iter()
+            .all(|v| v.is_finite());
+        finite
+            && self.lon_min < self.lon_max
+            && self.lat_min < self.lat_max
+            && (-180.0..=180.0).contains(&self.lon_min)
+            && (-180.0..=180.0).contains(&self.lon_max)
+            && (-85.0..=85.0).contains(&self.lat_min)
+            && (-85.0..=85.0).contains(&self.lat_max)
+    }
 
     /// Whether a point lies inside (edges included).
     pub fn contains(&self, lon: f64, lat: f64) -> bool {

@@ -13,7 +13,8 @@
 //! - **Space** ([`geo`], [`grid`], [`spatial`]): a local metric projection; the paper's
 //!   150 m service grid and its dispatch regions; a bucket index for nearest-vehicle
 //!   queries.
-//! - **Roads** ([`road`], [`travel_time`]): a petgraph network with R-tree snapping and A*
+//! - **Movement** ([`movement`], [`road`], [`travel_time`]): road or straight-line legs; a
+//!   petgraph network with R-tree snapping and A*
 //!   routes, and the [`travel_time::TravelTimeProvider`] trait that a learned ETA model
 //!   implements.
 //! - **Demand** ([`trips`], [`synthetic`], [`scenario`], [`demand`]): trip records, the
@@ -42,6 +43,7 @@ pub mod geo;
 pub mod grid;
 pub mod ingest;
 pub mod manifest;
+pub mod movement;
 pub mod output;
 pub mod policy;
 pub mod prepared;

@@ -62,6 +62,10 @@ pub struct Manifest {
     pub history_trips: u64,
     /// Trips dropped while building the scenario, by reason.
     pub dropped_trips: BTreeMap<String, u64>,
+    /// Movement model: `road` or `straight`.
+    pub movement: String,
+    /// What the `pooled` demand resampler drew from, if it ran (distinct trips per bin).
+    pub resampler_pool: Option<crate::resample::PoolReport>,
     /// Travel-time provider.
     pub travel_times: String,
     /// Demand model.

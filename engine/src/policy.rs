@@ -12,7 +12,7 @@ use crate::clock::{Calendar, SimClock, SimSeconds};
 use crate::components::VehicleId;
 use crate::config::VehicleStateKind;
 use crate::grid::{CellId, RegionGrid, ServiceGrid};
-use crate::road::RoadNetwork;
+use crate::movement::Router;
 use bevy_ecs::prelude::*;
 use glam::Vec2;
 use rand_chacha::ChaCha8Rng;
@@ -49,8 +49,8 @@ pub struct FleetObservation<'a> {
     pub grid: &'a ServiceGrid,
     /// The dispatch regions (`dispatch.region_cells` cells a side).
     pub regions: &'a RegionGrid,
-    /// The road network (for policies that route or build travel-time tables).
-    pub network: &'a RoadNetwork,
+    /// How legs are routed (road network or straight lines), for policies that route.
+    pub router: &'a Router,
     /// Every vehicle, sorted by id.
     pub vehicles: &'a [VehicleView],
     /// Idle vehicles per cell.

@@ -5,11 +5,12 @@
 //! prepared real-data scenarios are loaded into the same struct.
 
 use crate::clock::SimSeconds;
-use crate::config::SimConfig;
+use crate::config::{Resampler, SimConfig, StraightPace};
 use crate::error::Result;
 use crate::geo::Projection;
 use crate::grid::ServiceGrid;
 use crate::manifest::InputChecksum;
+use crate::movement::{MovementModel, Router, StraightLine};
 use crate::rng::SimRng;
 use crate::road::{NetworkReport, RoadNetwork};
 use crate::synthetic::SyntheticCity;
@@ -17,6 +18,7 @@ use crate::travel_time::CongestedRoadTimes;
 use crate::trips::{self, Trip};
 use glam::Vec2;
 use std::collections::BTreeMap;
+use std::sync::Arc;
 
 /// Side of a service-grid cell, metres (the paper's 150 m).
 pub const CELL_M: f32 = 150.0;
@@ -28,8 +30,8 @@ pub struct Scenario {
     pub name: String,
     /// Local projection.
     pub projection: Projection,
-    /// Roads.
-    pub network: RoadNetwork,
+    /// Roads; `None` on a straight-line scenario (prepared without `--network`).
+    pub network: Option<Arc<RoadNetwork>>,
     /// What building the network kept.
     pub network_report: NetworkReport,
     /// The service grid.
@@ -41,8 +43,10 @@ pub struct Scenario {
     /// The span the training trips cover, `[from, to)` seconds relative to the run's
     /// start (what the historical average divides by).
     pub history_span: (SimSeconds, SimSeconds),
-    /// Congestion profile of empty legs.
+    /// Congestion profile of empty legs on the road network.
     pub travel_times: CongestedRoadTimes,
+    /// The straight model's pace per hour of day as `movi prepare` fitted it, if any.
+    pub straight_calibration: Option<crate::prepared::StraightCalibration>,
     /// Inputs and checksums.
     pub inputs: Vec<InputChecksum>,
     /// Trips dropped while building, by reason.
@@ -54,6 +58,8 @@ pub struct Scenario {
     pub demand_pool: Option<DemandPool>,
     /// The prepared scenario directory this came from (for policies' cached tables).
     pub source_dir: Option<std::path::PathBuf>,
+    /// What the `pooled` resampler drew from, when it ran.
+    pub pool_report: Option<crate::resample::PoolReport>,
     /// How many requests each history trip stands for (1 unless `--demand-scale` resampled
     /// the requests: the forecast built from the history is scaled alike).
     pub history_weight: f64,
@@ -68,6 +74,9 @@ pub struct DemandPool {
     pub from_s: SimSeconds,
     /// End of the covered span (exclusive), seconds.
     pub to_s: SimSeconds,
+    /// Where the `pooled` resampler draws origins and destinations from: every trip of the
+    /// scenario (times relative to the run's start); empty means `trips` and the history.
+    pub od: Vec<Trip>,
 }
 
 impl Scenario {
@@ -108,40 +117,131 @@ impl Scenario {
         Ok(Scenario {
             name: "synthetic".into(),
             projection: city.projection,
-            network,
+            network: Some(Arc::new(network)),
             network_report,
             grid,
             trips,
             history,
             history_span: (-history_s, 0),
             travel_times: city.congestion(),
+            straight_calibration: None,
             inputs,
             dropped: BTreeMap::new(),
             zones: None,
             demand_pool: None,
+            pool_report: None,
             source_dir: None,
             history_weight: 1.0,
         })
+    }
+
+    /// The router `config.movement` asks for on this scenario: `auto` is `road` where the
+    /// scenario has a road network and `straight` otherwise; `road` without one is an error.
+    pub fn router(&self, config: &SimConfig) -> Result<Router> {
+        let straight = || Router::Straight(StraightLine::of(&config.movement));
+        match (config.movement.model, &self.network) {
+            (MovementModel::Straight, _) | (MovementModel::Auto, None) => Ok(straight()),
+            (MovementModel::Road | MovementModel::Auto, Some(n)) => Ok(Router::Road(n.clone())),
+            (MovementModel::Road, None) => Err(crate::EngineError::ConfigValue {
+                field: "movement.model".into(),
+                value: "road".into(),
+                expected: format!(
+                    "`straight` or `auto`: scenario `{}` was prepared without a road network (prepare it with --network for road movement)",
+                    self.name
+                ),
+            }),
+        }
+    }
+
+    /// The empty-leg time profile of the `road` travel-time provider for `router`: the
+    /// road congestion, or the straight model's pace (fixed: 1 at every hour; calibrated:
+    /// the scenario's fitted factors, or 1 where it has none).
+    pub fn leg_profile(&self, router: &Router, config: &SimConfig) -> CongestedRoadTimes {
+        match router {
+            Router::Road(_) => self.travel_times.clone(),
+            Router::Straight(line) => match (config.movement.pace, &self.straight_calibration) {
+                // The router's time is distance × detour / speed; the hour's fitted detour
+                // and speed replace them.
+                (StraightPace::Calibrated, Some(c)) => {
+                    let mut hourly_factor = [1.0; 24];
+                    for (h, f) in hourly_factor.iter_mut().enumerate() {
+                        *f =
+                            (c.detour[h] / (c.speed_kmh[h] / 3.6)) / (line.detour / line.speed_mps);
+                    }
+                    CongestedRoadTimes { hourly_factor }
+                }
+                _ => CongestedRoadTimes::free_flow(),
+            },
+        }
+    }
+
+    /// SHA-256 of the road network, or `straight` for a scenario without one: the
+    /// network part of a model's scenario stamp.
+    pub fn network_checksum(&self) -> String {
+        self.network
+            .as_ref()
+            .map_or_else(|| "straight".to_string(), |n| n.checksum())
+    }
+
+    /// Cells vehicles may be sent to: inside a taxi zone on scenarios with zones (land),
+    /// else within 500 m of a road node, else every cell.
+    pub fn land_cells(&self) -> Vec<bool> {
+        if let Some(z) = &self.zones {
+            return z.cell_zone.iter().map(|&z| z != 0).collect();
+        }
+        match &self.network {
+            Some(net) => (0..self.grid.len() as u32)
+                .map(|c| {
+                    let p = self.grid.center(c);
+                    net.node_pos(net.nearest_node(p)).distance(p) <= 500.0
+                })
+                .collect(),
+            None => vec![true; self.grid.len()],
+        }
     }
 
     /// Replaces the requests by a resampling at `scale` times the pool's hour-of-week
     /// rate (see [`crate::resample`]), seeded from `config.seed`.
     pub fn apply_demand_scale(&mut self, scale: f64, config: &SimConfig) -> Result<()> {
         let end: SimSeconds = config.sim.duration_min as SimSeconds * 60;
-        let pool = self.demand_pool.clone().unwrap_or_else(|| DemandPool {
+        let pool = self.demand_pool.take().unwrap_or_else(|| DemandPool {
             trips: self.trips.clone(),
             from_s: 0,
             to_s: end,
+            od: Vec::new(),
         });
         let mut rng = SimRng::new(config.seed).stream("demand.resample");
-        let mut trips = crate::resample::resample(
-            &pool,
-            config.start_time()?,
-            end,
-            scale,
-            &self.grid,
-            &mut rng,
-        );
+        let start = config.start_time()?;
+        let mut trips = match config.demand.resampler {
+            Resampler::HourOfWeek => {
+                crate::resample::resample(&pool, start, end, scale, &self.grid, &mut rng)
+            }
+            Resampler::Pooled => {
+                let od: Vec<Trip> = if pool.od.is_empty() {
+                    pool.trips.iter().chain(&self.history).copied().collect()
+                } else {
+                    pool.od.clone()
+                };
+                let land = self.land_cells();
+                let landing = crate::resample::Landing {
+                    grid: &self.grid,
+                    land: &land,
+                };
+                let (trips, report) = crate::resample::resample_pooled(
+                    &pool,
+                    &od,
+                    start,
+                    end,
+                    scale,
+                    &landing,
+                    config.demand.kernel_m,
+                    &mut rng,
+                );
+                self.pool_report = Some(report);
+                trips
+            }
+        };
+        self.demand_pool = Some(pool);
         trips::sort_for_replay(&mut trips);
         self.inputs.push(InputChecksum {
             name: format!("resampled.trips(scale={scale})"),

@@ -3,14 +3,15 @@
 //! After the warm-up, whenever the policy says it is due, this stage builds the
 //! [`FleetObservation`] at the end of the tick (vehicles sorted by id; supply, recent and
 //! forecast demand per cell), calls [`DispatchPolicy::decide`] with the dispatch random
-//! stream, and routes each valid order: the vehicle drives the road route to its target
-//! in the travel-time provider's time (one batched call for all orders), as `dispatched`.
+//! stream, and routes each valid order: the vehicle drives the route of the movement model
+//! to its target in the travel-time provider's time (one batched call for all orders), as
+//! `dispatched`, for at most `dispatch.max_move_min` (a longer move stops short).
 //! Orders for unknown vehicles, for vehicles the policy may not command, duplicates and
 //! non-finite targets are dropped and counted. The stage never looks at which policy runs.
 //!
 //! [`DispatchPolicy::decide`]: movi_engine::policy::DispatchPolicy::decide
 
-use crate::resources::{Roads, RunFault, Space, VehicleEntities};
+use crate::resources::{Routing, RunFault, Settings, Space, VehicleEntities};
 use bevy_ecs::prelude::*;
 use movi_engine::EngineError;
 use movi_engine::clock::SimClock;
@@ -32,7 +33,8 @@ const MIN_DISPATCH_M: f32 = 1.0;
 pub fn dispatch(
     clock: Res<SimClock>,
     space: Res<Space>,
-    roads: Res<Roads>,
+    routing: Res<Routing>,
+    settings: Res<Settings>,
     travel: Res<TravelTimes>,
     maps: Res<DemandMaps>,
     ids: Res<VehicleEntities>,
@@ -67,7 +69,7 @@ pub fn dispatch(
         calendar: clock.calendar(now),
         grid: &space.grid,
         regions: &space.regions,
-        network: &roads.0,
+        router: &routing.0,
         vehicles: &views,
         idle_per_cell: &maps.idle,
         recent_requests_per_cell: &maps.recent,
@@ -123,7 +125,7 @@ pub fn dispatch(
     }
     let routes: Vec<Route> = plans
         .par_iter()
-        .map(|&(_, from, to)| roads.0.route(from, to))
+        .map(|&(_, from, to)| routing.0.route(from, to))
         .collect();
     for (&(_, from, to), route) in plans.iter().zip(&routes) {
         legs.push(LegQuery {
@@ -141,6 +143,7 @@ pub fn dispatch(
         "travel-time provider answered the wrong number of legs"
     );
     let at = now as f64;
+    let max_move_s = settings.config.dispatch.max_move_min as f64 * 60.0;
     for (((vehicle_id, _, _), route), secs) in plans.into_iter().zip(routes).zip(times) {
         assert!(
             secs.is_finite() && secs > 0.0,
@@ -150,15 +153,14 @@ pub fn dispatch(
             .get_mut(ids.0[vehicle_id as usize])
             .expect("vehicle entities are never despawned");
         let from_state = status.state;
-        let to = *route.points.last().expect("a route has points");
         let from = route.points[0];
-        let arrive = at + secs as f64;
-        motion.0 = Some(Trajectory::stretched(
-            route.points,
-            &route.cum_time_s,
-            at,
-            secs as f64,
-        ));
+        // A move lasts at most `dispatch.max_move_min`: a longer one ends where the
+        // vehicle is when the time is up (the original simulator's 15-minute cap).
+        let traj = Trajectory::stretched(route.points, &route.cum_time_s, at, secs as f64)
+            .cut_at(at + max_move_s);
+        let to = traj.end();
+        let arrive = traj.arrive_s();
+        motion.0 = Some(traj);
         *status = VehicleStatus {
             state: VehicleStateKind::Dispatched,
             since_s: at,

@@ -13,7 +13,7 @@
 //! Nearest-vehicle search uses a bucket index rebuilt each tick (no scan of the fleet per
 //! request); ties in distance go to the smaller vehicle id.
 
-use crate::resources::{MatchIndex, Roads, Settings, VehicleEntities};
+use crate::resources::{MatchIndex, Routing, Settings, VehicleEntities};
 use bevy_ecs::prelude::*;
 use glam::Vec2;
 use movi_engine::clock::SimClock;
@@ -41,7 +41,7 @@ struct Tentative {
 pub fn match_requests(
     clock: Res<SimClock>,
     settings: Res<Settings>,
-    roads: Res<Roads>,
+    routing: Res<Routing>,
     travel: Res<TravelTimes>,
     ids: Res<VehicleEntities>,
     mut index: ResMut<MatchIndex>,
@@ -107,7 +107,7 @@ pub fn match_requests(
     // in order gives the same result on any number of threads.
     let routes: Vec<Route> = tentative
         .par_iter()
-        .map(|t| roads.0.route(t.from, t.trip.origin))
+        .map(|t| routing.0.route(t.from, t.trip.origin))
         .collect();
     let legs: Vec<LegQuery> = tentative
         .iter()

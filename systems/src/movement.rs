@@ -6,7 +6,7 @@
 //! target leaves the vehicle idle there. Several legs can end in one tick (a short pickup
 //! followed by a short ride); they are processed in order.
 
-use crate::resources::Roads;
+use crate::resources::Routing;
 use bevy_ecs::prelude::*;
 use glam::Vec2;
 use movi_engine::clock::SimClock;
@@ -21,7 +21,7 @@ use std::collections::BTreeMap;
 #[allow(clippy::too_many_arguments)]
 pub fn move_vehicles(
     clock: Res<SimClock>,
-    roads: Res<Roads>,
+    routing: Res<Routing>,
     mut vehicles: Query<(&Vehicle, &mut Position, &mut VehicleStatus, &mut Motion)>,
     mut requests: Query<&mut RequestState>,
     mut commands: Commands,
@@ -50,7 +50,7 @@ pub fn move_vehicles(
     boarding.sort_by_key(|b| b.0);
     let rides: Vec<Route> = boarding
         .par_iter()
-        .map(|&(_, from, to)| roads.0.route(from, to))
+        .map(|&(_, from, to)| routing.0.route(from, to))
         .collect();
     let mut rides: BTreeMap<u32, Route> = boarding.iter().map(|b| b.0).zip(rides).collect();
     for (vehicle, mut pos, mut status, mut motion) in vehicles.iter_mut() {

@@ -6,7 +6,7 @@ use movi_engine::EngineError;
 use movi_engine::config::{SimConfig, VehicleStateKind};
 use movi_engine::geo::Projection;
 use movi_engine::grid::{RegionGrid, ServiceGrid};
-use movi_engine::road::RoadNetwork;
+use movi_engine::movement::Router;
 use movi_engine::spatial::BucketIndex;
 use movi_engine::trips::Trip;
 use std::sync::Arc;
@@ -36,9 +36,9 @@ impl Settings {
     }
 }
 
-/// The road network, shared.
+/// How legs are routed: the road network or straight lines (`movement.model`).
 #[derive(Resource, Debug, Clone)]
-pub struct Roads(pub Arc<RoadNetwork>);
+pub struct Routing(pub Arc<Router>);
 
 /// The service grid, its regions and the projection.
 #[derive(Resource, Debug, Clone, Copy)]

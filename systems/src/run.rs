@@ -58,6 +58,7 @@ pub fn run_to_dir(
     let demand_model = sim.demand_model_name().to_string();
     let travel_times = sim.travel_times_name().to_string();
     let policy = sim.labels().policy.clone();
+    let movement = sim.movement().as_str().to_string();
     sim.run(on_tick)?;
     let outcome = sim.finish()?;
     let wall_seconds = started.elapsed().as_secs_f64();
@@ -89,6 +90,8 @@ pub fn run_to_dir(
         requests: scenario.trips.len() as u64,
         history_trips: scenario.history.len() as u64,
         dropped_trips: scenario.dropped.clone(),
+        movement,
+        resampler_pool: scenario.pool_report.clone(),
         travel_times,
         demand_model,
         outputs,

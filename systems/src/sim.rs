@@ -13,7 +13,7 @@ use crate::load_requests::load_requests;
 use crate::matching::match_requests;
 use crate::movement::move_vehicles;
 use crate::record::{RecordOutcome, Recorder, RunLabels, Writers, record};
-use crate::resources::{MatchIndex, Roads, RunFault, Settings, Space, TripFeed, VehicleEntities};
+use crate::resources::{MatchIndex, Routing, RunFault, Settings, Space, TripFeed, VehicleEntities};
 use bevy_ecs::message::{MessageRegistry, message_update_system};
 use bevy_ecs::prelude::*;
 use bevy_ecs::schedule::{LogLevel, ScheduleBuildSettings};
@@ -24,9 +24,9 @@ use movi_engine::config::{InitialPlacement, SimConfig};
 use movi_engine::demand::{Demand, DemandMaps, DemandModel};
 use movi_engine::events::*;
 use movi_engine::grid::RegionGrid;
+use movi_engine::movement::{MovementModel, Router};
 use movi_engine::policy::{DispatchPolicy, Policy};
 use movi_engine::rng::{DispatchRng, SimRng};
-use movi_engine::road::RoadNetwork;
 use movi_engine::scenario::Scenario;
 use movi_engine::spatial::BucketIndex;
 use movi_engine::stage::{Stage, Tick};
@@ -39,11 +39,29 @@ use std::sync::Arc;
 /// Side of a matching-index bucket, metres.
 const MATCH_BUCKET_M: f32 = 500.0;
 
-/// `n` positions of uniformly drawn road nodes.
-fn random_node_positions(net: &RoadNetwork, n: usize, rng: &mut ChaCha8Rng) -> Vec<Vec2> {
-    let nodes: Vec<Vec2> = net.graph().node_weights().map(|n| n.pos).collect();
+/// `n` positions of uniformly drawn road nodes, or without a road network of uniformly
+/// drawn land cells' centres.
+fn random_positions(
+    router: &Router,
+    scenario: &Scenario,
+    n: usize,
+    rng: &mut ChaCha8Rng,
+) -> Vec<Vec2> {
+    let places: Vec<Vec2> = match router.network() {
+        Some(net) => net.graph().node_weights().map(|n| n.pos).collect(),
+        None => {
+            let land = scenario.land_cells();
+            (0..scenario.grid.len() as u32)
+                .filter(|&c| land[c as usize])
+                .map(|c| scenario.grid.center(c))
+                .collect()
+        }
+    };
+    if places.is_empty() {
+        return vec![scenario.grid.center(0); n];
+    }
     (0..n)
-        .map(|_| nodes[rng.random_range(0..nodes.len())])
+        .map(|_| places[rng.random_range(0..places.len())])
         .collect()
 }
 
@@ -103,6 +121,9 @@ impl<'a> SimulationBuilder<'a> {
         let dt = config.sim.step_s as i64;
         let end = config.sim.duration_min as i64 * 60;
         let clock = SimClock::new(start, dt, end, config.sim.warmup_min as i64 * 60);
+        // The movement model first: a road model on a scenario without roads is an error
+        // before any policy builds its tables.
+        let router = scenario.router(config)?;
         let policy = match self.policy {
             Some(p) => p,
             None => crate::policies::build(&config.dispatch.policy, config, scenario)?,
@@ -133,15 +154,16 @@ impl<'a> SimulationBuilder<'a> {
                 let mut p: Vec<Vec2> = trips.iter().take(fleet).map(|t| t.origin).collect();
                 // Fewer requests than vehicles: the rest start on random road nodes.
                 let missing = fleet - p.len();
-                p.extend(random_node_positions(
-                    &scenario.network,
+                p.extend(random_positions(
+                    &router,
+                    scenario,
                     missing,
                     &mut root.stream("fleet.initial"),
                 ));
                 p
             }
             InitialPlacement::UniformNodes => {
-                random_node_positions(&scenario.network, fleet, &mut root.stream("fleet.initial"))
+                random_positions(&router, scenario, fleet, &mut root.stream("fleet.initial"))
             }
         };
         let ids: Vec<Entity> = positions
@@ -211,7 +233,8 @@ impl<'a> SimulationBuilder<'a> {
         world.insert_resource(root);
         world.insert_resource(DispatchRng(root.stream("dispatch")));
         world.insert_resource(Settings::new(config));
-        world.insert_resource(Roads(Arc::new(scenario.network.clone())));
+        let movement = router.kind();
+        world.insert_resource(Routing(Arc::new(router)));
         world.insert_resource(Space {
             grid,
             regions,
@@ -275,6 +298,7 @@ impl<'a> SimulationBuilder<'a> {
             write_vehicles: config.output.vehicles,
             demand_name,
             travel_name,
+            movement,
         })
     }
 }
@@ -288,6 +312,7 @@ pub struct Simulation {
     write_vehicles: bool,
     demand_name: String,
     travel_name: String,
+    movement: MovementModel,
 }
 
 impl Simulation {
@@ -336,6 +361,11 @@ impl Simulation {
     /// Name of the travel-time provider in use.
     pub fn travel_times_name(&self) -> &str {
         &self.travel_name
+    }
+
+    /// The movement model the run uses (`road` or `straight`).
+    pub fn movement(&self) -> MovementModel {
+        self.movement
     }
 
     /// The run's labels.

@@ -15,8 +15,9 @@ use crate::geo::LonLatBox;
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct CleaningRules {
-    /// Service area: both trip ends must lie inside (default the paper's NYC box,
-    /// lon −74.05..−73.75, lat 40.60..40.90).
+    /// Service area: both trip ends must lie inside (default the authors' original box,
+    /// lon −74.0407..−73.7501, lat 40.6003..40.9003, whose 0.3 / 218 ° grid is the paper's
+    /// 212 × 219; the later code's −74.05..−73.75 × 40.60..40.90 differs by under 1 km).
     pub service_area: LonLatBox,
     /// Shortest ride kept, seconds (exclusive; default 60).
     pub min_duration_s: f64,
@@ -31,14 +32,14 @@ pub struct CleaningRules {
     /// Fastest mean speed kept, km/h (default 80).
     pub max_speed_kmh: f64,
     /// Both ends must lie within this distance of a road node, metres (default 500): a
-    /// trip off the simulated network cannot be driven.
+    /// trip off the simulated network cannot be driven. Unused without a road network.
     pub max_snap_m: f64,
 }
 
 impl Default for CleaningRules {
     fn default() -> Self {
         CleaningRules {
-            service_area: LonLatBox::NYC,
+            service_area: LonLatBox::PAPER,
             min_duration_s: 60.0,
             max_duration_s: 7200.0,
             min_distance_m: 100.0,

@@ -117,38 +117,17 @@ pub fn load(dir: &Path, config: &SimConfig) -> Result<Scenario> {
         .collect();
     trips::sort_for_replay(&mut history);
 
-    let nodes_path = dir.join("network_nodes.parquet");
-    let mut nodes = Vec::new();
-    for b in read_batches(&nodes_path)? {
-        let sid = column::<Int64Type>(&b, "source_id", &nodes_path)?;
-        let lon = column::<Float64Type>(&b, "lon", &nodes_path)?;
-        let lat = column::<Float64Type>(&b, "lat", &nodes_path)?;
-        for i in 0..b.num_rows() {
-            nodes.push(RoadNode {
-                pos: proj.to_local(lon.value(i), lat.value(i)),
-                source_id: sid.value(i),
-            });
-        }
-    }
-    let edges_path = dir.join("network_edges.parquet");
-    let mut edges = Vec::new();
-    for b in read_batches(&edges_path)? {
-        let from = column::<UInt32Type>(&b, "from", &edges_path)?;
-        let to = column::<UInt32Type>(&b, "to", &edges_path)?;
-        let len = column::<Float32Type>(&b, "length_m", &edges_path)?;
-        let time = column::<Float32Type>(&b, "time_s", &edges_path)?;
-        for i in 0..b.num_rows() {
-            edges.push((
-                from.value(i),
-                to.value(i),
-                RoadEdge {
-                    length_m: len.value(i),
-                    time_s: time.value(i),
-                },
-            ));
-        }
-    }
-    let (network, _) = RoadNetwork::from_parts(nodes, edges)?;
+    let network = match meta.network {
+        Some(_) => Some(std::sync::Arc::new(read_network(dir, &proj)?)),
+        None => None,
+    };
+    let other: Vec<Trip> = match dir.join("other_trips.parquet") {
+        p if p.exists() => read_trip_file(&p, start_s)?
+            .into_iter()
+            .map(to_trip)
+            .collect(),
+        _ => Vec::new(),
+    };
     let mut cell_zone = vec![0u32; meta.grid.len()];
     let cz_path = dir.join("cell_zones.parquet");
     for b in read_batches(&cz_path)? {
@@ -181,11 +160,12 @@ pub fn load(dir: &Path, config: &SimConfig) -> Result<Scenario> {
         name: "scenario.run_trips".into(),
         sha256: trips::checksum(&run_trips),
     });
+    let od: Vec<Trip> = pool.iter().chain(&history).chain(&other).copied().collect();
     let mut scenario = Scenario {
         name: meta.name.clone(),
         projection: proj,
         network,
-        network_report: meta.network.clone(),
+        network_report: meta.network.clone().unwrap_or_default(),
         grid: meta.grid,
         trips: run_trips,
         history,
@@ -193,6 +173,7 @@ pub fn load(dir: &Path, config: &SimConfig) -> Result<Scenario> {
         travel_times: CongestedRoadTimes {
             hourly_factor: meta.congestion,
         },
+        straight_calibration: Some(meta.straight),
         inputs,
         dropped: meta.dropped.clone(),
         zones: Some(ZoneGrid {
@@ -201,15 +182,53 @@ pub fn load(dir: &Path, config: &SimConfig) -> Result<Scenario> {
             adjacency,
         }),
         demand_pool: Some(DemandPool {
+            od,
             trips: pool,
             from_s: span_from - start_s,
             to_s: span_to - start_s,
         }),
+        pool_report: None,
         source_dir: Some(dir.to_path_buf()),
         history_weight: 1.0,
     };
     scenario.retain_inside_grid();
     Ok(scenario)
+}
+
+/// Reads the road network of a prepared scenario.
+fn read_network(dir: &Path, proj: &crate::geo::Projection) -> Result<RoadNetwork> {
+    let nodes_path = dir.join("network_nodes.parquet");
+    let mut nodes = Vec::new();
+    for b in read_batches(&nodes_path)? {
+        let sid = column::<Int64Type>(&b, "source_id", &nodes_path)?;
+        let lon = column::<Float64Type>(&b, "lon", &nodes_path)?;
+        let lat = column::<Float64Type>(&b, "lat", &nodes_path)?;
+        for i in 0..b.num_rows() {
+            nodes.push(RoadNode {
+                pos: proj.to_local(lon.value(i), lat.value(i)),
+                source_id: sid.value(i),
+            });
+        }
+    }
+    let edges_path = dir.join("network_edges.parquet");
+    let mut edges = Vec::new();
+    for b in read_batches(&edges_path)? {
+        let from = column::<UInt32Type>(&b, "from", &edges_path)?;
+        let to = column::<UInt32Type>(&b, "to", &edges_path)?;
+        let len = column::<Float32Type>(&b, "length_m", &edges_path)?;
+        let time = column::<Float32Type>(&b, "time_s", &edges_path)?;
+        for i in 0..b.num_rows() {
+            edges.push((
+                from.value(i),
+                to.value(i),
+                RoadEdge {
+                    length_m: len.value(i),
+                    time_s: time.value(i),
+                },
+            ));
+        }
+    }
+    Ok(RoadNetwork::from_parts(nodes, edges)?.0)
 }
 
 /// Reads a travel-time table of a prepared scenario (`region_times.parquet` or

@@ -1,18 +1,24 @@
 //! Prepared real-data scenarios: `movi prepare` writes one, `movi run --scenario` reads it.
 //!
-//! [`prepare`] reads TLC trip files, a road network (OSM PBF or CSV) and the taxi-zone
-//! GeoJSON; cleans the trips (every drop counted by reason, see
-//! [`crate::ingest::clean`]); builds the service grid over the service area, the dispatch
+//! [`prepare`] reads TLC trip files, optionally a road network (OSM PBF or CSV), and the
+//! taxi-zone GeoJSON; cleans the trips (every drop counted by reason, see
+//! [`crate::ingest::clean`]); builds the service grid over the service area (by default the
+//! authors' original 0.3 / 218 ° cells: 212 × 219 on the original box), the dispatch
 //! regions, the zone of every cell, zone adjacency, the largest strongly connected road
 //! component, region-to-region and zone-to-zone travel-time tables, and an hour-of-day
-//! congestion profile calibrated on training trips; and writes them into a directory:
+//! pace calibrated on training trips (congestion over free-flow road time with a network;
+//! detour and speed of the straight-line model without one); and writes them into a
+//! directory. Without `--network` the scenario is a *straight* one: vehicles move on
+//! straight lines (see [`crate::movement`]), as in the original simulator, and every trip
+//! inside the service area is kept, in all boroughs.
 //!
 //! | file | content |
 //! |---|---|
 //! | `scenario.json` | format, name, service area, grid, windows, congestion, counts, checksums |
 //! | `requests.parquet` | test-window trips: `trip_id, pickup_time, dropoff_time, pickup_lon/lat, dropoff_lon/lat, distance_m, duration_s` |
 //! | `history.parquet` | training-window trips, same columns |
-//! | `network_nodes.parquet`, `network_edges.parquet` | the kept road component |
+//! | `other_trips.parquet` | cleaned trips outside both windows: only the resampler's pool |
+//! | `network_nodes.parquet`, `network_edges.parquet` | the kept road component (road scenarios) |
 //! | `cell_zones.parquet` | `cell, zone` (0 outside every zone) |
 //! | `zones.json` | zones in the area, adjacency, relabelled features |
 //! | `region_times.parquet`, `zone_times.parquet` | `from, to, seconds` free-flow tables |
@@ -33,13 +39,14 @@ use crate::ingest::osm::{OsmReport, read_network};
 use crate::ingest::tlc::{CleanTrip, TripFilter, read_trips};
 use crate::ingest::zones::{Relabel, TaxiZones, ZoneGrid};
 use crate::manifest::{InputChecksum, file_sha256};
+use crate::movement::{MovementConfig, Router, StraightLine};
 use crate::output::{read_batches, write_batch};
-use crate::road::{NetworkReport, RoadNetwork};
+use crate::road::NetworkReport;
 use crate::scenario::CELL_M;
 use crate::tables::TravelTable;
 use arrow_array::{
-    ArrayRef, Float32Array, Float64Array, Int64Array, RecordBatch, TimestampMillisecondArray,
-    UInt32Array, UInt64Array,
+    ArrayRef, Float32Array, Float64Array, RecordBatch, TimestampMillisecondArray, UInt32Array,
+    UInt64Array,
 };
 use chrono::NaiveDate;
 use glam::Vec2;
@@ -50,7 +57,9 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
 /// Format tag of `scenario.json`.
-pub const FORMAT: &str = "movi-scenario/2";
+pub const FORMAT: &str = "movi-scenario/3";
+/// Side of the authors' original grid cells, degrees.
+pub const PAPER_CELL_DEG: f64 = 0.3 / 218.0;
 /// Hour at which a day starts.
 pub const DAY_START_HOUR: u32 = 4;
 
@@ -83,8 +92,10 @@ pub struct PrepareSpec {
     pub name: String,
     /// TLC trip files (CSV or Parquet).
     pub trips: Vec<PathBuf>,
-    /// Road network (OSM PBF or `X.nodes.csv`).
-    pub network: PathBuf,
+    /// Road network (OSM PBF or `X.nodes.csv`); none for a straight-line scenario.
+    pub network: Option<PathBuf>,
+    /// The service grid's cells.
+    pub cells: CellSpec,
     /// Taxi-zone GeoJSON.
     pub zones: PathBuf,
     /// Output directory.
@@ -101,6 +112,26 @@ pub struct PrepareSpec {
     pub region_cells: u32,
     /// Directory of cached travel-time tables (keyed by checksums), if any.
     pub cache: Option<PathBuf>,
+}
+
+/// How `movi prepare` cuts the service area into cells.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum CellSpec {
+    /// Squares of this many degrees (the original's 0.3 / 218 °: [`PAPER_CELL_DEG`]).
+    Degrees(f64),
+    /// Squares of this many metres.
+    Metres(f32),
+}
+
+/// The straight model's fitted pace per hour of day (pickup hour of the training trips).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct StraightCalibration {
+    /// Median recorded distance / straight-line distance.
+    pub detour: [f32; 24],
+    /// Median recorded distance / recorded duration, km/h.
+    pub speed_kmh: [f32; 24],
+    /// Trips the fit used.
+    pub trips: usize,
 }
 
 /// Per-file cleaning counts.
@@ -138,10 +169,16 @@ pub struct PrepareReport {
     pub requests: u64,
     /// Training trips written.
     pub history: u64,
-    /// OSM reading.
-    pub osm: OsmReport,
-    /// Network building.
-    pub network: NetworkReport,
+    /// Cleaned trips kept only for the resampler's pool (outside both windows).
+    pub pool_only: u64,
+    /// The resampler's origin–destination pool: distinct trips per day type × half-hour.
+    pub pool: crate::resample::PoolReport,
+    /// `road` or `straight`.
+    pub movement: String,
+    /// OSM reading (road scenarios).
+    pub osm: Option<OsmReport>,
+    /// Network building (road scenarios).
+    pub network: Option<NetworkReport>,
     /// Zones in the file (distinct ids).
     pub zones_in_file: usize,
     /// Zones with a cell in the service area.
@@ -156,10 +193,12 @@ pub struct PrepareReport {
     pub region_table: TableReport,
     /// Zone table.
     pub zone_table: TableReport,
-    /// Hourly congestion factors calibrated on training trips.
+    /// Hourly congestion factors calibrated on training trips (road scenarios; 1 else).
     pub congestion: [f32; 24],
     /// Trips routed for the calibration.
     pub congestion_sample: usize,
+    /// The straight model's pace fitted on training trips.
+    pub straight: StraightCalibration,
 }
 
 /// `scenario.json`.
@@ -187,12 +226,14 @@ pub struct ScenarioMeta {
     pub history_span: (i64, i64),
     /// Hourly congestion factors.
     pub congestion: [f32; 24],
+    /// The straight model's fitted pace.
+    pub straight: StraightCalibration,
     /// Inputs and checksums.
     pub inputs: Vec<InputChecksum>,
     /// Trips dropped, by reason.
     pub dropped: BTreeMap<String, u64>,
-    /// Network report.
-    pub network: NetworkReport,
+    /// Network report; `None` for a straight-line scenario.
+    pub network: Option<NetworkReport>,
     /// movi's version.
     pub movi_version: String,
 }
@@ -204,11 +245,27 @@ fn err(path: &Path, m: impl Into<String>) -> EngineError {
     }
 }
 
-/// The grid and projection of a service area.
+/// The grid and projection of a service area, in 150 m cells.
 pub fn service_grid(area: &LonLatBox) -> (Projection, ServiceGrid) {
+    grid_of(area, CellSpec::Metres(CELL_M))
+}
+
+/// The grid and projection of a service area for a cell spec.
+pub fn grid_of(area: &LonLatBox, cells: CellSpec) -> (Projection, ServiceGrid) {
     let projection = Projection::new(area.lon_min, area.lat_min);
-    let max = projection.to_local(area.lon_max, area.lat_max);
-    (projection, ServiceGrid::covering(Vec2::ZERO, max, CELL_M))
+    let grid = match cells {
+        CellSpec::Metres(m) => {
+            let max = projection.to_local(area.lon_max, area.lat_max);
+            ServiceGrid::covering(Vec2::ZERO, max, m)
+        }
+        CellSpec::Degrees(d) => ServiceGrid::degree_cells(
+            &projection,
+            area.lon_max - area.lon_min,
+            area.lat_max - area.lat_min,
+            d,
+        ),
+    };
+    (projection, grid)
 }
 
 fn trips_batch(trips: &[CleanTrip]) -> RecordBatch {
@@ -255,56 +312,6 @@ fn table_batch(t: &TravelTable) -> RecordBatch {
         ),
     ])
     .expect("table columns have equal lengths")
-}
-
-/// Median of `ratios`, or `None` if empty.
-fn median(mut v: Vec<f32>) -> Option<f32> {
-    if v.is_empty() {
-        return None;
-    }
-    v.sort_by(f32::total_cmp);
-    Some(v[v.len() / 2])
-}
-
-/// Hourly factor = median(recorded duration / free-flow route time) over up to 200
-/// evenly spaced trips per hour of day; hours without trips take the overall median.
-fn calibrate_congestion(
-    trips: &[CleanTrip],
-    net: &RoadNetwork,
-    proj: &Projection,
-) -> ([f32; 24], usize) {
-    let mut by_hour: Vec<Vec<&CleanTrip>> = vec![Vec::new(); 24];
-    for t in trips {
-        by_hour[(t.pickup_s.rem_euclid(86_400) / 3600) as usize].push(t);
-    }
-    let sample: Vec<(usize, &CleanTrip)> = by_hour
-        .iter()
-        .enumerate()
-        .flat_map(|(h, v)| {
-            let step = (v.len() / 200).max(1);
-            v.iter().step_by(step).take(200).map(move |t| (h, *t))
-        })
-        .collect();
-    let ratios: Vec<(usize, f32)> = sample
-        .par_iter()
-        .map(|(h, t)| {
-            let r = net.route(
-                proj.to_local(t.o_lon, t.o_lat),
-                proj.to_local(t.d_lon, t.d_lat),
-            );
-            (*h, (t.dropoff_s - t.pickup_s) as f32 / r.time_s().max(1.0))
-        })
-        .collect();
-    let overall = median(ratios.iter().map(|r| r.1).collect())
-        .unwrap_or(1.0)
-        .clamp(0.5, 5.0);
-    let mut out = [overall; 24];
-    for (h, slot) in out.iter_mut().enumerate() {
-        if let Some(m) = median(ratios.iter().filter(|r| r.0 == h).map(|r| r.1).collect()) {
-            *slot = m.clamp(0.5, 5.0);
-        }
-    }
-    (out, sample.len())
 }
 
 fn cached_table(
@@ -414,29 +421,56 @@ pub fn prepare(spec: &PrepareSpec) -> Result<PrepareReport> {
 
 fn prepare_into(spec: &PrepareSpec, dir: &Path) -> Result<PrepareReport> {
     let area = spec.rules.service_area;
-    let (projection, grid) = service_grid(&area);
+    if !area.is_valid() {
+        return Err(EngineError::ConfigValue {
+            field: "service_area".into(),
+            value: format!("{area:?}"),
+            expected: "a lon/lat box with lon_min < lon_max, lat_min < lat_max, on Earth".into(),
+        });
+    }
+    let (projection, grid) = grid_of(&area, spec.cells);
     let regions = RegionGrid::new(grid, spec.region_cells);
     let zones = TaxiZones::from_geojson(&spec.zones)?;
     let zone_grid = ZoneGrid::assign(&zones, &grid, &projection);
-    let source = read_network(&spec.network)?;
-    let (network, network_report) = source.build(&projection)?;
+    if zone_grid.zones_in_area.is_empty() {
+        return Err(err(
+            &spec.zones,
+            format!(
+                "none of its {} zones lies in the service area (lon {}..{}, lat {}..{}): is the file in another coordinate system (e.g. feet, EPSG:2263) or are its axes swapped? Zones must be WGS84 lon/lat",
+                zones.ids().len(),
+                area.lon_min,
+                area.lon_max,
+                area.lat_min,
+                area.lat_max
+            ),
+        ));
+    }
+    let road = match &spec.network {
+        Some(path) => {
+            let source = read_network(path)?;
+            let (network, report) = source.build(&projection)?;
+            Some((source.osm.clone(), network, report))
+        }
+        None => None,
+    };
     let max_snap = spec.rules.max_snap_m as f32;
     let on_network = |lon: f64, lat: f64| {
         let p = projection.to_local(lon, lat);
-        network.node_pos(network.nearest_node(p)).distance(p) <= max_snap
+        road.as_ref().is_none_or(|(_, network, _)| {
+            network.node_pos(network.nearest_node(p)).distance(p) <= max_snap
+        })
     };
     let test = spec.test.map(|w| w.seconds());
     let train = spec.train.map(|w| w.seconds());
-    let window = match (test, train) {
-        (Some(a), Some(b)) => Some((a.0.min(b.0), a.1.max(b.1))),
-        (Some(a), None) => Some((i64::MIN, a.1)),
-        (None, _) => None,
-    };
+    // Every cleaned trip is read, whatever its date: those outside both windows still feed
+    // the resampler's origin-destination pool.
     let filter = TripFilter {
         rules: &spec.rules,
-        window,
+        window: None,
         zones: Some(&zones),
-        on_network: Some(&on_network),
+        on_network: road
+            .as_ref()
+            .map(|_| &on_network as &(dyn Fn(f64, f64) -> bool + Sync)),
         seed: spec.seed,
     };
     let mut files = Vec::new();
@@ -459,7 +493,7 @@ fn prepare_into(spec: &PrepareSpec, dir: &Path) -> Result<PrepareReport> {
             cleaning: rep,
         });
     }
-    for p in [&spec.network, &spec.zones] {
+    for p in spec.network.iter().chain([&spec.zones]) {
         inputs.push(InputChecksum {
             name: p.display().to_string(),
             sha256: file_sha256(p)?,
@@ -471,7 +505,7 @@ fn prepare_into(spec: &PrepareSpec, dir: &Path) -> Result<PrepareReport> {
             .then(a.o_lon.total_cmp(&b.o_lon))
             .then(a.o_lat.total_cmp(&b.o_lat))
     });
-    let (mut requests, mut history) = (Vec::new(), Vec::new());
+    let (mut requests, mut history, mut other) = (Vec::new(), Vec::new(), Vec::new());
     for t in all {
         let in_test = test.is_none_or(|(a, b)| t.pickup_s >= a && t.pickup_s < b);
         let in_train = match (train, test) {
@@ -486,6 +520,7 @@ fn prepare_into(spec: &PrepareSpec, dir: &Path) -> Result<PrepareReport> {
         } else {
             total.rows_kept -= 1;
             total.drop(DropReason::OutsideTimeWindow);
+            other.push(t);
         }
     }
     if requests.is_empty() {
@@ -518,76 +553,39 @@ fn prepare_into(spec: &PrepareSpec, dir: &Path) -> Result<PrepareReport> {
     };
     write_batch(&dir.join("requests.parquet"), &trips_batch(&requests))?;
     write_batch(&dir.join("history.parquet"), &trips_batch(&history))?;
-    let (congestion, congestion_sample) = calibrate_congestion(
-        if history.is_empty() {
-            &requests
-        } else {
-            &history
-        },
-        &network,
-        &projection,
-    );
-
-    let g = network.graph();
-    let nodes = RecordBatch::try_from_iter(vec![
-        (
-            "node",
-            Arc::new(UInt32Array::from_iter_values(0..g.node_count() as u32)) as ArrayRef,
-        ),
-        (
-            "source_id",
-            Arc::new(Int64Array::from_iter_values(
-                g.node_weights().map(|n| n.source_id),
-            )) as ArrayRef,
-        ),
-        (
-            "lon",
-            Arc::new(Float64Array::from_iter_values(
-                g.node_weights().map(|n| projection.to_lonlat(n.pos).0),
-            )) as ArrayRef,
-        ),
-        (
-            "lat",
-            Arc::new(Float64Array::from_iter_values(
-                g.node_weights().map(|n| projection.to_lonlat(n.pos).1),
-            )) as ArrayRef,
-        ),
-    ])
-    .expect("equal lengths");
-    write_batch(&dir.join("network_nodes.parquet"), &nodes)?;
-    use petgraph::visit::EdgeRef;
-    let e: Vec<_> = g
-        .edge_references()
-        .map(|e| {
-            (
-                e.source().index() as u32,
-                e.target().index() as u32,
-                *e.weight(),
-            )
-        })
-        .collect();
-    let edges = RecordBatch::try_from_iter(vec![
-        (
-            "from",
-            Arc::new(UInt32Array::from_iter_values(e.iter().map(|x| x.0))) as ArrayRef,
-        ),
-        (
-            "to",
-            Arc::new(UInt32Array::from_iter_values(e.iter().map(|x| x.1))) as ArrayRef,
-        ),
-        (
-            "length_m",
-            Arc::new(Float32Array::from_iter_values(
-                e.iter().map(|x| x.2.length_m),
-            )) as ArrayRef,
-        ),
-        (
-            "time_s",
-            Arc::new(Float32Array::from_iter_values(e.iter().map(|x| x.2.time_s))) as ArrayRef,
-        ),
-    ])
-    .expect("equal lengths");
-    write_batch(&dir.join("network_edges.parquet"), &edges)?;
+    write_batch(&dir.join("other_trips.parquet"), &trips_batch(&other))?;
+    let pool_report = {
+        let origin = chrono::DateTime::from_timestamp(0, 0)
+            .expect("the epoch")
+            .naive_utc();
+        let pool: Vec<crate::trips::Trip> = requests
+            .iter()
+            .chain(&history)
+            .chain(&other)
+            .map(|t| crate::trips::Trip {
+                id: 0,
+                request_s: t.pickup_s,
+                origin: Vec2::ZERO,
+                dest: Vec2::ZERO,
+                duration_s: 0.0,
+                distance_m: 0.0,
+            })
+            .collect();
+        crate::resample::pool_bins(&pool, origin).1
+    };
+    let calibration_trips = if history.is_empty() {
+        &requests
+    } else {
+        &history
+    };
+    let straight = calibrate_straight(calibration_trips, &projection);
+    let (congestion, congestion_sample) = match &road {
+        Some((_, network, _)) => calibrate_congestion(calibration_trips, network, &projection),
+        None => ([1.0; 24], 0),
+    };
+    if let Some((_, network, _)) = &road {
+        write_network(dir, network, &projection)?;
+    }
     let cz = RecordBatch::try_from_iter(vec![
         (
             "cell",
@@ -601,32 +599,58 @@ fn prepare_into(spec: &PrepareSpec, dir: &Path) -> Result<PrepareReport> {
     .expect("equal lengths");
     write_batch(&dir.join("cell_zones.parquet"), &cz)?;
 
-    // Places with road nodes: regions, and zones in the area.
-    let mut region_has_node = vec![false; regions.len()];
-    let mut zone_cells: BTreeMap<u32, (Vec2, u32)> = BTreeMap::new();
-    let mut cell_has_node = vec![false; grid.len()];
-    for n in g.node_weights() {
-        if let Some(c) = grid.cell_of(n.pos) {
-            cell_has_node[c as usize] = true;
-            region_has_node[regions.region_of_cell(c) as usize] = true;
+    // Places vehicles can reach: with roads, cells holding a road node; without, land
+    // (cells inside a taxi zone).
+    let mut reachable_cell = vec![false; grid.len()];
+    match &road {
+        Some((_, network, _)) => {
+            for n in network.graph().node_weights() {
+                if let Some(c) = grid.cell_of(n.pos) {
+                    reachable_cell[c as usize] = true;
+                }
+            }
+        }
+        None => {
+            for (c, &z) in zone_grid.cell_zone.iter().enumerate() {
+                reachable_cell[c] = z != 0;
+            }
         }
     }
+    let mut region_reachable = vec![false; regions.len()];
+    let mut zone_cells: BTreeMap<u32, (Vec2, u32)> = BTreeMap::new();
     for (c, &z) in zone_grid.cell_zone.iter().enumerate() {
-        if z != 0 && cell_has_node[c] {
-            let e = zone_cells.entry(z).or_insert((Vec2::ZERO, 0));
-            e.0 += grid.center(c as u32);
-            e.1 += 1;
+        if reachable_cell[c] {
+            region_reachable[regions.region_of_cell(c as u32) as usize] = true;
+            if z != 0 {
+                let e = zone_cells.entry(z).or_insert((Vec2::ZERO, 0));
+                e.0 += grid.center(c as u32);
+                e.1 += 1;
+            }
+        }
+    }
+    if road.is_some() {
+        // Regions with a node but no zone cell (piers, bridges) stay reachable by road.
+        for (c, &r) in reachable_cell.iter().enumerate() {
+            if r {
+                region_reachable[regions.region_of_cell(c as u32) as usize] = true;
+            }
         }
     }
     let region_places: Vec<(u32, Vec2)> = (0..regions.len() as u32)
-        .filter(|r| region_has_node[*r as usize])
+        .filter(|r| region_reachable[*r as usize])
         .map(|r| (r, regions.center(r)))
         .collect();
     let zone_places: Vec<(u32, Vec2)> = zone_cells
         .iter()
         .map(|(z, (sum, n))| (*z, *sum / *n as f32))
         .collect();
-    let net_key = network.checksum();
+    let router = match &road {
+        Some((_, network, _)) => Router::Road(Arc::new(network.clone())),
+        None => Router::Straight(StraightLine::of(&MovementConfig::default())),
+    };
+    let net_key = road
+        .as_ref()
+        .map_or_else(|| "straight-default".to_string(), |(_, n, _)| n.checksum());
     let key = |what: &str, places: &[(u32, Vec2)]| {
         use sha2::{Digest, Sha256};
         let mut h = Sha256::new();
@@ -642,13 +666,13 @@ fn prepare_into(spec: &PrepareSpec, dir: &Path) -> Result<PrepareReport> {
     let region_table = cached_table(
         spec.cache.as_deref(),
         &key("regions", &region_places),
-        || TravelTable::build(&network, &region_places),
+        || router.travel_table(&region_places),
         &dir.join("region_times.parquet"),
     )?;
     let zone_table = cached_table(
         spec.cache.as_deref(),
         &key("zones", &zone_places),
-        || TravelTable::build(&network, &zone_places),
+        || router.travel_table(&zone_places),
         &dir.join("zone_times.parquet"),
     )?;
 
@@ -659,13 +683,17 @@ fn prepare_into(spec: &PrepareSpec, dir: &Path) -> Result<PrepareReport> {
         "names": zones.zones().iter().map(|z| (z.id.to_string(), serde_json::json!({"zone": z.name, "borough": z.borough}))).collect::<BTreeMap<_, _>>(),
     });
     write_json(&dir.join("zones.json"), &zones_json)?;
+    let network_report = road.as_ref().map(|(_, _, r)| r.clone());
     let report = PrepareReport {
         name: spec.name.clone(),
         files,
         total: total.clone(),
         requests: requests.len() as u64,
         history: history.len() as u64,
-        osm: source.osm.clone(),
+        pool_only: other.len() as u64,
+        pool: pool_report,
+        movement: router.kind().as_str().into(),
+        osm: road.as_ref().map(|(o, _, _)| o.clone()),
         network: network_report.clone(),
         zones_in_file: zones.ids().len(),
         zones_in_area: zone_grid.zones_in_area.len(),
@@ -676,6 +704,7 @@ fn prepare_into(spec: &PrepareSpec, dir: &Path) -> Result<PrepareReport> {
         zone_table,
         congestion,
         congestion_sample,
+        straight,
     };
     write_json(&dir.join("prepare_report.json"), &report)?;
     let meta = ScenarioMeta {
@@ -690,6 +719,7 @@ fn prepare_into(spec: &PrepareSpec, dir: &Path) -> Result<PrepareReport> {
         requests_span,
         history_span,
         congestion,
+        straight,
         inputs,
         dropped: total.dropped.clone(),
         network: network_report,
@@ -707,6 +737,11 @@ fn write_json(path: &Path, v: &impl Serialize) -> Result<()> {
     })
 }
 
+mod calibrate;
 mod load;
+mod write;
+
+use calibrate::{calibrate_congestion, calibrate_straight};
+use write::write_network;
 
 pub use load::{load, read_table};

@@ -44,7 +44,7 @@ impl ScenarioStamp {
     pub fn of(scenario: &Scenario) -> Self {
         ScenarioStamp {
             name: scenario.name.clone(),
-            network_sha256: scenario.network.checksum(),
+            network_sha256: scenario.network_checksum(),
             grid: [scenario.grid.rows as usize, scenario.grid.cols as usize],
         }
     }
@@ -78,7 +78,11 @@ pub fn travel_times(
     config: &SimConfig,
     scenario: &Scenario,
 ) -> Result<Box<dyn TravelTimeProvider>, SystemsError> {
-    let road = || -> Box<dyn TravelTimeProvider> { Box::new(scenario.travel_times.clone()) };
+    // `road`: the movement model's own times (free-flow road time × congestion, or the
+    // straight line's detour and speed).
+    let router = scenario.router(config)?;
+    let road =
+        || -> Box<dyn TravelTimeProvider> { Box::new(scenario.leg_profile(&router, config)) };
     match config.models.eta.as_str() {
         "road" => Ok(road()),
         "auto" => match builtin_for(builtin::ETA, scenario)? {

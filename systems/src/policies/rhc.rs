@@ -395,6 +395,7 @@ impl Rhc {
             message: m,
         };
         let grid = scenario.grid;
+        let router = scenario.router(config).map_err(|e| fail(e.to_string()))?;
         let use_zones = match config.rhc.regions.as_str() {
             "zones" => true,
             "grid" => false,
@@ -410,19 +411,22 @@ impl Rhc {
                     by_zone.entry(z).or_default().push(c as CellId);
                 }
             }
-            // Only zones the road network reaches (some cell within 500 m of a node).
-            let net = &scenario.network;
+            // Only zones the movement model reaches: with roads, zones with a cell within
+            // 500 m of a node (their centre is those cells'); without, every zone (land).
             let places: Vec<(u32, Vec2, Vec<CellId>)> = by_zone
                 .into_iter()
                 .filter_map(|(z, cells)| {
-                    let reach: Vec<CellId> = cells
-                        .iter()
-                        .copied()
-                        .filter(|&c| {
-                            let p = grid.center(c);
-                            net.node_pos(net.nearest_node(p)).distance(p) <= 500.0
-                        })
-                        .collect();
+                    let reach: Vec<CellId> = match router.network() {
+                        Some(net) => cells
+                            .iter()
+                            .copied()
+                            .filter(|&c| {
+                                let p = grid.center(c);
+                                net.node_pos(net.nearest_node(p)).distance(p) <= 500.0
+                            })
+                            .collect(),
+                        None => cells.clone(),
+                    };
                     if reach.is_empty() {
                         return None;
                     }
@@ -431,24 +435,33 @@ impl Rhc {
                     Some((z, centre, cells))
                 })
                 .collect();
-            let table =
-                TravelTable::build(net, &places.iter().map(|p| (p.0, p.1)).collect::<Vec<_>>());
+            let table = router.travel_table(&places.iter().map(|p| (p.0, p.1)).collect::<Vec<_>>());
             (places.into_iter().map(|p| p.2).collect(), table)
         } else {
             let regions = RegionGrid::new(grid, config.rhc.grid_region_cells);
             let all = grid_region_cells(&regions);
-            let net = &scenario.network;
             let mut has = vec![false; regions.len()];
-            for n in net.graph().node_weights() {
-                if let Some(c) = grid.cell_of(n.pos) {
-                    has[regions.region_of_cell(c) as usize] = true;
+            match router.network() {
+                Some(net) => {
+                    for n in net.graph().node_weights() {
+                        if let Some(c) = grid.cell_of(n.pos) {
+                            has[regions.region_of_cell(c) as usize] = true;
+                        }
+                    }
+                }
+                None => {
+                    for (c, land) in scenario.land_cells().into_iter().enumerate() {
+                        if land {
+                            has[regions.region_of_cell(c as u32) as usize] = true;
+                        }
+                    }
                 }
             }
             let ids: Vec<u32> = (0..regions.len() as u32)
                 .filter(|r| has[*r as usize])
                 .collect();
             let places: Vec<(u32, Vec2)> = ids.iter().map(|&r| (r, regions.center(r))).collect();
-            let table = TravelTable::build(net, &places);
+            let table = router.travel_table(&places);
             (
                 ids.iter().map(|&r| all[r as usize].clone()).collect(),
                 table,
@@ -519,7 +532,7 @@ impl Rhc {
             tau_free_min,
             neighbours_free,
             max_neighbours: config.rhc.max_neighbours as usize,
-            congestion: scenario.travel_times.hourly_factor,
+            congestion: scenario.leg_profile(&router, config).hourly_factor,
             shares: Arc::new(shares),
             start,
             log: Vec::new(),

@@ -37,7 +37,6 @@ use movi_engine::components::VehicleId;
 use movi_engine::config::{SimConfig, VehicleStateKind};
 use movi_engine::policy::{DispatchCommand, DispatchPolicy, FleetObservation, PolicyError};
 use movi_engine::scenario::Scenario;
-use movi_engine::tables::TravelTable;
 use movi_engine::travel_time::CongestedRoadTimes;
 use movi_models::dqn::State;
 use movi_models::qnet::{ACTIONS, AUX_PLANES, QModel, STAY, WindowNet};
@@ -106,21 +105,41 @@ impl std::fmt::Debug for Dqn {
     }
 }
 
-/// The region layout of a scenario for `dispatch.region_cells`.
+/// The region layout of a scenario for `dispatch.region_cells`: reachable regions are
+/// those holding a road node on road movement, and those with land (a cell inside a taxi
+/// zone, or any cell without zones) on straight movement; the travel-time table between
+/// their centres comes from the same movement model.
 pub fn layout(config: &SimConfig, scenario: &Scenario) -> RegionLayout {
     let regions = movi_engine::grid::RegionGrid::new(scenario.grid, config.dispatch.region_cells);
-    let net = &scenario.network;
+    // `SimulationBuilder::build` checks the movement model before building a policy; a
+    // road model on a scenario without roads never gets here.
+    let router = scenario.router(config).unwrap_or_else(|_| {
+        movi_engine::movement::Router::Straight(movi_engine::movement::StraightLine::of(
+            &config.movement,
+        ))
+    });
     let mut has = vec![false; regions.len()];
-    for n in net.graph().node_weights() {
-        if let Some(c) = scenario.grid.cell_of(n.pos) {
-            has[regions.region_of_cell(c) as usize] = true;
+    match router.network() {
+        Some(net) => {
+            for n in net.graph().node_weights() {
+                if let Some(c) = scenario.grid.cell_of(n.pos) {
+                    has[regions.region_of_cell(c) as usize] = true;
+                }
+            }
+        }
+        None => {
+            for (c, land) in scenario.land_cells().into_iter().enumerate() {
+                if land {
+                    has[regions.region_of_cell(c as u32) as usize] = true;
+                }
+            }
         }
     }
     let ids: Vec<u32> = (0..regions.len() as u32)
         .filter(|r| has[*r as usize])
         .collect();
     let places: Vec<(u32, glam::Vec2)> = ids.iter().map(|&r| (r, regions.center(r))).collect();
-    let table = TravelTable::build(net, &places);
+    let table = router.travel_table(&places);
     let mut table_index = vec![None; regions.len()];
     for (i, &r) in ids.iter().enumerate() {
         table_index[r as usize] = Some(i);
@@ -179,7 +198,10 @@ impl Dqn {
             epsilon: config.dqn.epsilon,
             gamma_per_min: config.dqn.gamma_per_min,
             refresh_after_moves: config.dqn.refresh_after_moves.max(1),
-            congestion: scenario.travel_times.clone(),
+            congestion: match scenario.router(config) {
+                Ok(router) => scenario.leg_profile(&router, config),
+                Err(_) => scenario.travel_times.clone(),
+            },
             last_decision: Vec::new(),
             previous_state: Vec::new(),
             pending: Vec::new(),
