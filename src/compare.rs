@@ -5,6 +5,11 @@
 //! half-width over seeds (Student's t), with the relative change of the means against
 //! `none` and against `rhc` in the same setting (the group with the same path apart from
 //! `policy=`).
+//!
+//! With `--average-over AXIS` (e.g. `day`, the paper's per-day simulations of a week) the
+//! AXIS part leaves the group too: each seed's runs are first averaged over that axis, and
+//! the interval is over those per-seed means. A group whose seeds cover different numbers
+//! of AXIS values is flagged, never silently averaged.
 
 use anyhow::{Context, Result, bail};
 use arrow_array::Array;
@@ -59,8 +64,8 @@ pub fn mean_ci(v: &[f64]) -> (f64, f64) {
     (mean, t95(v.len() - 1) * (var / n).sqrt())
 }
 
-/// Builds the comparison table as text.
-pub fn compare(dir: &Path) -> Result<String> {
+/// Builds the comparison table as text, averaging each seed over the `average_over` axes.
+pub fn compare(dir: &Path, average_over: &[String]) -> Result<String> {
     let mut files = Vec::new();
     summaries(dir, &mut files)?;
     if files.is_empty() {
@@ -71,17 +76,31 @@ pub fn compare(dir: &Path) -> Result<String> {
         );
     }
     files.sort();
-    // group (path without seed) -> metric -> values
-    let mut groups: BTreeMap<String, BTreeMap<&str, Vec<f64>>> = BTreeMap::new();
+    // group (path without seed and averaged axes) -> seed -> metric -> values
+    let mut per_seed: BTreeMap<String, BTreeMap<String, BTreeMap<&str, Vec<f64>>>> =
+        BTreeMap::new();
+    let averaged = |c: &str| {
+        average_over
+            .iter()
+            .any(|a| c.starts_with(&format!("{}=", a.replace('.', "_"))))
+    };
     for f in &files {
         let rel = f
             .parent()
             .and_then(|p| p.strip_prefix(dir).ok())
             .unwrap_or(Path::new(""));
-        let key: Vec<String> = rel
+        let parts: Vec<String> = rel
             .components()
             .map(|c| c.as_os_str().to_string_lossy().to_string())
-            .filter(|c| !c.starts_with("seed="))
+            .collect();
+        let seed = parts
+            .iter()
+            .find(|c| c.starts_with("seed="))
+            .cloned()
+            .unwrap_or_default();
+        let key: Vec<String> = parts
+            .into_iter()
+            .filter(|c| !c.starts_with("seed=") && !averaged(c))
             .collect();
         let key = if key.is_empty() {
             "(run)".to_string()
@@ -96,13 +115,47 @@ pub fn compare(dir: &Path) -> Result<String> {
                 let a = a.as_primitive::<Float64Type>();
                 for i in 0..a.len() {
                     if !a.is_null(i) {
-                        groups
+                        per_seed
                             .entry(key.clone())
+                            .or_default()
+                            .entry(seed.clone())
                             .or_default()
                             .entry(col)
                             .or_default()
                             .push(a.value(i));
                     }
+                }
+            }
+        }
+    }
+    // Per seed, the mean over the averaged axes (one value per seed without them).
+    let mut groups: BTreeMap<String, BTreeMap<&str, Vec<f64>>> = BTreeMap::new();
+    let mut uneven = Vec::new();
+    for (key, seeds) in &per_seed {
+        let counts: std::collections::BTreeSet<usize> = seeds
+            .values()
+            .map(|m| m.get("reject_rate").map_or(0, Vec::len))
+            .collect();
+        if counts.len() > 1 {
+            uneven.push(format!("{key} ({counts:?} runs per seed)"));
+        }
+        for m in seeds.values() {
+            for (col, v) in m {
+                if average_over.is_empty() {
+                    groups
+                        .entry(key.clone())
+                        .or_default()
+                        .entry(col)
+                        .or_default()
+                        .extend(v);
+                } else if !v.is_empty() {
+                    let mean = v.iter().sum::<f64>() / v.len() as f64;
+                    groups
+                        .entry(key.clone())
+                        .or_default()
+                        .entry(col)
+                        .or_default()
+                        .push(mean);
                 }
             }
         }
@@ -122,6 +175,17 @@ pub fn compare(dir: &Path) -> Result<String> {
         (k != key && groups.contains_key(&k)).then_some(k)
     };
     let mut out = String::new();
+    if !average_over.is_empty() {
+        out.push_str(&format!(
+            "each seed averaged over {}; n = seeds, ± = 95 % confidence half-width over seeds\n",
+            average_over.join(", ")
+        ));
+    }
+    for u in &uneven {
+        out.push_str(&format!(
+            "WARNING: group {u}: seeds cover different numbers of runs (incomplete sweep?)\n"
+        ));
+    }
     let width = groups.keys().map(|k| k.len()).max().unwrap_or(5).max(5);
     out.push_str(&format!("{:<width$} {:>3}", "group", "n"));
     for (_, label, _) in METRICS {

@@ -77,6 +77,11 @@ enum Command {
     Compare {
         /// The sweep directory (`movi sweep --out DIR`).
         dir: PathBuf,
+        /// Average each seed's runs over this axis before the confidence interval over
+        /// seeds (repeatable), e.g. `--average-over day`: the paper's per-day simulations
+        /// of a week, averaged over the days.
+        #[arg(long, value_name = "AXIS")]
+        average_over: Vec<String>,
     },
     /// Print the default configuration, every field documented, as TOML.
     Config {
@@ -252,8 +257,8 @@ fn main() -> Result<()> {
         Command::Run(args) => run(args),
         Command::Prepare(args) => prepare(args),
         Command::Sweep(args) => sweep(args),
-        Command::Compare { dir } => {
-            print!("{}", compare::compare(&dir)?);
+        Command::Compare { dir, average_over } => {
+            print!("{}", compare::compare(&dir, &average_over)?);
             Ok(())
         }
         Command::Config { print_default: _ } => {

@@ -37,6 +37,7 @@ fn resolve_key(name: &str) -> String {
         "cycle" | "cycle_min" => "dispatch.cycle_min".into(),
         "fleet" | "vehicles" => "fleet.size".into(),
         "demand_scale" => "demand.scale".into(),
+        "day" => "sim.start".into(),
         other => other.into(),
     }
 }
@@ -55,6 +56,19 @@ pub fn parse_axis(arg: &str) -> Result<Axis> {
     if name.is_empty() || values.is_empty() {
         bail!("--set {arg}: expected NAME=VALUE[,VALUE...]");
     }
+    // `day=YYYY-MM-DD,...`: each day its own simulation from 4 a.m. (the paper's protocol).
+    let values = if name == "day" {
+        values
+            .iter()
+            .map(|v| {
+                chrono::NaiveDate::parse_from_str(v, "%Y-%m-%d")
+                    .map(|d| format!("\"{d}T04:00:00\""))
+                    .with_context(|| format!("--set day={v}: expected a date YYYY-MM-DD"))
+            })
+            .collect::<Result<Vec<_>>>()?
+    } else {
+        values
+    };
     Ok(Axis {
         name: name.replace('.', "_"),
         key: resolve_key(name),

@@ -177,7 +177,7 @@ fn prepare_then_run_a_real_scenario_from_the_command_line() {
     let report: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(scen.join("prepare_report.json")).unwrap())
             .unwrap();
-    assert_eq!(report["zones_in_area"], 233);
+    assert_eq!(report["zones_in_area"], 232);
     let run = dir.join("run");
     let out = movi()
         .args(["run", "-q", "--scenario"])

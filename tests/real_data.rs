@@ -349,7 +349,7 @@ fn the_dense_slice_replays_tick_by_tick() {
     .unwrap();
     assert_eq!(report.total.rows_read, 998);
     assert!(report.requests > 700, "{report:?}");
-    assert_eq!(report.zones_in_area, 233);
+    assert_eq!(report.zones_in_area, 232);
     let mut c = SimConfig::default();
     c.sim.start = "2016-06-09T21:05:00".into();
     c.sim.duration_min = 10;

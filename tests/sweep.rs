@@ -165,3 +165,69 @@ fn walk(dir: &std::path::Path) -> Vec<std::path::PathBuf> {
     }
     out
 }
+
+#[test]
+fn days_are_separate_simulations_and_compare_averages_each_seed_over_them() {
+    let dir = temp_dir("sweep_days");
+    let out = dir.join("s");
+    let o = movi()
+        .args(["sweep", "-q", "--policy", "none", "--seeds", "2"])
+        .args([
+            "--set",
+            "day=2016-06-06,2016-06-11",
+            "--set",
+            "sim.duration_min=60",
+        ])
+        .args(["--set", "sim.warmup_min=5", "--out"])
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    // Each day starts at its own 4 a.m.
+    let m: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(
+            out.join(
+            "policy=none/day=2016-06-11T04:00:00/sim_duration_min=60/sim_warmup_min=5/seed=2/manifest.json",
+        ),
+        )
+        .unwrap(),
+    )
+    .unwrap();
+    assert_eq!(m["config"]["sim"]["start"], "2016-06-11T04:00:00");
+    let table = |extra: &[&str]| {
+        let o = movi()
+            .arg("compare")
+            .arg(&out)
+            .args(extra)
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        String::from_utf8(o.stdout).unwrap()
+    };
+    let per_day = table(&[]);
+    assert!(
+        per_day.contains("day=2016-06-06") && per_day.contains("day=2016-06-11"),
+        "{per_day}"
+    );
+    let averaged = table(&["--average-over", "day"]);
+    assert!(averaged.contains("averaged over day"), "{averaged}");
+    let rows: Vec<&str> = averaged
+        .lines()
+        .filter(|l| l.starts_with("policy="))
+        .collect();
+    assert_eq!(rows.len(), 1, "{averaged}");
+    assert!(
+        rows[0].starts_with("policy=none/")
+            && !rows[0].contains("day=")
+            && rows[0].contains("   2 "),
+        "{averaged}"
+    );
+    // A date that is not one is an error naming it.
+    let o = movi()
+        .args(["sweep", "--list", "--set", "day=2016-06-31", "--out"])
+        .arg(dir.join("bad"))
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("day=2016-06-31"));
+}

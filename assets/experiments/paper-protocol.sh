@@ -6,18 +6,20 @@
 #   SMOKE=1 assets/experiments/paper-protocol.sh     # 2 simulated hours, 1 seed: checks the chain
 #
 # 1. prepare the scenario: test week Mon 2016-06-06 .. Sun 2016-06-12 (each day 4 a.m. to
-#    4 a.m.), trained on May 2016, as the paper; Manhattan road network; TLC taxi zones;
-# 2. sweep none and rhc (λ = 20), then dqn and dqn-star (λ = 10, the paper's DQN value)
-#    over the whole week with 8000 vehicles at full density (the base config
-#    assets/experiments/paper-protocol.toml: demand.scale = 500 turns the shared 0.2 %
-#    samples back into the full trip rate; the comments there explain the factor);
+#    4 a.m.), trained on May 2016, as the paper; the whole service area of the original
+#    simulator (no road network: straight-line movement); TLC taxi zones; all six shared
+#    months feed the resampler's origin-destination pool;
+# 2. sweep none and rhc (λ = 20), then dqn and dqn-star (λ = 10, the paper's DQN value),
+#    each day of the week its own simulation (`--set day=...`), 8000 vehicles at full
+#    density (the base config assets/experiments/paper-protocol.toml: demand.scale = 500
+#    turns the shared 0.2 % samples back into the full trip rate);
 # 3. optionally (LAMBDA_SWEEP=1) RHC and DQN over λ on the week's Monday, for the λ figure;
 # 4. the figures (analysis/figures.py) and the paper-style table (movi compare, and the
 #    changes the paper reports: DQN vs none and vs RHC).
 #
-# Cost: a full-density Manhattan day without dispatch takes about 24 s in a release build
-# (README, Speed); RHC adds 96 LP solves a day over 233 zones; a point is a week, so expect
-# tens of minutes per point. Points run in parallel (JOBS, default the number of cores).
+# Cost (README, Speed): a full-density day of the whole area takes seconds without
+# dispatch and about 20 s with RHC (94 LP solves over 232 zones); a point is a day. Points
+# run in parallel (JOBS, default the number of cores).
 #
 # Environment (all optional):
 #   MOVI          the movi command (default: cargo run --release --quiet --)
@@ -26,8 +28,9 @@
 #   SWEEP, FIGS   sweep and figure directories (default out/paper-protocol/{sweep,figures})
 #   SEEDS         seeds 1..=N per point (default 3; a seed fixes the resampled demand)
 #   JOBS          points run at once
-#   DQN_ARGS      extra sweep arguments for the DQN points, e.g. the trained model's path
-#                 (TODO-DQN: set by the trainer's documentation, see issue #6)
+#   DQN_MODEL     a trained Q-network to use instead of training one here
+#   DQN_STEPS     training steps (default 20000, the paper's)
+#   DQN_ARGS      extra sweep arguments for the DQN points
 #   TRAINING      DQN training log(s) (Parquet) for the training-curve figure
 set -euo pipefail
 cd "$(dirname "$0")/../.."
@@ -49,15 +52,17 @@ if [[ -n "${SMOKE:-}" ]]; then
   SWEEP=${SWEEP}-smoke FIGS=${FIGS}-smoke SEEDS=1
   COMMON+=(--set sim.duration_min=120)
 fi
+DAYS=${DAYS:-2016-06-06,2016-06-07,2016-06-08,2016-06-09,2016-06-10,2016-06-11,2016-06-12}
+[[ -n "${SMOKE:-}" ]] && DAYS=${DAYS_SMOKE:-2016-06-06}
 
 echo "== prepare $SCENARIO (test week 2016-06-06..12, training May 2016)"
 # --to is inclusive: the last test day is Sunday 12 June (its day ends Monday 4 a.m.).
-# The May and June 0.2 % samples: May trains the forecast and RHC's P(d|o); June's test
-# week is replayed (resampled at full density by demand.scale).
+# The six 0.2 % samples: May trains the forecast and RHC's P(d|o); June's test week is
+# replayed (resampled at full density by demand.scale: its own volume per hour of the
+# week, origins and destinations from every month's trips of the same day type and
+# half-hour). No --network: the whole service area, straight-line movement.
 movi prepare \
-  --trips "$DATA/trips/yellow_tripdata_2016-05.sample.csv" \
-          "$DATA/trips/yellow_tripdata_2016-06.sample.csv" \
-  --network "$DATA/osm/manhattan.nodes.csv" \
+  --trips "$DATA"/trips/yellow_tripdata_2016-0{1,2,3,4,5,6}.sample.csv \
   --zones "$DATA/zones/taxi_zones.geojson" \
   --from 2016-06-06 --to 2016-06-12 \
   --train-from 2016-05-01 --train-to 2016-05-31 \
@@ -74,7 +79,8 @@ EOF
 [[ -n "${PREPARE_ONLY:-}" ]] && exit 0
 
 echo "== sweep: none and rhc at λ = 20"
-movi sweep "${COMMON[@]}" --policy none,rhc --set lambda=20 --seeds "$SEEDS" --out "$SWEEP"
+movi sweep "${COMMON[@]}" --policy none,rhc --set lambda=20 --set day="$DAYS" \
+  --seeds "$SEEDS" --out "$SWEEP"
 
 echo "== DQN: the Q-network trained on the scenario's training days (May), λ = 10"
 # Trained at the protocol's own scale (8000 vehicles, demand.scale) unless DQN_MODEL names
@@ -95,14 +101,12 @@ cp "$CONFIG" "$DQN_CONFIG"
 printf '\n[models]\ndqn = "%s"\n' "$(realpath "$DQN_MODEL")" >> "$DQN_CONFIG"
 DQN_COMMON=(--config "$DQN_CONFIG" "${COMMON[@]:2}")
 echo "== sweep: dqn and dqn-star at λ = 10"
-movi sweep "${DQN_COMMON[@]}" --policy dqn,dqn-star --set lambda=10 --seeds "$SEEDS" \
-  "${DQN_EXTRA[@]}" --out "$SWEEP"
+movi sweep "${DQN_COMMON[@]}" --policy dqn,dqn-star --set lambda=10 --set day="$DAYS" \
+  --seeds "$SEEDS" "${DQN_EXTRA[@]}" --out "$SWEEP"
 
 if [[ -n "${LAMBDA_SWEEP:-}" ]]; then
   echo "== λ sweep on Monday 6 June (one day): rhc and dqn at λ = 0..40"
-  day=(--set sim.duration_min=1440)
-  [[ -n "${SMOKE:-}" ]] && day=()  # SMOKE already shortened the runs
-  movi sweep "${DQN_COMMON[@]}" "${day[@]}" --policy none,rhc,dqn \
+  movi sweep "${DQN_COMMON[@]}" --set day=2016-06-06 --policy none,rhc,dqn \
     --set lambda=0,10,20,30,40 --seeds "$SEEDS" "${DQN_EXTRA[@]}" --out "$SWEEP-lambda"
   python3 analysis/figures.py "$SWEEP-lambda" --out "$FIGS-lambda"
 fi
@@ -113,9 +117,10 @@ TRAIN_ARGS=()
 python3 analysis/figures.py "$SWEEP" --out "$FIGS" "${TRAIN_ARGS[@]}"
 
 echo "== table"
-movi compare "$SWEEP"
+movi compare "$SWEEP" --average-over day
 python3 - "$SWEEP" <<'EOF'
-# The paper's headline changes (Section V) from the sweep: mean over seeds per policy.
+# The paper's headline changes (Section V) from the sweep: per policy, the mean over the
+# week's days and seeds (each day its own simulation, as the paper).
 import sys
 from pathlib import Path
 import polars as pl
