@@ -14,7 +14,7 @@ use crate::error::SystemsError;
 use crate::sim::SimulationBuilder;
 use movi_engine::clock::SimSeconds;
 use movi_engine::config::{DqnConfig, SimConfig};
-use movi_engine::scenario::Scenario;
+use movi_engine::scenario::{DemandPool, Scenario};
 use movi_engine::trips;
 use movi_models::dqn::{DqnLearner, ReplayBuffer};
 use movi_models::qnet::{self, QModel};
@@ -165,7 +165,24 @@ pub fn episode(
         })
         .collect();
     trips::sort_for_replay(&mut s.trips);
-    s.demand_pool = None;
+    // Everything timed relative to the base's start moves to the episode's: the history
+    // (the forecast's calendar) and the resampler's origin-destination pool.
+    let shift = |t: &trips::Trip| trips::Trip {
+        request_s: t.request_s - d0,
+        ..*t
+    };
+    s.history = base.history.iter().map(shift).collect();
+    s.history_span = (from - d0, to - d0);
+    s.demand_pool = Some(DemandPool {
+        trips: s.trips.clone(),
+        from_s: 0,
+        to_s: 86_400,
+        od: base
+            .demand_pool
+            .as_ref()
+            .map(|p| p.od.iter().map(shift).collect())
+            .unwrap_or_default(),
+    });
     let when = start + chrono::Duration::seconds(d0);
     c.sim.start = when.format("%Y-%m-%dT%H:%M:%S").to_string();
     if let Some(k) = c.demand.scale {
