@@ -26,6 +26,7 @@ use movi_systems::{BuildInfo, run_to_dir};
 use std::io::IsTerminal;
 
 mod compare;
+mod network;
 mod sweep;
 mod train;
 use std::path::PathBuf;
@@ -321,7 +322,12 @@ fn resolve_config(args: &RunArgs) -> Result<SimConfig> {
 }
 
 fn run(args: RunArgs) -> Result<()> {
-    let config = resolve_config(&args)?;
+    let mut config = resolve_config(&args)?;
+    let explicit =
+        network::lambda_explicit(args.config.as_deref(), &args.overrides, args.lambda.is_some())?;
+    for note in network::prepare(&mut config, explicit)? {
+        eprintln!("{note}");
+    }
     let mut scenario = match &args.scenario {
         Some(dir) => movi_engine::prepared::load(dir, &config)
             .with_context(|| format!("loading scenario {}", dir.display()))?,
@@ -385,7 +391,12 @@ fn sweep(args: SweepArgs) -> Result<()> {
     if args.seeds == 0 {
         bail!("--seeds 0: expected at least one seed");
     }
-    let points = sweep::points(&base, &args.policy, &axes, args.seeds)?;
+    let mut points = sweep::points(&base, &args.policy, &axes, args.seeds)?;
+    let explicit = axes.iter().any(|a| a.key == "dispatch.lambda")
+        || network::lambda_explicit(args.config.as_deref(), &[], false)?;
+    for note in sweep::prepare_dqn(&mut points, explicit)? {
+        eprintln!("{note}");
+    }
     if args.list {
         for p in &points {
             println!("{}\t{}", p.index, p.rel_dir.display());
@@ -592,6 +603,9 @@ fn print_summary(s: &SummaryRow, wall: f64, out: &std::path::Path) {
     println!("  utilisation mean  {:>10}", pct(Some(s.utilisation_mean)));
     println!("  utilisation min   {:>10}", pct(Some(s.utilisation_min)));
     println!("  dispatches        {:>10}", s.dispatches);
+    if let Some(l) = s.lambda {
+        println!("  lambda            {l:>10}");
+    }
     println!("  wall time         {:>8.2} s", wall);
     println!("  results in        {}", out.display());
 }

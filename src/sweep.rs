@@ -139,6 +139,30 @@ pub fn points(
     Ok(out)
 }
 
+/// DQN points run at their network's λ unless the sweep sets λ (`explicit`); every DQN
+/// point's network is checked before anything runs, so a λ without a network fails at once,
+/// naming the network to train (`models.dqn` may hold `{lambda}`: one network per λ).
+/// Returns the notes to print (adopted λ, warnings about old checkpoints), once each.
+pub fn prepare_dqn(points: &mut [Point], explicit: bool) -> Result<Vec<String>> {
+    let mut notes = std::collections::BTreeSet::new();
+    let mut failures = Vec::new();
+    for p in points.iter_mut() {
+        match crate::network::prepare(&mut p.config, explicit) {
+            Ok(n) => notes.extend(n),
+            Err(e) => failures.push(format!("point {} ({}): {e:#}", p.index, p.rel_dir.display())),
+        }
+    }
+    if !failures.is_empty() {
+        failures.dedup();
+        bail!(
+            "{} DQN point(s) have no usable network:\n  {}",
+            failures.len(),
+            failures.join("\n  ")
+        );
+    }
+    Ok(notes.into_iter().collect())
+}
+
 /// Whether a point's directory holds a complete run of exactly this configuration.
 pub fn is_done(dir: &Path, config: &SimConfig) -> bool {
     let Ok(text) = std::fs::read_to_string(dir.join("manifest.json")) else {

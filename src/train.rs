@@ -354,6 +354,15 @@ pub struct DqnArgs {
     /// with loss, mean max Q, ε and α per step are written beside it).
     #[arg(long, short)]
     out: PathBuf,
+    /// Write a resumable training state `FILE.state` beside --out every N steps and at the
+    /// end (weights, target, optimiser, replay memory, RNGs, step, episode position).
+    #[arg(long, value_name = "N")]
+    checkpoint_every: Option<u64>,
+    /// Continue from `FILE.state` beside --out, bit-identically to an uninterrupted run;
+    /// the configuration must be the one the state was made with (`dqn.train_steps` may
+    /// grow).
+    #[arg(long)]
+    resume: bool,
     /// No progress bar.
     #[arg(long, short)]
     quiet: bool,
@@ -389,7 +398,22 @@ pub fn dqn(args: DqnArgs) -> Result<()> {
     let net = movi_models::qnet::Config::default();
     let pb = bar(config.dqn.train_steps as u64, args.quiet, "steps");
     let started = std::time::Instant::now();
-    let trained = train::train(&config, &scenario, &net, args.seed, |step| {
+    let state = movi_systems::policies::dqn::resume::state_path(&args.out);
+    if args.resume && !state.exists() {
+        bail!(
+            "--resume: no training state at {} (write one with --checkpoint-every N)",
+            state.display()
+        );
+    }
+    let checkpoints = train::Checkpointing {
+        every: args.checkpoint_every.unwrap_or(0),
+        path: Some(state.clone()),
+        resume: args.resume,
+    };
+    if args.resume {
+        eprintln!("resuming from {}", state.display());
+    }
+    let trained = train::train_with(&config, &scenario, &net, args.seed, &checkpoints, |step| {
         pb.set_position(step);
     })?;
     pb.finish_and_clear();
@@ -417,6 +441,10 @@ pub fn dqn(args: DqnArgs) -> Result<()> {
         "final_mean_max_q_500": mean(|l| l.mean_max_q),
         "wall_seconds": wall,
     });
+    // λ and the input scaling the network must run with.
+    if let serde_json::Value::Object(m) = &mut model.sidecar.training {
+        m.extend(movi_systems::policies::dqn::network::record(&config));
+    }
     model.save(&args.out)?;
     let path = training_log_path(&args.out);
     let cols: Vec<(&str, ArrayRef)> = vec![
@@ -456,6 +484,18 @@ pub fn dqn(args: DqnArgs) -> Result<()> {
             "replay",
             Arc::new(Int64Array::from_iter_values(
                 learned.iter().map(|l| l.replay as i64),
+            )),
+        ),
+        (
+            "decisions",
+            Arc::new(Int64Array::from_iter_values(
+                learned.iter().map(|l| l.decisions as i64),
+            )),
+        ),
+        (
+            "sat_out",
+            Arc::new(Int64Array::from_iter_values(
+                learned.iter().map(|l| l.sat_out as i64),
             )),
         ),
     ];

@@ -1,6 +1,7 @@
 //! The DQN policy: masks never allow an illegal move, a saved and reloaded network acts
-//! identically, training is deterministic under a seed, and the shipped weights lower the
-//! reject rate against no dispatch on several seeds.
+//! identically, training is deterministic under a seed and resumes bit-identically, α
+//! holds a vehicle for its action cycle, λ and the feature scale belong to the network,
+//! and the shipped weights lower the reject rate against no dispatch on several seeds.
 
 mod common;
 
@@ -15,7 +16,9 @@ fn sensible_moves_stay_on_the_map_reachable_and_within_the_time_limit() {
     let c = SimConfig::default();
     let s = Scenario::synthetic(&c).unwrap();
     let layout = dqn::layout(&c, &s);
-    let limit_s = c.dqn.max_move_min * 60.0;
+    // By default no move is longer than the RHC cycle.
+    assert_eq!(dqn::network::max_move_min(&c), c.dispatch.cycle_min as f32);
+    let limit_s = dqn::network::max_move_min(&c) * 60.0;
     let mut some_move = false;
     for region in 0..layout.regions.len() {
         for factor in [1.0f32, 2.5] {
@@ -74,13 +77,7 @@ fn a_saved_and_reloaded_network_acts_identically() {
 
 #[test]
 fn training_is_deterministic_under_a_seed() {
-    let mut c = short_day(1440);
-    c.fleet.size = 120;
-    c.synthetic.weekday_requests = 6000.0;
-    c.dqn.train_steps = 60;
-    c.dqn.learn_start = 20;
-    c.dqn.batch_size = 4;
-    c.dqn.replay_capacity = 500;
+    let c = small_training(60);
     let s = Scenario::synthetic(&c).unwrap();
     let train = || dqn::train::train(&c, &s, &Config::default(), 3, |_| {}).unwrap();
     let (x, y) = (train(), train());
@@ -95,6 +92,134 @@ fn training_is_deterministic_under_a_seed() {
     assert_eq!(
         x.model.q_values(&main, &aux).unwrap(),
         y.model.q_values(&main, &aux).unwrap()
+    );
+}
+
+fn small_training(steps: u32) -> SimConfig {
+    let mut c = short_day(1440);
+    c.fleet.size = 120;
+    c.synthetic.weekday_requests = 6000.0;
+    c.dqn.train_steps = steps;
+    c.dqn.learn_start = 20;
+    c.dqn.batch_size = 4;
+    c.dqn.replay_capacity = 500;
+    c
+}
+
+#[test]
+fn a_resumed_training_ends_with_the_same_weights_as_an_uninterrupted_one() {
+    let c = small_training(60);
+    let s = Scenario::synthetic(&c).unwrap();
+    let net = Config::default();
+    let straight = dqn::train::train(&c, &s, &net, 3, |_| {}).unwrap();
+    let dir = common::temp_dir("dqn-resume");
+    let state = dqn::resume::state_path(&dir.join("q.safetensors"));
+    // 30 steps with a checkpoint at step 30, as if interrupted there ...
+    let first = dqn::train::Checkpointing {
+        every: 30,
+        path: Some(state.clone()),
+        resume: false,
+    };
+    let mut half = c.clone();
+    half.dqn.train_steps = 30;
+    dqn::train::train_with(&half, &s, &net, 3, &first, |_| {}).unwrap();
+    assert!(state.exists());
+    // ... then 30 more from the state.
+    let again = dqn::train::Checkpointing {
+        resume: true,
+        ..first
+    };
+    let resumed = dqn::train::train_with(&c, &s, &net, 3, &again, |_| {}).unwrap();
+    assert_eq!(resumed.log, straight.log);
+    assert_eq!(
+        resumed.model.weights().unwrap(),
+        straight.model.weights().unwrap(),
+        "weights differ after resuming"
+    );
+    // A state is only resumed under the configuration it was made with.
+    let mut other = c.clone();
+    other.fleet.size = 121;
+    other.dqn.learning_rate = 1e-3;
+    let e = dqn::train::train_with(&other, &s, &net, 3, &again, |_| {})
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("fleet.size (state: 120, now: 121)") && e.contains("dqn.learning_rate"),
+        "{e}"
+    );
+    let e = dqn::train::train_with(&c, &s, &net, 4, &again, |_| {})
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("seed (state: 3, now: 4)"), "{e}");
+}
+
+#[test]
+fn under_alpha_a_vehicle_that_sits_out_stays_for_its_action_cycle() {
+    // Acting only (no gradient step), for a whole day, with α held fixed.
+    let day = |alpha: f64| {
+        let mut c = small_training(1400);
+        c.dqn.learn_start = u32::MAX;
+        c.dqn.alpha_start = alpha;
+        c.dqn.alpha_steps = u32::MAX;
+        let s = Scenario::synthetic(&c).unwrap();
+        let t = dqn::train::train(&c, &s, &Config::default(), 5, |_| {}).unwrap();
+        assert_eq!(t.episodes, 1);
+        let acted: u64 = t.log.iter().map(|l| l.decisions).sum();
+        let sat: u64 = t.log.iter().map(|l| l.sat_out).sum();
+        (acted, acted + sat)
+    };
+    let (acted, due) = day(0.3);
+    let share = acted as f64 / due as f64;
+    assert!(
+        (0.27..=0.33).contains(&share),
+        "{acted} of {due} due vehicles acted ({share:.3}), expected about 30 %"
+    );
+    // A vehicle that sat out is not due again within its cycle: the day has about as many
+    // due vehicles as with α = 1 (re-drawing every minute would make it about 3×).
+    let (_, due_all) = day(1.0);
+    let ratio = due as f64 / due_all as f64;
+    assert!((0.7..=1.6).contains(&ratio), "due {due} at α = 0.3, {due_all} at α = 1");
+}
+
+#[test]
+fn lambda_and_feature_scale_belong_to_the_network() {
+    let mut c = short_day(60);
+    // The shipped network records λ = 10 and predates recorded feature scales.
+    c.dispatch.lambda = 10.0;
+    let (_, warnings) = dqn::network::load_checked(&c).unwrap();
+    assert_eq!(warnings.len(), 1, "{warnings:?}");
+    assert!(
+        warnings[0].contains("dqn-synthetic") && warnings[0].contains("mean normalisation"),
+        "{warnings:?}"
+    );
+    c.dispatch.lambda = 20.0;
+    let e = dqn::network::load_checked(&c).unwrap_err().to_string();
+    assert!(e.contains("λ = 10") && e.contains("λ = 20"), "{e}");
+    // Without an explicit λ a run takes the network's.
+    let mut adopted = c.clone();
+    let (l, _) = dqn::network::adopt_lambda(&mut adopted).unwrap().unwrap();
+    assert_eq!((l, adopted.dispatch.lambda), (10.0, 10.0));
+    // A network trained with fixed scales refuses the mean ones, naming both.
+    let mut m = QModel::new(&Config::default(), 1, "test").unwrap();
+    m.sidecar.training = serde_json::Value::Object(dqn::network::record(&c));
+    let dir = common::temp_dir("dqn-scale");
+    let path = dir.join("fixed.safetensors");
+    m.save(&path).unwrap();
+    c.models.dqn = dir.join("fixed.safetensors").display().to_string();
+    assert!(dqn::network::load_checked(&c).unwrap().1.is_empty());
+    c.dqn.feature_scale = movi_engine::config::FeatureScale::Mean;
+    let e = dqn::network::load_checked(&c).unwrap_err().to_string();
+    assert!(e.contains("`fixed` (counts ÷ 100)") && e.contains("`mean`"), "{e}");
+    // An older checkpoint without λ loads with a warning naming its file.
+    let mut old = m;
+    old.sidecar.training = serde_json::json!({"seed": 1});
+    let old_path = dir.join("old.safetensors");
+    old.save(&old_path).unwrap();
+    c.models.dqn = old_path.display().to_string();
+    let (_, w) = dqn::network::load_checked(&c).unwrap();
+    assert!(
+        w.iter().any(|w| w.contains("old.safetensors") && w.contains("no training λ")),
+        "{w:?}"
     );
 }
 

@@ -56,8 +56,30 @@ pub struct ModelsConfig {
     /// the training trips) or a checkpoint path (default `auto`).
     pub demand: String,
     /// Q-network of the `dqn` policies: `auto` (the weights shipped in `assets/models/`,
-    /// trained on the synthetic city) or a checkpoint path (default `auto`).
+    /// trained on the synthetic city) or a checkpoint path (default `auto`). A path may
+    /// hold `{lambda}`, replaced by `dispatch.lambda` as the sweep writes it (`10`, `12.5`):
+    /// one network per λ, e.g. `nets/dqn-l{lambda}.safetensors`.
     pub dqn: String,
+}
+
+/// How the DQN's input maps are scaled (`dqn.feature_scale`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FeatureScale {
+    /// Counts per region divided by `dqn.feature_constant`.
+    Fixed,
+    /// Each map divided by its mean over reachable regions.
+    Mean,
+}
+
+impl FeatureScale {
+    /// The name used in configs and sidecars.
+    pub fn name(self) -> &'static str {
+        match self {
+            FeatureScale::Fixed => "fixed",
+            FeatureScale::Mean => "mean",
+        }
+    }
 }
 
 /// The DQN policy and its training (`movi train dqn`).
@@ -67,9 +89,18 @@ pub struct DqnConfig {
     /// A vehicle decides at most once per this many minutes, δ (default 10). `dqn-star`
     /// additionally decides only on the dispatch cycle (`dispatch.cycle_min`).
     pub action_cycle_min: u32,
-    /// Moves whose region-to-region driving time exceeds this many minutes are masked as
-    /// not sensible (default 20).
-    pub max_move_min: f32,
+    /// Moves whose region-to-region driving time (at the hour's congestion) exceeds this
+    /// many minutes are masked as not sensible (default: unset, `dispatch.cycle_min`, the
+    /// RHC cycle — the paper's "constraint on vehicle travel times in the RHC").
+    pub max_move_min: Option<f32>,
+    /// How the DQN's region maps are scaled before the network reads them (default
+    /// `fixed`: counts per region divided by `feature_constant`, as the authors' simulator
+    /// did, so the network sees how tight supply is in absolute terms; `mean`: each map
+    /// divided by its own mean over reachable regions). A network records the scaling it
+    /// was trained with and refuses to run with the other.
+    pub feature_scale: FeatureScale,
+    /// The constant of `feature_scale = "fixed"` (default 100, the original's).
+    pub feature_constant: f32,
     /// Exploration rate while running (not training) (default 0: greedy).
     pub epsilon: f64,
     /// Recompute the Q-maps after every this many moves within a tick (default 1: every
@@ -117,7 +148,9 @@ impl Default for DqnConfig {
     fn default() -> Self {
         DqnConfig {
             action_cycle_min: 10,
-            max_move_min: 20.0,
+            max_move_min: None,
+            feature_scale: FeatureScale::Fixed,
+            feature_constant: 100.0,
             epsilon: 0.0,
             refresh_after_moves: 1,
             gamma_per_min: 0.98,
@@ -743,11 +776,16 @@ impl SimConfig {
         if q.action_cycle_min == 0 {
             return bad("dqn.action_cycle_min", 0, "at least 1 minute");
         }
-        if !(q.max_move_min > 0.0 && q.max_move_min.is_finite()) {
+        if let Some(m) = q.max_move_min
+            && !(m > 0.0 && m.is_finite())
+        {
+            return bad("dqn.max_move_min", m, "a positive number of minutes");
+        }
+        if !(q.feature_constant > 0.0 && q.feature_constant.is_finite()) {
             return bad(
-                "dqn.max_move_min",
-                q.max_move_min,
-                "a positive number of minutes",
+                "dqn.feature_constant",
+                q.feature_constant,
+                "a positive divisor",
             );
         }
         for (field, v) in [

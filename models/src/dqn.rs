@@ -13,7 +13,7 @@
 
 use crate::qnet::{ACTIONS, AUX_PLANES, MAIN_PLANES, MAIN_SIDE, QModel};
 use crate::rmsprop::{RmsProp, RmsPropConfig};
-use crate::{Result, device};
+use crate::{ModelError, Result, device};
 use candle_core::{D, Tensor};
 use candle_nn::Optimizer;
 use half::f16;
@@ -53,6 +53,41 @@ impl State {
     pub fn sensible(&self, a: usize) -> bool {
         self.aux[SENSIBLE_PLANE * ACTIONS + a].to_f32() > 0.5
     }
+}
+
+impl State {
+    /// Appends the state's half-precision bits (little endian) to `out`.
+    pub fn write_bytes(&self, out: &mut Vec<u8>) {
+        for v in self.main.iter().chain(&self.aux) {
+            out.extend_from_slice(&v.to_bits().to_le_bytes());
+        }
+    }
+
+    /// Reads a state written by [`State::write_bytes`] at `*at`, advancing it.
+    pub fn read_bytes(bytes: &[u8], at: &mut usize) -> Result<Self> {
+        let n = MAIN_LEN + AUX_LEN;
+        let end = *at + 2 * n;
+        let chunk = bytes
+            .get(*at..end)
+            .ok_or_else(|| ModelError::State("a stored state is cut short".into()))?;
+        *at = end;
+        let vals: Vec<f16> = chunk
+            .chunks_exact(2)
+            .map(|c| f16::from_bits(u16::from_le_bytes([c[0], c[1]])))
+            .collect();
+        Ok(State {
+            main: vals[..MAIN_LEN].to_vec(),
+            aux: vals[MAIN_LEN..].to_vec(),
+        })
+    }
+}
+
+fn take<const N: usize>(bytes: &[u8], at: &mut usize) -> Result<[u8; N]> {
+    let chunk = bytes
+        .get(*at..*at + N)
+        .ok_or_else(|| ModelError::State("a stored replay memory is cut short".into()))?;
+    *at += N;
+    Ok(chunk.try_into().expect("length checked"))
 }
 
 /// One transition.
@@ -117,6 +152,56 @@ impl ReplayBuffer {
         self.pushed
     }
 
+    /// The whole memory as bytes (capacity, ring position, count, transitions), for a
+    /// resumable training state.
+    pub fn to_bytes(&self) -> Vec<u8> {
+        let mut out = Vec::new();
+        for v in [self.capacity as u64, self.next as u64, self.pushed, self.items.len() as u64] {
+            out.extend_from_slice(&v.to_le_bytes());
+        }
+        for t in &self.items {
+            out.extend_from_slice(&(t.action as u32).to_le_bytes());
+            out.extend_from_slice(&t.reward.to_bits().to_le_bytes());
+            out.extend_from_slice(&t.discount.to_bits().to_le_bytes());
+            t.state.write_bytes(&mut out);
+            t.next.write_bytes(&mut out);
+        }
+        out
+    }
+
+    /// A memory written by [`ReplayBuffer::to_bytes`].
+    pub fn from_bytes(bytes: &[u8]) -> Result<Self> {
+        let mut at = 0;
+        let mut word = || take::<8>(bytes, &mut at).map(u64::from_le_bytes);
+        let (capacity, next, pushed, len) = (word()?, word()?, word()?, word()?);
+        if capacity == 0 || len > capacity || next >= capacity {
+            return Err(ModelError::State(format!(
+                "replay memory of capacity {capacity} holding {len} at {next}"
+            )));
+        }
+        let mut items = Vec::with_capacity(len as usize);
+        for _ in 0..len {
+            let action = u32::from_le_bytes(take::<4>(bytes, &mut at)?) as usize;
+            let reward = f32::from_bits(u32::from_le_bytes(take::<4>(bytes, &mut at)?));
+            let discount = f32::from_bits(u32::from_le_bytes(take::<4>(bytes, &mut at)?));
+            let state = State::read_bytes(bytes, &mut at)?;
+            let next = State::read_bytes(bytes, &mut at)?;
+            items.push(Transition {
+                state,
+                action,
+                reward,
+                discount,
+                next,
+            });
+        }
+        Ok(ReplayBuffer {
+            items,
+            capacity: capacity as usize,
+            next: next as usize,
+            pushed,
+        })
+    }
+
     /// `n` transitions drawn uniformly with replacement.
     pub fn sample<'a>(&'a self, n: usize, rng: &mut ChaCha8Rng) -> Vec<&'a Transition> {
         assert!(!self.items.is_empty(), "sampling an empty replay memory");
@@ -161,6 +246,19 @@ pub struct StepStats {
     pub loss: f32,
     /// Mean over the batch of the largest sensible Q-value of its states.
     pub mean_max_q: f32,
+}
+
+/// A learner's resumable state ([`DqnLearner::export`]).
+#[derive(Debug, Clone, PartialEq)]
+pub struct LearnerState {
+    /// Online weights: (name, shape, values), sorted by name.
+    pub online: Vec<(String, Vec<usize>, Vec<f32>)>,
+    /// Target weights, the same way.
+    pub target: Vec<(String, Vec<usize>, Vec<f32>)>,
+    /// RMSProp's squared-gradient average of each online weight, in the same order.
+    pub optimiser: Vec<Vec<f32>>,
+    /// Gradient steps taken.
+    pub steps: u64,
 }
 
 /// Online and target networks with their optimiser.
@@ -217,6 +315,49 @@ impl DqnLearner {
     /// Gradient steps taken.
     pub fn steps(&self) -> u64 {
         self.steps
+    }
+
+    /// Everything a resumed training needs: online and target weights, the optimiser's
+    /// squared-gradient average of each online weight (same order), and the step count.
+    pub fn export(&self) -> Result<LearnerState> {
+        let online = self.online.weights()?;
+        let target = self.target.weights()?;
+        let mut optimiser = Vec::with_capacity(online.len());
+        for (name, _, _) in &online {
+            let var = self.online.var(name).expect("listed by weights()");
+            let sq = self.opt.state_of(&var).ok_or_else(|| {
+                ModelError::State(format!("weight `{name}` has no optimiser state"))
+            })?;
+            optimiser.push(sq.flatten_all()?.to_vec1::<f32>()?);
+        }
+        Ok(LearnerState {
+            online,
+            target,
+            optimiser,
+            steps: self.steps,
+        })
+    }
+
+    /// Restores [`DqnLearner::export`]'s output.
+    pub fn import(&mut self, state: &LearnerState) -> Result<()> {
+        self.online.set_weights(&state.online)?;
+        self.target.set_weights(&state.target)?;
+        if state.optimiser.len() != state.online.len() {
+            return Err(ModelError::State(format!(
+                "{} optimiser states for {} weights",
+                state.optimiser.len(),
+                state.online.len()
+            )));
+        }
+        for ((name, dims, _), sq) in state.online.iter().zip(&state.optimiser) {
+            let var = self.online.var(name).expect("set_weights checked the names");
+            let t = Tensor::from_slice(sq, dims.as_slice(), &device())?;
+            if !self.opt.set_state_of(&var, t) {
+                return Err(ModelError::State(format!("weight `{name}` is not optimised")));
+            }
+        }
+        self.steps = state.steps;
+        Ok(())
     }
 
     /// One gradient step on a batch; syncs the target network every `sync_every` steps.
@@ -321,6 +462,39 @@ mod tests {
         let a: Vec<usize> = s.iter().map(|t| t.action).collect();
         let b: Vec<usize> = r.sample(100, &mut rng2).iter().map(|t| t.action).collect();
         assert_eq!(a, b);
+    }
+
+    #[test]
+    fn replay_memory_and_learner_state_round_trip_exactly() {
+        let mut r = ReplayBuffer::new(3);
+        for i in 0..4 {
+            r.push(Transition {
+                state: state(0.1 * i as f32, &[STAY, i]),
+                action: i,
+                reward: -0.37 * i as f32,
+                discount: 0.98f32.powi(i as i32),
+                next: state(0.3, &[STAY]),
+            });
+        }
+        let back = ReplayBuffer::from_bytes(&r.to_bytes()).unwrap();
+        assert_eq!((back.items.clone(), back.next, back.pushed), (r.items.clone(), r.next, r.pushed));
+        assert!(ReplayBuffer::from_bytes(&r.to_bytes()[..100]).is_err());
+
+        let online = QModel::new(&Config::default(), 3, "test").unwrap();
+        let mut l = DqnLearner::new(online, 1e-3, 2).unwrap();
+        let t = &r.items[0];
+        for _ in 0..3 {
+            l.train_step(&[t, t]).unwrap();
+        }
+        let saved = l.export().unwrap();
+        let mut m = DqnLearner::new(QModel::new(&Config::default(), 9, "test").unwrap(), 1e-3, 2)
+            .unwrap();
+        m.import(&saved).unwrap();
+        assert_eq!(m.export().unwrap(), saved);
+        // Both continue identically.
+        let (a, b) = (l.train_step(&[t, t]).unwrap(), m.train_step(&[t, t]).unwrap());
+        assert_eq!(a, b);
+        assert_eq!(l.export().unwrap(), m.export().unwrap());
     }
 
     #[test]

@@ -27,6 +27,9 @@ pub enum ModelError {
     /// Training data is unusable (empty, non-finite, too small to split).
     #[error("training data: {0}")]
     Data(String),
+    /// A saved training state is unreadable or does not fit the model.
+    #[error("training state: {0}")]
+    State(String),
 }
 
 /// Result with [`ModelError`].

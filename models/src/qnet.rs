@@ -375,6 +375,59 @@ impl QModel {
         self.varmap.all_vars()
     }
 
+    /// Every weight by name, sorted: (name, shape, values).
+    pub fn weights(&self) -> Result<Vec<(String, Vec<usize>, Vec<f32>)>> {
+        let data = self.varmap.data().lock().expect("varmap lock poisoned");
+        let mut names: Vec<&String> = data.keys().collect();
+        names.sort();
+        names
+            .into_iter()
+            .map(|n| {
+                let t = data[n].as_tensor();
+                Ok((
+                    n.clone(),
+                    t.dims().to_vec(),
+                    t.flatten_all()?.to_vec1::<f32>()?,
+                ))
+            })
+            .collect()
+    }
+
+    /// Sets every weight from [`QModel::weights`]' output: names and shapes must match.
+    pub fn set_weights(&self, weights: &[(String, Vec<usize>, Vec<f32>)]) -> Result<()> {
+        let data = self.varmap.data().lock().expect("varmap lock poisoned");
+        if weights.len() != data.len() {
+            return Err(ModelError::State(format!(
+                "{} weights given, the network has {}",
+                weights.len(),
+                data.len()
+            )));
+        }
+        for (name, dims, values) in weights {
+            let var = data.get(name).ok_or_else(|| {
+                ModelError::State(format!("the network has no weight `{name}`"))
+            })?;
+            if var.dims() != dims.as_slice() {
+                return Err(ModelError::State(format!(
+                    "weight `{name}` has shape {:?}, given {dims:?}",
+                    var.dims()
+                )));
+            }
+            var.set(&Tensor::from_slice(values, dims.as_slice(), &device())?)?;
+        }
+        Ok(())
+    }
+
+    /// The variable called `name`, if any.
+    pub fn var(&self, name: &str) -> Option<candle_core::Var> {
+        self.varmap
+            .data()
+            .lock()
+            .expect("varmap lock poisoned")
+            .get(name)
+            .cloned()
+    }
+
     /// Copies every weight from `other` (same architecture): the target-network sync.
     pub fn copy_from(&self, other: &QModel) -> Result<()> {
         let src = other.varmap.data().lock().expect("varmap lock poisoned");

@@ -34,6 +34,29 @@ pub struct RmsProp {
     config: RmsPropConfig,
 }
 
+impl RmsProp {
+    /// The squared-gradient average of `var` (the state a resumed training needs).
+    pub fn state_of(&self, var: &Var) -> Option<&Tensor> {
+        let id = var.as_tensor().id();
+        self.vars
+            .iter()
+            .find(|(v, _)| v.as_tensor().id() == id)
+            .map(|(_, sq)| sq)
+    }
+
+    /// Replaces the squared-gradient average of `var`; false if it is not optimised here.
+    pub fn set_state_of(&mut self, var: &Var, sq: Tensor) -> bool {
+        let id = var.as_tensor().id();
+        match self.vars.iter_mut().find(|(v, _)| v.as_tensor().id() == id) {
+            Some((_, s)) => {
+                *s = sq;
+                true
+            }
+            None => false,
+        }
+    }
+}
+
 impl Optimizer for RmsProp {
     type Config = RmsPropConfig;
 

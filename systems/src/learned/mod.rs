@@ -181,7 +181,8 @@ pub fn model_inputs(
         trained_here(builtin::DEMAND) && scenario.history_weight == 1.0,
     )?;
     if policy.starts_with("dqn") {
-        add("model.dqn", &config.models.dqn, builtin::DQN, true)?;
+        let path = crate::policies::dqn::network::model_path(config);
+        add("model.dqn", &path, builtin::DQN, true)?;
     }
     Ok(out)
 }

@@ -7,9 +7,11 @@
 //! 30 × 30 average (stride 1; zeros outside the map). Because crops and averages are the
 //! same for every vehicle at a given map position, they are computed once for the whole
 //! map on a canvas padded by 11 regions: a vehicle in region (r, c) reads the 23 × 23
-//! window whose top-left corner is canvas (r, c). Each map is divided by its mean over
-//! reachable regions at the start of the tick, so the network sees relative supply and
-//! demand whatever the fleet size (the paper's η is relative too).
+//! window whose top-left corner is canvas (r, c). The counts are scaled by [`Scaling`]:
+//! by default divided by a fixed constant (100, as the authors' simulator), so the network
+//! sees how tight supply is in absolute terms — "two requests per idle car" reads
+//! differently from "a fifth of a request per idle car" — or, as an option, each map by its
+//! own mean over reachable regions (relative supply and demand whatever the fleet size).
 
 use movi_engine::grid::RegionGrid;
 use movi_engine::tables::TravelTable;
@@ -29,8 +31,27 @@ pub const SUPPLY_0: usize = 1;
 pub const SUPPLY_15: usize = 2;
 /// Vehicles available in 30 minutes.
 pub const SUPPLY_30: usize = 3;
-/// Idle vehicles deciding this tick.
+/// Idle vehicles (every one, not only those deciding this tick).
 pub const IDLE: usize = 4;
+
+/// How raw counts per region become the network's inputs (`dqn.feature_scale`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Scaling {
+    /// Every map divided by this constant.
+    Fixed(f32),
+    /// Each map divided by its mean over reachable regions (1 where the mean is 0).
+    Mean,
+}
+
+impl Scaling {
+    /// From the config's fields.
+    pub fn of(scale: movi_engine::config::FeatureScale, constant: f32) -> Self {
+        match scale {
+            movi_engine::config::FeatureScale::Fixed => Scaling::Fixed(constant),
+            movi_engine::config::FeatureScale::Mean => Scaling::Mean,
+        }
+    }
+}
 
 /// The DQN's region layout: which regions can be driven to, and how long it takes.
 #[derive(Debug, Clone)]
@@ -96,16 +117,26 @@ impl RegionLayout {
 pub struct RegionMaps {
     /// `[feature][region]`, already divided by `scale`.
     pub maps: [Vec<f32>; MAIN_FEATURES],
-    /// What each raw map was divided by (its mean over reachable regions, or 1).
+    /// What each raw map was divided by (the constant, or its mean over reachable
+    /// regions, or 1).
     pub scale: [f32; MAIN_FEATURES],
 }
 
 impl RegionMaps {
-    /// Normalises raw counts per region.
-    pub fn new(raw: [Vec<f32>; MAIN_FEATURES], reachable: &[bool]) -> Self {
+    /// Scales raw counts per region.
+    pub fn new(raw: [Vec<f32>; MAIN_FEATURES], reachable: &[bool], scaling: Scaling) -> Self {
+        let mut maps = raw;
+        if let Scaling::Fixed(k) = scaling {
+            for m in maps.iter_mut() {
+                m.iter_mut().for_each(|v| *v /= k);
+            }
+            return RegionMaps {
+                maps,
+                scale: [k; MAIN_FEATURES],
+            };
+        }
         let n = reachable.iter().filter(|r| **r).count().max(1) as f32;
         let mut scale = [1f32; MAIN_FEATURES];
-        let mut maps = raw;
         for (f, m) in maps.iter_mut().enumerate() {
             let mean: f32 = m
                 .iter()
@@ -260,6 +291,29 @@ pub fn aux_planes(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn fixed_scaling_divides_by_the_constant_whatever_the_map() {
+        let raw: [Vec<f32>; 5] = std::array::from_fn(|f| vec![f as f32 * 10.0, 50.0, 0.0]);
+        let reachable = [true, true, false];
+        let fixed = RegionMaps::new(raw.clone(), &reachable, Scaling::Fixed(100.0));
+        assert_eq!(fixed.maps[1], vec![0.1, 0.5, 0.0]);
+        // Doubling every count doubles the inputs: absolute tightness is visible.
+        let doubled: [Vec<f32>; 5] = std::array::from_fn(|f| raw[f].iter().map(|v| v * 2.0).collect());
+        let fixed2 = RegionMaps::new(doubled.clone(), &reachable, Scaling::Fixed(100.0));
+        assert_eq!(fixed2.maps[1], vec![0.2, 1.0, 0.0]);
+        // Mean scaling erases it.
+        let (m1, m2) = (
+            RegionMaps::new(raw, &reachable, Scaling::Mean),
+            RegionMaps::new(doubled, &reachable, Scaling::Mean),
+        );
+        assert_eq!(m1.maps[1], m2.maps[1]);
+        assert_eq!(m1.maps[1], vec![10.0 / 30.0, 50.0 / 30.0, 0.0]);
+        // A move adds a raw vehicle through the same scale.
+        let mut f = fixed;
+        f.add(SUPPLY_0, 2, 1.0);
+        assert_eq!(f.maps[SUPPLY_0][2], 0.01);
+    }
 
     #[test]
     fn canvas_crops_and_averages_match_direct_sums() {

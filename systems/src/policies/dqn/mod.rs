@@ -2,7 +2,8 @@
 //! picks its own move with a Q-network, as in Oda & Joe-Wong's Algorithm 2.
 //!
 //! Each tick, idle vehicles that have not decided for `dqn.action_cycle_min` minutes
-//! decide, one after another in id order. A vehicle reads the main planes around its
+//! decide, one after another in id order (in training, each acts with probability α and
+//! otherwise stays for its action cycle, as if it had chosen to). A vehicle reads the main planes around its
 //! region and its auxiliary planes, takes the sensible move with the highest Q-value
 //! (ε-greedy when exploring), and — if it moves — is sent to the cell of the target region
 //! with the lowest η (the paper's mismatch placement). Its move then updates the supply
@@ -21,17 +22,21 @@
 //! ## Learning
 //! Under `movi train dqn` the same policy acts with exploration and the α schedule, turns
 //! each decision and the vehicle's next one into a transition (reward `λ·pickups −
-//! dispatch minutes` in between, discount `γ^minutes`), and takes one Double-DQN step per
-//! simulation step (see [`train`]).
+//! dispatch minutes` in between, in exact seconds, discount `γ^minutes`: see [`reward`]),
+//! and takes one Double-DQN step per simulation step (see [`train`]). λ and the input
+//! scaling belong to the network ([`network`]).
 
 pub mod features;
+pub mod network;
+pub mod resume;
+pub mod reward;
 pub mod train;
 
 use crate::placement::MismatchMap;
 use crate::policies::PolicyBuildError;
 use features::{
     Canvas, DEMAND, IDLE, MAIN_FEATURES, RegionLayout, RegionMaps, SUPPLY_0, SUPPLY_15, SUPPLY_30,
-    aux_planes,
+    Scaling, aux_planes,
 };
 use movi_engine::components::VehicleId;
 use movi_engine::config::{SimConfig, VehicleStateKind};
@@ -40,8 +45,9 @@ use movi_engine::scenario::Scenario;
 use movi_engine::travel_time::CongestedRoadTimes;
 use movi_models::dqn::State;
 use movi_models::qnet::{ACTIONS, AUX_PLANES, QModel, STAY, WindowNet};
-use rand::Rng;
+use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
+use resume::PolicySnapshot;
 use std::sync::{Arc, Mutex};
 use train::Trainer;
 
@@ -56,22 +62,14 @@ pub struct DecisionCounts {
     pub map_passes: u64,
     /// Single-window forward passes (after a move).
     pub window_passes: u64,
+    /// Vehicles that were due but sat their action cycle out (training's α draw).
+    pub sat_out: u64,
 }
 
 /// Who picks the actions.
 enum Brain {
     Fixed(Box<QModel>),
     Learning(Arc<Mutex<Trainer>>),
-}
-
-/// A decision awaiting its outcome (training).
-#[derive(Debug, Clone)]
-struct Pending {
-    state: State,
-    action: usize,
-    at_s: f64,
-    pickups: u32,
-    dispatch_s: f64,
 }
 
 /// The DQN policy.
@@ -84,15 +82,23 @@ pub struct Dqn {
     action_cycle_s: f64,
     cycle_s: Option<i64>,
     max_move_s: f32,
+    scaling: Scaling,
     epsilon: f64,
     gamma_per_min: f64,
     refresh_after_moves: u32,
     congestion: CongestedRoadTimes,
     last_decision: Vec<f64>,
-    previous_state: Vec<VehicleStateKind>,
-    pending: Vec<Option<Pending>>,
+    ledger: reward::Ledger<State>,
     counts: DecisionCounts,
     per_tick: Vec<(i64, DecisionCounts)>,
+    replaying: Option<Replaying>,
+}
+
+/// A resumed training's episode up to its checkpoint: the recorded orders are given back
+/// tick by tick, then the policy's saved state takes over.
+struct Replaying {
+    commands: std::collections::BTreeMap<i64, Vec<DispatchCommand>>,
+    snapshot: PolicySnapshot,
 }
 
 impl std::fmt::Debug for Dqn {
@@ -153,34 +159,47 @@ pub fn layout(config: &SimConfig, scenario: &Scenario) -> RegionLayout {
     }
 }
 
-/// The Q-network `models.dqn` names.
+/// The Q-network `models.dqn` names for this run, checked against its λ and feature
+/// scale (see [`network`]; its warnings about legacy checkpoints are dropped here:
+/// [`network::load_checked`] returns them).
 pub fn load_model(config: &SimConfig) -> Result<QModel, PolicyBuildError> {
-    let fail = |m: String| PolicyBuildError::Scenario {
-        policy: "dqn".into(),
-        message: m,
-    };
-    let loaded = match config.models.dqn.as_str() {
-        "auto" => {
-            let entry = crate::learned::builtin::DQN.ok_or_else(|| {
-                fail("no Q-network was shipped in assets/models/ at build time; train one with `movi train dqn` and set models.dqn = PATH".into())
-            })?;
-            crate::learned::load_builtin(entry).map_err(|e| fail(e.to_string()))?
-        }
-        path => movi_models::checkpoint::load_file(std::path::Path::new(path))
-            .map_err(|e| fail(e.to_string()))?,
-    };
-    QModel::from_loaded(loaded).map_err(|e| fail(e.to_string()))
+    network::load_checked(config).map(|(m, _)| m)
 }
 
 impl Dqn {
-    /// `dqn` (or `dqn-star` when `star`) acting greedily with `model`.
+    /// `dqn` (or `dqn-star` when `star`) acting greedily with `model`, scaling its inputs
+    /// as it was trained ([`network::scaling_for`]).
     pub fn new(config: &SimConfig, scenario: &Scenario, model: QModel, star: bool) -> Self {
-        Self::with_brain(config, scenario, Brain::Fixed(Box::new(model)), star)
+        let scaling = network::scaling_for(&model, config);
+        let mut d = Self::with_brain(config, scenario, Brain::Fixed(Box::new(model)), star);
+        d.scaling = scaling;
+        d
     }
 
     /// The learning policy of `movi train dqn`.
     pub fn learning(config: &SimConfig, scenario: &Scenario, trainer: Arc<Mutex<Trainer>>) -> Self {
         Self::with_brain(config, scenario, Brain::Learning(trainer), false)
+    }
+
+    /// The learning policy resuming an episode: it replays `commands` (the episode's
+    /// orders up to the checkpoint) and then continues from `snapshot`.
+    pub fn resuming(
+        config: &SimConfig,
+        scenario: &Scenario,
+        trainer: Arc<Mutex<Trainer>>,
+        snapshot: PolicySnapshot,
+        commands: Vec<(i64, DispatchCommand)>,
+    ) -> Self {
+        let mut d = Self::learning(config, scenario, trainer);
+        let mut by_tick = std::collections::BTreeMap::<i64, Vec<DispatchCommand>>::new();
+        for (t, c) in commands {
+            by_tick.entry(t).or_default().push(c);
+        }
+        d.replaying = Some(Replaying {
+            commands: by_tick,
+            snapshot,
+        });
+        d
     }
 
     fn with_brain(config: &SimConfig, scenario: &Scenario, brain: Brain, star: bool) -> Self {
@@ -194,7 +213,8 @@ impl Dqn {
             lambda: config.dispatch.lambda,
             action_cycle_s: config.dqn.action_cycle_min as f64 * 60.0,
             cycle_s: star.then_some(config.dispatch.cycle_min as i64 * 60),
-            max_move_s: config.dqn.max_move_min * 60.0,
+            max_move_s: network::max_move_min(config) * 60.0,
+            scaling: Scaling::of(config.dqn.feature_scale, config.dqn.feature_constant),
             epsilon: config.dqn.epsilon,
             gamma_per_min: config.dqn.gamma_per_min,
             refresh_after_moves: config.dqn.refresh_after_moves.max(1),
@@ -203,10 +223,10 @@ impl Dqn {
                 Err(_) => scenario.travel_times.clone(),
             },
             last_decision: Vec::new(),
-            previous_state: Vec::new(),
-            pending: Vec::new(),
+            ledger: reward::Ledger::default(),
             counts: DecisionCounts::default(),
             per_tick: Vec::new(),
+            replaying: None,
         }
     }
 
@@ -215,7 +235,7 @@ impl Dqn {
         self.counts
     }
 
-    fn raw_maps(&self, obs: &FleetObservation<'_>, due: &[usize]) -> [Vec<f32>; MAIN_FEATURES] {
+    fn raw_maps(&self, obs: &FleetObservation<'_>) -> [Vec<f32>; MAIN_FEATURES] {
         let n = self.layout.regions.len();
         let mut raw: [Vec<f32>; MAIN_FEATURES] = std::array::from_fn(|_| vec![0f32; n]);
         let regions = &self.layout.regions;
@@ -231,35 +251,13 @@ impl Dqn {
                 }
             }
         }
-        for &i in due {
-            raw[IDLE][regions.region_of(obs.vehicles[i].pos) as usize] += 1.0;
+        // The paper's idle map: every idle vehicle, deciding now or not.
+        for v in obs.vehicles {
+            if v.state == VehicleStateKind::Idle {
+                raw[IDLE][regions.region_of(v.pos) as usize] += 1.0;
+            }
         }
         raw
-    }
-
-    /// Rewards of open transitions: dispatch driving time, and pickups (an idle or
-    /// dispatched vehicle that turns en route has been matched).
-    fn observe_outcomes(&mut self, obs: &FleetObservation<'_>) {
-        let dt = obs.clock.dt as f64;
-        for v in obs.vehicles {
-            let i = v.id as usize;
-            let prev = self.previous_state[i];
-            if let Some(p) = self.pending[i].as_mut() {
-                if v.state == VehicleStateKind::Dispatched {
-                    p.dispatch_s += dt;
-                }
-                let was_free =
-                    matches!(prev, VehicleStateKind::Idle | VehicleStateKind::Dispatched);
-                let now_busy = matches!(
-                    v.state,
-                    VehicleStateKind::EnRoute | VehicleStateKind::Occupied
-                );
-                if was_free && now_busy {
-                    p.pickups += 1;
-                }
-            }
-            self.previous_state[i] = v.state;
-        }
     }
 }
 
@@ -299,6 +297,7 @@ impl DispatchPolicy for Dqn {
             ("moves", col(|c| c.moves)),
             ("map_passes", col(|c| c.map_passes)),
             ("window_passes", col(|c| c.window_passes)),
+            ("sat_out", col(|c| c.sat_out)),
         ])
         .expect("columns of equal length");
         vec![("dqn_decisions.parquet", batch)]
@@ -309,15 +308,28 @@ impl DispatchPolicy for Dqn {
         obs: &FleetObservation<'_>,
         rng: &mut ChaCha8Rng,
     ) -> Result<Vec<DispatchCommand>, PolicyError> {
+        if let Some(r) = self.replaying.as_mut() {
+            if obs.now_s <= r.snapshot.now_s {
+                let commands = r.commands.remove(&obs.now_s).unwrap_or_default();
+                if let Brain::Learning(t) = &self.brain {
+                    let mut t = t.lock().expect("trainer lock poisoned");
+                    t.episode_commands
+                        .extend(commands.iter().map(|c| (obs.now_s, *c)));
+                }
+                return Ok(commands);
+            }
+            let snap = self.replaying.take().expect("just matched").snapshot;
+            self.last_decision = snap.last_decision;
+            self.ledger = snap.ledger;
+            self.counts = snap.counts;
+        }
         let n = obs.vehicles.len();
         if self.last_decision.len() < n {
             self.last_decision.resize(n, f64::NEG_INFINITY);
-            self.previous_state.resize(n, VehicleStateKind::Idle);
-            self.pending.resize(n, None);
         }
         let learning = matches!(self.brain, Brain::Learning(_));
         if learning {
-            self.observe_outcomes(obs);
+            self.ledger.observe(obs.now_s as f64, obs.vehicles);
         }
         let on_cycle = self.cycle_s.is_none_or(|c| obs.now_s % c == 0);
         let now = obs.now_s as f64;
@@ -333,15 +345,28 @@ impl DispatchPolicy for Dqn {
             Vec::new()
         };
         let mut commands = Vec::new();
+        let before = self.counts;
         if !due.is_empty() {
             commands = self.decide_due(obs, &due, rng)?;
         }
         if let Brain::Learning(trainer) = &self.brain {
-            trainer
-                .lock()
-                .expect("trainer lock poisoned")
-                .end_of_step()
+            let mut t = trainer.lock().expect("trainer lock poisoned");
+            t.tick_counts = (
+                self.counts.decisions - before.decisions,
+                self.counts.sat_out - before.sat_out,
+            );
+            t.end_of_step()
                 .map_err(|e| PolicyError(format!("DQN training step: {e}")))?;
+            t.episode_commands
+                .extend(commands.iter().map(|c| (obs.now_s, *c)));
+            if t.wants_snapshot() {
+                t.snapshot = Some(PolicySnapshot {
+                    now_s: obs.now_s,
+                    last_decision: self.last_decision.clone(),
+                    ledger: self.ledger.clone(),
+                    counts: self.counts,
+                });
+            }
         }
         Ok(commands)
     }
@@ -356,7 +381,7 @@ impl Dqn {
     ) -> Result<Vec<DispatchCommand>, PolicyError> {
         let fail = |e: movi_models::ModelError| PolicyError(format!("Q-network: {e}"));
         let layout = &self.layout;
-        let mut maps = RegionMaps::new(self.raw_maps(obs, due), &self.reachable);
+        let mut maps = RegionMaps::new(self.raw_maps(obs), &self.reachable, self.scaling);
         let mut canvas = Canvas::build(&maps, layout.rows, layout.cols);
         let factor = self.congestion.factor(obs.calendar.hour);
         let calendar = obs.calendar.cyclic();
@@ -372,6 +397,11 @@ impl Dqn {
         let mut guard = trainer
             .as_ref()
             .map(|t| t.lock().expect("trainer lock poisoned"));
+        // Training draws α and ε from the trainer's own stream (see `train`).
+        let mut own_rng = guard
+            .as_mut()
+            .map(|g| std::mem::replace(&mut g.act_rng, ChaCha8Rng::seed_from_u64(0)));
+        let rng: &mut ChaCha8Rng = own_rng.as_mut().unwrap_or(rng);
         let model: &QModel = match (&self.brain, &guard) {
             (Brain::Fixed(m), _) => m,
             (Brain::Learning(_), Some(g)) => &g.learner.online,
@@ -396,15 +426,25 @@ impl Dqn {
         for &i in due {
             let v = obs.vehicles[i];
             let vid = v.id as usize;
-            if alpha < 1.0 && rng.random::<f64>() >= alpha {
-                // Sits this step out (the α schedule): no decision, no transition.
-                continue;
-            }
+            // The α schedule: a vehicle that loses the draw stays for its whole action
+            // cycle, as if it had chosen to (a transition with action "stay" in training).
+            let acts = !(alpha < 1.0 && rng.random::<f64>() >= alpha);
             self.last_decision[vid] = now;
             let region = layout.regions.region_of(v.pos) as usize;
             let (row, col) = layout.row_col(region);
             let sensible = layout.sensible(region, factor, self.max_move_s);
             aux_planes(layout, region, calendar, &sensible, &mut aux);
+            if !acts {
+                tick.sat_out += 1;
+                if guard.is_some() {
+                    canvas.crop(row, col, &mut crop);
+                    let state = State::new(&crop, &aux);
+                    if let Some(c) = self.ledger.decide(vid, now, state.clone(), STAY) {
+                        transitions.push(self.transition(c, state));
+                    }
+                }
+                continue;
+            }
             // The main-branch Q-map of this region, current with every earlier move.
             if cache.windows[region].is_none() {
                 let q_main: Vec<f32> = if let Some((map, mw)) = &cache.map {
@@ -454,23 +494,9 @@ impl Dqn {
             if guard.is_some() {
                 canvas.crop(row, col, &mut crop);
                 let state = State::new(&crop, &aux);
-                if let Some(p) = self.pending[vid].take() {
-                    let minutes = (now - p.at_s) / 60.0;
-                    transitions.push(movi_models::dqn::Transition {
-                        state: p.state,
-                        action: p.action,
-                        reward: self.lambda * p.pickups as f32 - (p.dispatch_s / 60.0) as f32,
-                        discount: self.gamma_per_min.powf(minutes) as f32,
-                        next: state.clone(),
-                    });
+                if let Some(c) = self.ledger.decide(vid, now, state.clone(), action) {
+                    transitions.push(self.transition(c, state));
                 }
-                self.pending[vid] = Some(Pending {
-                    state,
-                    action,
-                    at_s: now,
-                    pickups: 0,
-                    dispatch_s: 0.0,
-                });
             }
             if action == STAY {
                 continue;
@@ -488,6 +514,9 @@ impl Dqn {
                 vehicle: v.id as VehicleId,
                 target: obs.grid.center(dst),
             });
+            if guard.is_some() {
+                self.ledger.dispatched(vid, now);
+            }
             tick.moves += 1;
             // The exact sequential update: the vehicle leaves now and arrives later.
             let travel_s = layout.table_index[region]
@@ -496,6 +525,7 @@ impl Dqn {
             maps.add(SUPPLY_0, region, -1.0);
             maps.add(SUPPLY_15, region, -1.0);
             maps.add(SUPPLY_30, region, -1.0);
+            maps.add(IDLE, region, -1.0);
             if travel_s <= 900.0 {
                 maps.add(SUPPLY_15, target, 1.0);
             }
@@ -515,14 +545,32 @@ impl Dqn {
             for t in transitions {
                 g.replay.push(t);
             }
+            if let Some(r) = own_rng {
+                g.act_rng = r;
+            }
         }
         self.counts.decisions += tick.decisions;
         self.counts.moves += tick.moves;
         self.counts.map_passes += tick.map_passes;
         self.counts.window_passes += tick.window_passes;
-        if tick.decisions > 0 {
+        self.counts.sat_out += tick.sat_out;
+        if tick.decisions + tick.sat_out > 0 {
             self.per_tick.push((obs.now_s, tick));
         }
         Ok(commands)
+    }
+
+    fn transition(
+        &self,
+        c: reward::Closed<State>,
+        next: State,
+    ) -> movi_models::dqn::Transition {
+        movi_models::dqn::Transition {
+            reward: c.reward(self.lambda),
+            discount: c.discount(self.gamma_per_min),
+            state: c.state,
+            action: c.action,
+            next,
+        }
     }
 }

@@ -4,22 +4,27 @@
 //! own demand (synthetic days with seeds no evaluation uses, or the training days of a
 //! prepared scenario) — and takes one gradient step per simulation step once the replay
 //! memory holds `dqn.learn_start` transitions. ε decays linearly from `dqn.epsilon_start`
-//! to `dqn.epsilon_end` over `dqn.epsilon_steps`; α, the share of deciding vehicles that
-//! act, rises from `dqn.alpha_start` to 1 over `dqn.alpha_steps` (the paper: 0.3 → 1 over
-//! 5000 steps). Everything random comes from the run seed: the same seed gives the same
-//! weights.
+//! to `dqn.epsilon_end` over `dqn.epsilon_steps`; α, the probability that a due vehicle
+//! acts (one that does not stays for its action cycle), rises from `dqn.alpha_start` to 1
+//! over `dqn.alpha_steps` (the paper: 0.3 → 1 over 5000 steps). Everything random comes
+//! from the run seed — replay sampling and the acting draws from the trainer's own
+//! streams — so the same seed gives the same weights, and a training resumed from a
+//! checkpoint ([`super::resume`]) the same weights as one never interrupted.
 
 use super::Dqn;
+use super::resume::{PolicySnapshot, TrainingState, differing_fields};
 use crate::error::SystemsError;
 use crate::sim::SimulationBuilder;
 use movi_engine::clock::SimSeconds;
 use movi_engine::config::{DqnConfig, SimConfig};
+use movi_engine::policy::DispatchCommand;
 use movi_engine::scenario::{DemandPool, Scenario};
 use movi_engine::trips;
 use movi_models::dqn::{DqnLearner, ReplayBuffer};
 use movi_models::qnet::{self, QModel};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
+use std::path::PathBuf;
 use std::sync::{Arc, Mutex};
 
 /// One simulation step of training.
@@ -33,10 +38,14 @@ pub struct StepLog {
     pub mean_max_q: Option<f32>,
     /// Exploration rate of the step.
     pub epsilon: f64,
-    /// Share of deciding vehicles that acted.
+    /// The probability that a due vehicle acts.
     pub alpha: f64,
     /// Transitions in the replay memory.
     pub replay: usize,
+    /// Vehicles that acted this step.
+    pub decisions: u64,
+    /// Vehicles due this step that sat their action cycle out (α).
+    pub sat_out: u64,
 }
 
 /// The learner, its memory and its schedules, shared with the acting policy.
@@ -46,9 +55,20 @@ pub struct Trainer {
     /// The replay memory.
     pub replay: ReplayBuffer,
     rng: ChaCha8Rng,
+    /// The acting policy's α and ε draws (its own stream, so a resumed episode replaying
+    /// recorded orders leaves it where it was).
+    pub(crate) act_rng: ChaCha8Rng,
     step: u64,
     log: Vec<StepLog>,
     cfg: DqnConfig,
+    /// Write a resumable state every this many steps (0: never).
+    pub(crate) checkpoint_every: u64,
+    /// The acting policy's state at the step just taken, when a checkpoint is due.
+    pub(crate) snapshot: Option<PolicySnapshot>,
+    /// The episode's dispatch orders so far.
+    pub(crate) episode_commands: Vec<(i64, DispatchCommand)>,
+    /// Acted and sat-out vehicles of the step under way.
+    pub(crate) tick_counts: (u64, u64),
 }
 
 impl std::fmt::Debug for Trainer {
@@ -76,10 +96,21 @@ impl Trainer {
             learner: DqnLearner::new(online, cfg.learning_rate, cfg.target_sync_steps as u64)?,
             replay: ReplayBuffer::new(cfg.replay_capacity as usize),
             rng: ChaCha8Rng::seed_from_u64(seed ^ 0xd9a_5eed),
+            act_rng: ChaCha8Rng::seed_from_u64(seed ^ 0xac7_5eed),
             step: 0,
             log: Vec::new(),
             cfg: cfg.clone(),
+            checkpoint_every: 0,
+            snapshot: None,
+            episode_commands: Vec::new(),
+            tick_counts: (0, 0),
         })
+    }
+
+    /// Whether the step just taken should be saved.
+    pub(crate) fn wants_snapshot(&self) -> bool {
+        self.checkpoint_every > 0
+            && (self.step.is_multiple_of(self.checkpoint_every) || self.done())
     }
 
     /// ε and α at the current step.
@@ -121,7 +152,10 @@ impl Trainer {
             epsilon,
             alpha,
             replay: self.replay.len(),
+            decisions: self.tick_counts.0,
+            sat_out: self.tick_counts.1,
         });
+        self.tick_counts = (0, 0);
         Ok(())
     }
 }
@@ -203,26 +237,128 @@ pub struct Trained {
     pub episodes: u64,
 }
 
+/// Checkpointing of a training.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Checkpointing {
+    /// Write the resumable state every this many steps and at the end (0: never).
+    pub every: u64,
+    /// Where (`FILE.state`, see [`super::resume::state_path`]).
+    pub path: Option<PathBuf>,
+    /// Continue from the state at `path` instead of starting afresh.
+    pub resume: bool,
+}
+
 /// Trains a Q-network on `base` under `config` for `config.dqn.train_steps` steps.
 pub fn train(
     config: &SimConfig,
     base: &Scenario,
     net: &qnet::Config,
     seed: u64,
+    progress: impl FnMut(u64),
+) -> Result<Trained, SystemsError> {
+    train_with(config, base, net, seed, &Checkpointing::default(), progress)
+}
+
+fn restore(
+    config: &SimConfig,
+    net: &qnet::Config,
+    seed: u64,
+    state: TrainingState,
+) -> Result<(Trainer, u64, PolicySnapshot, Vec<(i64, DispatchCommand)>), SystemsError> {
+    let mut differ = differing_fields(&state.config_toml, &config.to_toml_string());
+    if state.seed != seed {
+        differ.push(format!("seed (state: {}, now: {seed})", state.seed));
+    }
+    let net_now = serde_json::to_value(net).expect("the network config serialises");
+    if state.net != net_now {
+        differ.push(format!("network (state: {}, now: {net_now})", state.net));
+    }
+    if !differ.is_empty() {
+        return Err(SystemsError::Scenario(format!(
+            "--resume: the training state was made with another configuration; differing: {}",
+            differ.join(", ")
+        )));
+    }
+    let mut t = Trainer::new(&config.dqn, net, seed)?;
+    t.learner.import(&state.learner)?;
+    t.replay = ReplayBuffer::from_bytes(&state.replay)?;
+    t.rng = state.rng;
+    t.act_rng = state.act_rng;
+    t.step = state.step;
+    t.log = state.log;
+    Ok((t, state.day, state.policy, state.commands))
+}
+
+fn save(
+    path: &std::path::Path,
+    config: &SimConfig,
+    net: &qnet::Config,
+    seed: u64,
+    day: u64,
+    t: &Trainer,
+    policy: PolicySnapshot,
+) -> Result<(), SystemsError> {
+    TrainingState {
+        config_toml: config.to_toml_string(),
+        seed,
+        net: serde_json::to_value(net).expect("the network config serialises"),
+        step: t.step,
+        day,
+        rng: t.rng.clone(),
+        act_rng: t.act_rng.clone(),
+        learner: t.learner.export()?,
+        replay: t.replay.to_bytes(),
+        log: t.log.clone(),
+        policy,
+        commands: t.episode_commands.clone(),
+    }
+    .write(path)
+}
+
+/// [`train`], writing a resumable state as `checkpoints` says, or resuming from one.
+pub fn train_with(
+    config: &SimConfig,
+    base: &Scenario,
+    net: &qnet::Config,
+    seed: u64,
+    checkpoints: &Checkpointing,
     mut progress: impl FnMut(u64),
 ) -> Result<Trained, SystemsError> {
-    let trainer = Arc::new(Mutex::new(Trainer::new(&config.dqn, net, seed)?));
-    let mut day = 0;
+    let no_path = || SystemsError::Scenario("checkpointing needs a state path".into());
+    let (mut trainer, mut day, mut resuming) = if checkpoints.resume {
+        let path = checkpoints.path.as_ref().ok_or_else(no_path)?;
+        let (t, day, snap, commands) = restore(config, net, seed, TrainingState::read(path)?)?;
+        (t, day, Some((snap, commands)))
+    } else {
+        (Trainer::new(&config.dqn, net, seed)?, 0, None)
+    };
+    trainer.checkpoint_every = checkpoints.every;
+    if trainer.checkpoint_every > 0 && checkpoints.path.is_none() {
+        return Err(no_path());
+    }
+    let trainer = Arc::new(Mutex::new(trainer));
     while !trainer.lock().expect("trainer lock poisoned").done() {
         let (c, s) = episode(config, base, seed, day)?;
-        let policy = Dqn::learning(&c, &s, trainer.clone());
+        trainer
+            .lock()
+            .expect("trainer lock poisoned")
+            .episode_commands
+            .clear();
+        let policy = match resuming.take() {
+            Some((snap, commands)) => Dqn::resuming(&c, &s, trainer.clone(), snap, commands),
+            None => Dqn::learning(&c, &s, trainer.clone()),
+        };
         let mut sim = SimulationBuilder::new(&c, &s)
             .policy(Box::new(policy))
             .build()?;
         while !sim.finished() {
             sim.step()?;
-            let t = trainer.lock().expect("trainer lock poisoned");
+            let mut t = trainer.lock().expect("trainer lock poisoned");
             progress(t.step());
+            if let Some(snap) = t.snapshot.take() {
+                let path = checkpoints.path.as_ref().ok_or_else(no_path)?;
+                save(path, config, net, seed, day, &t, snap)?;
+            }
             if t.done() {
                 break;
             }
