@@ -249,3 +249,57 @@ fn the_shipped_dqn_rejects_fewer_requests_than_no_dispatch() {
     }
     assert_eq!(better, 3, "{lines:?}");
 }
+
+#[test]
+fn the_cli_runs_a_dqn_at_its_networks_lambda_and_refuses_another() {
+    use std::process::Command;
+    let dir = common::temp_dir("dqn-cli-lambda");
+    let movi = || Command::new(env!("CARGO_BIN_EXE_movi"));
+    let base = ["--set", "sim.duration_min=40", "--set", "output.requests=false"];
+    let out = movi()
+        .args(["run", "--policy", "dqn", "--out"])
+        .arg(dir.join("adopt"))
+        .args(base)
+        .output()
+        .unwrap();
+    let (stdout, stderr) = (
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr),
+    );
+    assert!(out.status.success(), "{stderr}");
+    assert!(stderr.contains("λ = 10"), "{stderr}");
+    assert!(stderr.contains("warning") && stderr.contains("dqn-synthetic"), "{stderr}");
+    assert!(stdout.contains("lambda") && stdout.contains("10"), "{stdout}");
+    let out = movi()
+        .args(["run", "--policy", "dqn", "--lambda", "20", "--out"])
+        .arg(dir.join("refuse"))
+        .args(base)
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    assert!(stderr.contains("λ = 10") && stderr.contains("λ = 20"), "{stderr}");
+    // A sweep over λ names the network each missing λ needs, before running anything.
+    let template = dir.join("dqn-l{lambda}.safetensors");
+    let config = dir.join("per-lambda.toml");
+    std::fs::write(
+        &config,
+        format!("[models]\ndqn = \"{}\"\n", template.display()),
+    )
+    .unwrap();
+    let out = movi()
+        .args(["sweep", "--policy", "dqn", "--set", "lambda=10,20", "--config"])
+        .arg(&config)
+        .args(["--set", "sim.duration_min=40", "--out"])
+        .arg(dir.join("sweep"))
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    assert!(
+        stderr.contains("movi train dqn --lambda 20 --out")
+            && stderr.contains(&dir.join("dqn-l20.safetensors").display().to_string()),
+        "{stderr}"
+    );
+    assert!(!dir.join("sweep").join("policy=dqn").exists(), "nothing may have run");
+}
