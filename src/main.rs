@@ -323,8 +323,11 @@ fn resolve_config(args: &RunArgs) -> Result<SimConfig> {
 
 fn run(args: RunArgs) -> Result<()> {
     let mut config = resolve_config(&args)?;
-    let explicit =
-        network::lambda_explicit(args.config.as_deref(), &args.overrides, args.lambda.is_some())?;
+    let explicit = network::lambda_explicit(
+        args.config.as_deref(),
+        &args.overrides,
+        args.lambda.is_some(),
+    )?;
     for note in network::prepare(&mut config, explicit)? {
         eprintln!("{note}");
     }

@@ -8,11 +8,16 @@ use movi_systems::policies::dqn::network;
 use std::path::Path;
 
 /// Whether λ was set explicitly: by a flag, a `--set dispatch.lambda=...` or the config file.
-pub fn lambda_explicit(config_file: Option<&Path>, overrides: &[String], flag: bool) -> Result<bool> {
+pub fn lambda_explicit(
+    config_file: Option<&Path>,
+    overrides: &[String],
+    flag: bool,
+) -> Result<bool> {
     if flag
-        || overrides
-            .iter()
-            .any(|o| o.split_once('=').is_some_and(|(k, _)| k.trim() == "dispatch.lambda"))
+        || overrides.iter().any(|o| {
+            o.split_once('=')
+                .is_some_and(|(k, _)| k.trim() == "dispatch.lambda")
+        })
     {
         return Ok(true);
     }
@@ -37,7 +42,9 @@ pub fn prepare(config: &mut SimConfig, explicit: bool) -> Result<Vec<String>> {
     }
     let mut notes = Vec::new();
     if !explicit && let Some((l, source)) = network::adopt_lambda(config)? {
-        notes.push(format!("λ = {l}, the λ the Q-network {source} was trained with"));
+        notes.push(format!(
+            "λ = {l}, the λ the Q-network {source} was trained with"
+        ));
     }
     let (_, warnings) = network::load_checked(config)?;
     notes.extend(warnings.into_iter().map(|w| format!("warning: {w}")));

@@ -149,7 +149,11 @@ pub fn prepare_dqn(points: &mut [Point], explicit: bool) -> Result<Vec<String>> 
     for p in points.iter_mut() {
         match crate::network::prepare(&mut p.config, explicit) {
             Ok(n) => notes.extend(n),
-            Err(e) => failures.push(format!("point {} ({}): {e:#}", p.index, p.rel_dir.display())),
+            Err(e) => failures.push(format!(
+                "point {} ({}): {e:#}",
+                p.index,
+                p.rel_dir.display()
+            )),
         }
     }
     if !failures.is_empty() {

@@ -178,7 +178,10 @@ fn under_alpha_a_vehicle_that_sits_out_stays_for_its_action_cycle() {
     // due vehicles as with α = 1 (re-drawing every minute would make it about 3×).
     let (_, due_all) = day(1.0);
     let ratio = due as f64 / due_all as f64;
-    assert!((0.7..=1.6).contains(&ratio), "due {due} at α = 0.3, {due_all} at α = 1");
+    assert!(
+        (0.7..=1.6).contains(&ratio),
+        "due {due} at α = 0.3, {due_all} at α = 1"
+    );
 }
 
 #[test]
@@ -209,7 +212,10 @@ fn lambda_and_feature_scale_belong_to_the_network() {
     assert!(dqn::network::load_checked(&c).unwrap().1.is_empty());
     c.dqn.feature_scale = movi_engine::config::FeatureScale::Mean;
     let e = dqn::network::load_checked(&c).unwrap_err().to_string();
-    assert!(e.contains("`fixed` (counts ÷ 100)") && e.contains("`mean`"), "{e}");
+    assert!(
+        e.contains("`fixed` (counts ÷ 100)") && e.contains("`mean`"),
+        "{e}"
+    );
     // An older checkpoint without λ loads with a warning naming its file.
     let mut old = m;
     old.sidecar.training = serde_json::json!({"seed": 1});
@@ -218,7 +224,8 @@ fn lambda_and_feature_scale_belong_to_the_network() {
     c.models.dqn = old_path.display().to_string();
     let (_, w) = dqn::network::load_checked(&c).unwrap();
     assert!(
-        w.iter().any(|w| w.contains("old.safetensors") && w.contains("no training λ")),
+        w.iter()
+            .any(|w| w.contains("old.safetensors") && w.contains("no training λ")),
         "{w:?}"
     );
 }
@@ -255,7 +262,12 @@ fn the_cli_runs_a_dqn_at_its_networks_lambda_and_refuses_another() {
     use std::process::Command;
     let dir = common::temp_dir("dqn-cli-lambda");
     let movi = || Command::new(env!("CARGO_BIN_EXE_movi"));
-    let base = ["--set", "sim.duration_min=40", "--set", "output.requests=false"];
+    let base = [
+        "--set",
+        "sim.duration_min=40",
+        "--set",
+        "output.requests=false",
+    ];
     let out = movi()
         .args(["run", "--policy", "dqn", "--out"])
         .arg(dir.join("adopt"))
@@ -268,8 +280,14 @@ fn the_cli_runs_a_dqn_at_its_networks_lambda_and_refuses_another() {
     );
     assert!(out.status.success(), "{stderr}");
     assert!(stderr.contains("λ = 10"), "{stderr}");
-    assert!(stderr.contains("warning") && stderr.contains("dqn-synthetic"), "{stderr}");
-    assert!(stdout.contains("lambda") && stdout.contains("10"), "{stdout}");
+    assert!(
+        stderr.contains("warning") && stderr.contains("dqn-synthetic"),
+        "{stderr}"
+    );
+    assert!(
+        stdout.contains("lambda") && stdout.contains("10"),
+        "{stdout}"
+    );
     let out = movi()
         .args(["run", "--policy", "dqn", "--lambda", "20", "--out"])
         .arg(dir.join("refuse"))
@@ -278,7 +296,10 @@ fn the_cli_runs_a_dqn_at_its_networks_lambda_and_refuses_another() {
         .unwrap();
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success());
-    assert!(stderr.contains("λ = 10") && stderr.contains("λ = 20"), "{stderr}");
+    assert!(
+        stderr.contains("λ = 10") && stderr.contains("λ = 20"),
+        "{stderr}"
+    );
     // A sweep over λ names the network each missing λ needs, before running anything.
     let template = dir.join("dqn-l{lambda}.safetensors");
     let config = dir.join("per-lambda.toml");
@@ -288,7 +309,14 @@ fn the_cli_runs_a_dqn_at_its_networks_lambda_and_refuses_another() {
     )
     .unwrap();
     let out = movi()
-        .args(["sweep", "--policy", "dqn", "--set", "lambda=10,20", "--config"])
+        .args([
+            "sweep",
+            "--policy",
+            "dqn",
+            "--set",
+            "lambda=10,20",
+            "--config",
+        ])
         .arg(&config)
         .args(["--set", "sim.duration_min=40", "--out"])
         .arg(dir.join("sweep"))
@@ -301,5 +329,8 @@ fn the_cli_runs_a_dqn_at_its_networks_lambda_and_refuses_another() {
             && stderr.contains(&dir.join("dqn-l20.safetensors").display().to_string()),
         "{stderr}"
     );
-    assert!(!dir.join("sweep").join("policy=dqn").exists(), "nothing may have run");
+    assert!(
+        !dir.join("sweep").join("policy=dqn").exists(),
+        "nothing may have run"
+    );
 }

@@ -156,7 +156,12 @@ impl ReplayBuffer {
     /// resumable training state.
     pub fn to_bytes(&self) -> Vec<u8> {
         let mut out = Vec::new();
-        for v in [self.capacity as u64, self.next as u64, self.pushed, self.items.len() as u64] {
+        for v in [
+            self.capacity as u64,
+            self.next as u64,
+            self.pushed,
+            self.items.len() as u64,
+        ] {
             out.extend_from_slice(&v.to_le_bytes());
         }
         for t in &self.items {
@@ -350,10 +355,15 @@ impl DqnLearner {
             )));
         }
         for ((name, dims, _), sq) in state.online.iter().zip(&state.optimiser) {
-            let var = self.online.var(name).expect("set_weights checked the names");
+            let var = self
+                .online
+                .var(name)
+                .expect("set_weights checked the names");
             let t = Tensor::from_slice(sq, dims.as_slice(), &device())?;
             if !self.opt.set_state_of(&var, t) {
-                return Err(ModelError::State(format!("weight `{name}` is not optimised")));
+                return Err(ModelError::State(format!(
+                    "weight `{name}` is not optimised"
+                )));
             }
         }
         self.steps = state.steps;
@@ -477,7 +487,10 @@ mod tests {
             });
         }
         let back = ReplayBuffer::from_bytes(&r.to_bytes()).unwrap();
-        assert_eq!((back.items.clone(), back.next, back.pushed), (r.items.clone(), r.next, r.pushed));
+        assert_eq!(
+            (back.items.clone(), back.next, back.pushed),
+            (r.items.clone(), r.next, r.pushed)
+        );
         assert!(ReplayBuffer::from_bytes(&r.to_bytes()[..100]).is_err());
 
         let online = QModel::new(&Config::default(), 3, "test").unwrap();
@@ -487,12 +500,15 @@ mod tests {
             l.train_step(&[t, t]).unwrap();
         }
         let saved = l.export().unwrap();
-        let mut m = DqnLearner::new(QModel::new(&Config::default(), 9, "test").unwrap(), 1e-3, 2)
-            .unwrap();
+        let mut m =
+            DqnLearner::new(QModel::new(&Config::default(), 9, "test").unwrap(), 1e-3, 2).unwrap();
         m.import(&saved).unwrap();
         assert_eq!(m.export().unwrap(), saved);
         // Both continue identically.
-        let (a, b) = (l.train_step(&[t, t]).unwrap(), m.train_step(&[t, t]).unwrap());
+        let (a, b) = (
+            l.train_step(&[t, t]).unwrap(),
+            m.train_step(&[t, t]).unwrap(),
+        );
         assert_eq!(a, b);
         assert_eq!(l.export().unwrap(), m.export().unwrap());
     }

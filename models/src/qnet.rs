@@ -404,9 +404,9 @@ impl QModel {
             )));
         }
         for (name, dims, values) in weights {
-            let var = data.get(name).ok_or_else(|| {
-                ModelError::State(format!("the network has no weight `{name}`"))
-            })?;
+            let var = data
+                .get(name)
+                .ok_or_else(|| ModelError::State(format!("the network has no weight `{name}`")))?;
             if var.dims() != dims.as_slice() {
                 return Err(ModelError::State(format!(
                     "weight `{name}` has shape {:?}, given {dims:?}",

@@ -299,7 +299,8 @@ mod tests {
         let fixed = RegionMaps::new(raw.clone(), &reachable, Scaling::Fixed(100.0));
         assert_eq!(fixed.maps[1], vec![0.1, 0.5, 0.0]);
         // Doubling every count doubles the inputs: absolute tightness is visible.
-        let doubled: [Vec<f32>; 5] = std::array::from_fn(|f| raw[f].iter().map(|v| v * 2.0).collect());
+        let doubled: [Vec<f32>; 5] =
+            std::array::from_fn(|f| raw[f].iter().map(|v| v * 2.0).collect());
         let fixed2 = RegionMaps::new(doubled.clone(), &reachable, Scaling::Fixed(100.0));
         assert_eq!(fixed2.maps[1], vec![0.2, 1.0, 0.0]);
         // Mean scaling erases it.

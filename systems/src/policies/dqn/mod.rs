@@ -560,11 +560,7 @@ impl Dqn {
         Ok(commands)
     }
 
-    fn transition(
-        &self,
-        c: reward::Closed<State>,
-        next: State,
-    ) -> movi_models::dqn::Transition {
+    fn transition(&self, c: reward::Closed<State>, next: State) -> movi_models::dqn::Transition {
         movi_models::dqn::Transition {
             reward: c.reward(self.lambda),
             discount: c.discount(self.gamma_per_min),

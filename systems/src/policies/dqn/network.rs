@@ -28,10 +28,7 @@ pub struct Recorded {
 /// Reads the training record of `model`'s sidecar (an untrained network records nothing).
 pub fn recorded(model: &QModel) -> Recorded {
     let t = &model.sidecar.training;
-    let lambda = t
-        .get("lambda")
-        .and_then(|v| v.as_f64())
-        .map(|v| v as f32);
+    let lambda = t.get("lambda").and_then(|v| v.as_f64()).map(|v| v as f32);
     let constant = t
         .get("feature_constant")
         .and_then(|v| v.as_f64())
@@ -237,7 +234,10 @@ mod tests {
         assert_eq!(check(&m, "net.safetensors", &c), Ok(vec![]));
         c.dqn.feature_scale = movi_engine::config::FeatureScale::Mean;
         let e = check(&m, "net.safetensors", &c).unwrap_err();
-        assert!(e.contains("`fixed` (counts ÷ 100)") && e.contains("`mean`"), "{e}");
+        assert!(
+            e.contains("`fixed` (counts ÷ 100)") && e.contains("`mean`"),
+            "{e}"
+        );
         assert_eq!(scaling_for(&m, &c), Scaling::Fixed(100.0));
     }
 

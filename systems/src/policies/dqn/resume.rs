@@ -137,7 +137,9 @@ impl Reader<'_> {
         Ok(s)
     }
     fn u64(&mut self) -> Result<u64, String> {
-        Ok(u64::from_le_bytes(self.take(8)?.try_into().expect("8 bytes")))
+        Ok(u64::from_le_bytes(
+            self.take(8)?.try_into().expect("8 bytes"),
+        ))
     }
     fn f64(&mut self) -> Result<f64, String> {
         self.u64().map(f64::from_bits)
@@ -188,7 +190,13 @@ fn policy_blob(p: &PolicySnapshot) -> Vec<u8> {
     let mut b = Bytes::default();
     b.u64(p.now_s as u64);
     let c = p.counts;
-    for v in [c.decisions, c.moves, c.map_passes, c.window_passes, c.sat_out] {
+    for v in [
+        c.decisions,
+        c.moves,
+        c.map_passes,
+        c.window_passes,
+        c.sat_out,
+    ] {
         b.u64(v);
     }
     b.u64(p.last_decision.len() as u64);
@@ -197,7 +205,12 @@ fn policy_blob(p: &PolicySnapshot) -> Vec<u8> {
     b.f64(l.last_obs_s);
     b.u64(l.previous.len() as u64);
     for s in &l.previous {
-        b.0.push(STATES.iter().position(|k| k == s).expect("every state listed") as u8);
+        b.0.push(
+            STATES
+                .iter()
+                .position(|k| k == s)
+                .expect("every state listed") as u8,
+        );
     }
     b.u64(l.open.len() as u64);
     for o in &l.open {
@@ -236,7 +249,10 @@ fn read_policy(bytes: &[u8]) -> Result<PolicySnapshot, String> {
     let previous = (0..n)
         .map(|_| {
             let k = r.take(1)?[0] as usize;
-            STATES.get(k).copied().ok_or_else(|| format!("vehicle state {k}"))
+            STATES
+                .get(k)
+                .copied()
+                .ok_or_else(|| format!("vehicle state {k}"))
         })
         .collect::<Result<_, _>>()?;
     let n = r.u64()? as usize;
@@ -299,7 +315,11 @@ impl TrainingState {
             ("target", weights_blob(&self.learner.target)),
             ("optimiser", {
                 let mut b = Bytes::default();
-                self.learner.optimiser.iter().flatten().for_each(|v| b.f32(*v));
+                self.learner
+                    .optimiser
+                    .iter()
+                    .flatten()
+                    .for_each(|v| b.f32(*v));
                 b.0
             }),
             ("replay", self.replay.clone()),
@@ -339,7 +359,8 @@ impl TrainingState {
             let file = std::fs::File::create(&tmp).map_err(io(&tmp))?;
             let mut w = std::io::BufWriter::new(file);
             w.write_all(MAGIC).map_err(io(&tmp))?;
-            w.write_all(&(head.len() as u64).to_le_bytes()).map_err(io(&tmp))?;
+            w.write_all(&(head.len() as u64).to_le_bytes())
+                .map_err(io(&tmp))?;
             w.write_all(&head).map_err(io(&tmp))?;
             for (_, b) in &blobs {
                 w.write_all(b).map_err(io(&tmp))?;
@@ -353,7 +374,8 @@ impl TrainingState {
 
     /// Reads a state written by [`TrainingState::write`].
     pub fn read(path: &Path) -> Result<Self, SystemsError> {
-        let bad = |m: String| SystemsError::Scenario(format!("training state {}: {m}", path.display()));
+        let bad =
+            |m: String| SystemsError::Scenario(format!("training state {}: {m}", path.display()));
         let bytes = std::fs::read(path).map_err(|source| movi_engine::EngineError::Io {
             path: path.to_path_buf(),
             source,
@@ -367,12 +389,21 @@ impl TrainingState {
             .and_then(|h| serde_json::from_slice(h).ok())
             .ok_or_else(|| bad("unreadable header".into()))?;
         if head["format"] != FORMAT {
-            return Err(bad(format!("format {}, this build reads {FORMAT}", head["format"])));
+            return Err(bad(format!(
+                "format {}, this build reads {FORMAT}",
+                head["format"]
+            )));
         }
         let mut at = 24 + n;
         let mut blobs = std::collections::BTreeMap::new();
-        for b in head["blobs"].as_array().ok_or_else(|| bad("no blob list".into()))? {
-            let (name, len) = (b[0].as_str().unwrap_or(""), b[1].as_u64().unwrap_or(0) as usize);
+        for b in head["blobs"]
+            .as_array()
+            .ok_or_else(|| bad("no blob list".into()))?
+        {
+            let (name, len) = (
+                b[0].as_str().unwrap_or(""),
+                b[1].as_u64().unwrap_or(0) as usize,
+            );
             let blob = bytes
                 .get(at..at + len)
                 .ok_or_else(|| bad(format!("blob `{name}` is cut short")))?;
@@ -390,15 +421,26 @@ impl TrainingState {
             .map_err(|e| bad(format!("weights: {e}")))?;
         let floats = |name: &str, what: &'static str| -> Result<Vec<f32>, SystemsError> {
             let b = blob(name)?;
-            let mut r = Reader { bytes: b, at: 0, what };
-            (0..b.len() / 4).map(|_| r.f32()).collect::<Result<_, _>>().map_err(bad)
+            let mut r = Reader {
+                bytes: b,
+                at: 0,
+                what,
+            };
+            (0..b.len() / 4)
+                .map(|_| r.f32())
+                .collect::<Result<_, _>>()
+                .map_err(bad)
         };
         let split = |flat: Vec<f32>| -> Result<Vec<Vec<f32>>, SystemsError> {
             let mut out = Vec::new();
             let mut i = 0;
             for (_, d) in &shapes {
                 let k: usize = d.iter().product();
-                out.push(flat.get(i..i + k).ok_or_else(|| bad("weights cut short".into()))?.to_vec());
+                out.push(
+                    flat.get(i..i + k)
+                        .ok_or_else(|| bad("weights cut short".into()))?
+                        .to_vec(),
+                );
                 i += k;
             }
             Ok(out)
@@ -528,7 +570,10 @@ mod tests {
         b.dqn.train_steps = 99;
         let d = differing_fields(&a.to_toml_string(), &b.to_toml_string());
         assert_eq!(d.len(), 2, "{d:?}");
-        assert!(d[0].starts_with("dqn.learning_rate (state: 0.00025"), "{d:?}");
+        assert!(
+            d[0].starts_with("dqn.learning_rate (state: 0.00025"),
+            "{d:?}"
+        );
         assert_eq!(d[1], "fleet.size (state: 800, now: 900)");
     }
 }

@@ -188,10 +188,21 @@ mod tests {
 
     /// Observes vehicle 0 as `v0` and vehicle 1 idle since the start, every minute in
     /// `from..=to`.
-    fn observe_span(l: &mut Ledger<&'static str>, from: i64, to: i64, v0: impl Fn(f64) -> VehicleView) {
+    fn observe_span(
+        l: &mut Ledger<&'static str>,
+        from: i64,
+        to: i64,
+        v0: impl Fn(f64) -> VehicleView,
+    ) {
         for t in (from..=to).step_by(60) {
             let t = t as f64;
-            l.observe(t, &[v0(t), view(1, VehicleStateKind::Idle, 0.0, f64::NEG_INFINITY)]);
+            l.observe(
+                t,
+                &[
+                    v0(t),
+                    view(1, VehicleStateKind::Idle, 0.0, f64::NEG_INFINITY),
+                ],
+            );
         }
     }
 
@@ -232,7 +243,10 @@ mod tests {
         observe_span(&mut l, 2520, 2940, |_| view(0, Occupied, 2990.0, 1800.0));
         observe_span(&mut l, 3000, 3000, |_| view(0, Idle, 2990.0, 1800.0));
         let c = l.decide(0, 3000.0, "s0c", 7).expect("closes the stay");
-        assert_eq!((c.state, c.action, c.pickups, c.dispatch_s), ("s0b", 112, 1, 0.0));
+        assert_eq!(
+            (c.state, c.action, c.pickups, c.dispatch_s),
+            ("s0b", 112, 1, 0.0)
+        );
         assert_eq!(c.reward(lambda), 10.0);
         assert_eq!(c.discount(gamma), gamma.powi(10) as f32);
         l.dispatched(0, 3000.0);
@@ -241,13 +255,21 @@ mod tests {
         observe_span(&mut l, 3180, 3180, |_| view(0, EnRoute, 3650.0, 3000.0));
         observe_span(&mut l, 3240, 3600, |_| view(0, Occupied, 3650.0, 3000.0));
         observe_span(&mut l, 3660, 3660, |_| view(0, Idle, 3650.0, 3000.0));
-        let c = l.decide(0, 3660.0, "s0d", 112).expect("closes the second move");
-        assert_eq!((c.state, c.action, c.pickups, c.dispatch_s), ("s0c", 7, 1, 120.0));
+        let c = l
+            .decide(0, 3660.0, "s0d", 112)
+            .expect("closes the second move");
+        assert_eq!(
+            (c.state, c.action, c.pickups, c.dispatch_s),
+            ("s0c", 7, 1, 120.0)
+        );
         assert_eq!(c.reward(lambda), 10.0 - 2.0);
         assert_eq!(c.discount(gamma), gamma.powi(11) as f32);
         // Vehicle 1 earned nothing all along.
         let c1 = l.decide(1, 3660.0, "s1c", 112).unwrap();
-        assert_eq!((c1.state, c1.pickups, c1.dispatch_s, c1.minutes), ("s1b", 0, 0.0, 21.0));
+        assert_eq!(
+            (c1.state, c1.pickups, c1.dispatch_s, c1.minutes),
+            ("s1b", 0, 0.0, 21.0)
+        );
     }
 
     #[test]
