@@ -60,7 +60,10 @@ fn run_with(c: &SimConfig, s: &Scenario, model: QModel) -> (movi_engine::output:
 
 #[test]
 fn a_saved_and_reloaded_network_acts_identically() {
-    let c = short_day(180);
+    let mut c = short_day(180);
+    // Under the fixed scales an untrained network's main planes are small and it mostly
+    // stays; the mean scaling makes it move, which is what this test needs to compare.
+    c.dqn.feature_scale = movi_engine::config::FeatureScale::Mean;
     let s = Scenario::synthetic(&c).unwrap();
     let model = QModel::new(&Config::default(), 5, "test").unwrap();
     let dir = common::temp_dir("dqn-save");
