@@ -10,6 +10,10 @@
 //! AXIS part leaves the group too: each seed's runs are first averaged over that axis, and
 //! the interval is over those per-seed means. A group whose seeds cover different numbers
 //! of AXIS values is flagged, never silently averaged.
+//!
+//! Only complete points count (manifest complete, every listed file there at its recorded
+//! size); incomplete points and groups whose points ran with configurations differing in
+//! more than the seed are flagged `!` and explained below the table.
 
 use anyhow::{Context, Result, bail};
 use arrow_array::Array;
@@ -27,16 +31,49 @@ const METRICS: [(&str, &str, f64); 5] = [
     ("utilisation_min", "util min %", 100.0),
 ];
 
-fn summaries(dir: &Path, out: &mut Vec<PathBuf>) -> Result<()> {
+/// Point directories below `dir`: those holding a `summary.parquet` or a
+/// `manifest.json`, or named `seed=*` (a point that never got as far as either).
+fn point_dirs(dir: &Path, out: &mut Vec<PathBuf>) -> Result<()> {
+    let mut is_point = dir
+        .file_name()
+        .is_some_and(|n| n.to_string_lossy().starts_with("seed="));
     for e in std::fs::read_dir(dir).with_context(|| format!("reading {}", dir.display()))? {
         let p = e?.path();
         if p.is_dir() {
-            summaries(&p, out)?;
-        } else if p.file_name().is_some_and(|n| n == "summary.parquet") {
-            out.push(p);
+            point_dirs(&p, out)?;
+        } else if p
+            .file_name()
+            .is_some_and(|n| n == "summary.parquet" || n == "manifest.json")
+        {
+            is_point = true;
         }
     }
+    if is_point {
+        out.push(dir.to_path_buf());
+    }
     Ok(())
+}
+
+/// The first dotted key at which two JSON values differ.
+fn first_difference(a: &serde_json::Value, b: &serde_json::Value, at: &str) -> Option<String> {
+    use serde_json::Value;
+    match (a, b) {
+        (Value::Object(x), Value::Object(y)) => {
+            let keys: std::collections::BTreeSet<&String> = x.keys().chain(y.keys()).collect();
+            keys.into_iter().find_map(|k| {
+                let sub = if at.is_empty() {
+                    k.clone()
+                } else {
+                    format!("{at}.{k}")
+                };
+                match (x.get(k), y.get(k)) {
+                    (Some(p), Some(q)) => first_difference(p, q, &sub),
+                    _ => Some(sub),
+                }
+            })
+        }
+        _ => (a != b).then(|| at.to_string()),
+    }
 }
 
 /// Two-sided 95 % Student t quantile for `dof` degrees of freedom.
@@ -65,17 +102,26 @@ pub fn mean_ci(v: &[f64]) -> (f64, f64) {
 }
 
 /// Builds the comparison table as text, averaging each seed over the `average_over` axes.
+/// Only complete points count: a point whose manifest is missing, not complete, or whose
+/// listed files are missing or of another size is left out and its group flagged; so is
+/// a group whose points (at the same values of the averaged axes) ran with
+/// configurations that differ in more than the seed. Flagged groups are marked `!` and
+/// explained in a warning below the table.
 pub fn compare(dir: &Path, average_over: &[String]) -> Result<String> {
-    let mut files = Vec::new();
-    summaries(dir, &mut files)?;
-    if files.is_empty() {
+    let mut dirs = Vec::new();
+    point_dirs(dir, &mut dirs)?;
+    if dirs.is_empty() {
         bail!(
             "{}: no summary.parquet below it (run `movi sweep --out {}` first)",
             dir.display(),
             dir.display()
         );
     }
-    files.sort();
+    dirs.sort();
+    // group -> problems; (path without seed) -> (config without seed, first point having it)
+    let mut problems: BTreeMap<String, Vec<String>> = BTreeMap::new();
+    let mut configs: BTreeMap<String, (String, Vec<(serde_json::Value, String)>)> =
+        BTreeMap::new();
     // group (path without seed and averaged axes) -> seed -> metric -> values
     let mut per_seed: BTreeMap<String, BTreeMap<String, BTreeMap<&str, Vec<f64>>>> =
         BTreeMap::new();
@@ -84,11 +130,9 @@ pub fn compare(dir: &Path, average_over: &[String]) -> Result<String> {
             .iter()
             .any(|a| c.starts_with(&format!("{}=", a.replace('.', "_"))))
     };
-    for f in &files {
-        let rel = f
-            .parent()
-            .and_then(|p| p.strip_prefix(dir).ok())
-            .unwrap_or(Path::new(""));
+    for d in &dirs {
+        let f = d.join("summary.parquet");
+        let rel = d.strip_prefix(dir).unwrap_or(Path::new(""));
         let parts: Vec<String> = rel
             .components()
             .map(|c| c.as_os_str().to_string_lossy().to_string())
@@ -98,6 +142,16 @@ pub fn compare(dir: &Path, average_over: &[String]) -> Result<String> {
             .find(|c| c.starts_with("seed="))
             .cloned()
             .unwrap_or_default();
+        let point = if rel.as_os_str().is_empty() {
+            "(run)".to_string()
+        } else {
+            rel.display().to_string()
+        };
+        let setting: Vec<String> = parts
+            .iter()
+            .filter(|c| !c.starts_with("seed="))
+            .cloned()
+            .collect();
         let key: Vec<String> = parts
             .into_iter()
             .filter(|c| !c.starts_with("seed=") && !averaged(c))
@@ -107,7 +161,33 @@ pub fn compare(dir: &Path, average_over: &[String]) -> Result<String> {
         } else {
             key.join("/")
         };
-        for b in movi_engine::output::read_batches(f)? {
+        per_seed.entry(key.clone()).or_default();
+        if let Some(why) = movi_engine::manifest::verify_run_dir(d, false) {
+            problems
+                .entry(key)
+                .or_default()
+                .push(format!("{point} incomplete ({why}): left out"));
+            continue;
+        }
+        if let Ok(text) = std::fs::read_to_string(d.join("manifest.json"))
+            && let Ok(mut m) = serde_json::from_str::<serde_json::Value>(&text)
+        {
+            let mut config = m
+                .get_mut("config")
+                .map(serde_json::Value::take)
+                .unwrap_or_default();
+            if let Some(o) = config.as_object_mut() {
+                o.remove("seed");
+            }
+            let seen = &mut configs
+                .entry(setting.join("/"))
+                .or_insert_with(|| (key.clone(), Vec::new()))
+                .1;
+            if !seen.iter().any(|(c, _)| *c == config) {
+                seen.push((config, point.clone()));
+            }
+        }
+        for b in movi_engine::output::read_batches(&f)? {
             for (col, _, _) in METRICS {
                 let a = b
                     .column_by_name(col)
@@ -128,10 +208,21 @@ pub fn compare(dir: &Path, average_over: &[String]) -> Result<String> {
             }
         }
     }
+    for (key, seen) in configs.values() {
+        if let Some(((first, p0), rest)) = seen.split_first() {
+            for (other, p) in rest {
+                let at = first_difference(first, other, "config").unwrap_or_default();
+                problems.entry(key.clone()).or_default().push(format!(
+                    "{p0} and {p} were run with different configurations (first difference: {at})"
+                ));
+            }
+        }
+    }
     // Per seed, the mean over the averaged axes (one value per seed without them).
     let mut groups: BTreeMap<String, BTreeMap<&str, Vec<f64>>> = BTreeMap::new();
     let mut uneven = Vec::new();
     for (key, seeds) in &per_seed {
+        groups.entry(key.clone()).or_default();
         let counts: std::collections::BTreeSet<usize> = seeds
             .values()
             .map(|m| m.get("reject_rate").map_or(0, Vec::len))
@@ -186,7 +277,7 @@ pub fn compare(dir: &Path, average_over: &[String]) -> Result<String> {
             "WARNING: group {u}: seeds cover different numbers of runs (incomplete sweep?)\n"
         ));
     }
-    let width = groups.keys().map(|k| k.len()).max().unwrap_or(5).max(5);
+    let width = groups.keys().map(|k| k.len() + 1).max().unwrap_or(5).max(5);
     out.push_str(&format!("{:<width$} {:>3}", "group", "n"));
     for (_, label, _) in METRICS {
         out.push_str(&format!(" {label:>17}"));
@@ -197,7 +288,12 @@ pub fn compare(dir: &Path, average_over: &[String]) -> Result<String> {
     ));
     for (key, m) in &groups {
         let n = m.get("reject_rate").map_or(0, |v| v.len());
-        out.push_str(&format!("{key:<width$} {n:>3}"));
+        let shown = if problems.contains_key(key) {
+            format!("!{key}")
+        } else {
+            key.clone()
+        };
+        out.push_str(&format!("{shown:<width$} {n:>3}"));
         for (col, _, scale) in METRICS {
             match m.get(col) {
                 Some(v) if !v.is_empty() => {
@@ -222,6 +318,18 @@ pub fn compare(dir: &Path, average_over: &[String]) -> Result<String> {
             out.push_str(&format!(" {rel:>14}"));
         }
         out.push('\n');
+    }
+    if !problems.is_empty() {
+        out.push_str(&format!(
+            "\nWARNING: {} group(s) marked ! are incomplete or mix configurations; their \
+             numbers are not comparable as they stand:\n",
+            problems.len()
+        ));
+        for (key, list) in &problems {
+            for p in list {
+                out.push_str(&format!("  {key}: {p}\n"));
+            }
+        }
     }
     Ok(out)
 }

@@ -30,6 +30,9 @@ mod sweep;
 mod train;
 use std::path::PathBuf;
 
+/// Most seeds a sweep takes (each is a point per combination).
+const MAX_SEEDS: u64 = 100_000;
+
 /// The documented default configuration (kept equal to `SimConfig::default()` by a test).
 const DEFAULT_CONFIG: &str = include_str!("../assets/default.toml");
 
@@ -139,9 +142,14 @@ struct PrepareArgs {
     /// TLC taxi-zone GeoJSON.
     #[arg(long)]
     zones: PathBuf,
-    /// Output scenario directory (replaced if it holds an earlier scenario).
+    /// Output scenario directory (missing, empty, or an earlier scenario, whose files are
+    /// replaced; a directory holding other files is refused unless --force).
     #[arg(long, short)]
     out: PathBuf,
+    /// Replace an earlier scenario even though its directory holds files movi did not
+    /// write (they are kept).
+    #[arg(long)]
+    force: bool,
     /// First day of the test window (YYYY-MM-DD; days run 4 a.m. to 4 a.m.).
     #[arg(long, requires = "to")]
     from: Option<String>,
@@ -258,7 +266,14 @@ fn main() -> Result<()> {
         Command::Prepare(args) => prepare(args),
         Command::Sweep(args) => sweep(args),
         Command::Compare { dir, average_over } => {
-            print!("{}", compare::compare(&dir, &average_over)?);
+            let table = compare::compare(&dir, &average_over)?;
+            print!("{table}");
+            if table.contains("WARNING:") {
+                eprintln!(
+                    "movi compare: WARNING: some groups are incomplete, uneven or mix \
+                     configurations (marked ! or listed in the output)"
+                );
+            }
             Ok(())
         }
         Command::Config { print_default: _ } => {
@@ -283,6 +298,13 @@ fn resolve_config(args: &RunArgs) -> Result<SimConfig> {
         None => SimConfig::default(),
     };
     if let Some(seed) = args.seed {
+        if seed > i64::MAX as u64 {
+            bail!(
+                "--seed {seed}: expected at most {} (2^63 - 1: the manifest's TOML stores signed \
+                 64-bit integers)",
+                i64::MAX
+            );
+        }
         config.seed = seed;
     }
     if let Some(policy) = &args.policy {
@@ -298,10 +320,11 @@ fn resolve_config(args: &RunArgs) -> Result<SimConfig> {
         config.dispatch.horizon = horizon;
     }
     if let Some(days) = args.days {
-        config.sim.duration_min = days
-            .checked_mul(1440)
-            .filter(|m| *m > 0)
-            .with_context(|| format!("--days {days}: expected a positive number of days"))?;
+        let max = movi_engine::config::MAX_DURATION_MIN / 1440;
+        if days == 0 || days > max {
+            bail!("--days {days}: expected a number of days in 1..={max}");
+        }
+        config.sim.duration_min = days * 1440;
     }
     for o in &args.overrides {
         config.apply_override(o)?;
@@ -330,6 +353,7 @@ fn run(args: RunArgs) -> Result<()> {
     if let Some(k) = config.demand.scale {
         scenario.apply_demand_scale(k, &config)?;
     }
+    warn_before_run(&config, &scenario);
     let ticks = (config.sim.duration_min as u64 * 60).div_ceil(config.sim.step_s as u64);
     let bar = ProgressBar::new(ticks);
     if args.quiet || !std::io::stderr().is_terminal() {
@@ -364,6 +388,34 @@ fn run(args: RunArgs) -> Result<()> {
     Ok(())
 }
 
+/// Warnings about a run that will succeed but likely not as meant (stderr).
+fn warn_before_run(config: &SimConfig, scenario: &Scenario) {
+    if scenario.trips.is_empty() {
+        eprintln!(
+            "warning: no requests in the run's window ({} + {} min): every metric will be empty",
+            config.sim.start, config.sim.duration_min
+        );
+    }
+    let d = &config.dispatch;
+    if d.policy == "rhc" && d.horizon > 6 {
+        let regions = match &scenario.zones {
+            Some(z) => z.zones_in_area.len(),
+            None => {
+                let g = config.rhc.grid_region_cells.max(1);
+                (scenario.grid.cols.div_ceil(g) * scenario.grid.rows.div_ceil(g)) as usize
+            }
+        };
+        let vars = (d.horizon as usize + 1) * regions * (config.rhc.max_neighbours as usize + 2);
+        eprintln!(
+            "warning: rhc with horizon T = {}: each LP has about {vars} variables ({} slots × \
+             {regions} regions × {} neighbours); solves may take long",
+            d.horizon,
+            d.horizon + 1,
+            config.rhc.max_neighbours
+        );
+    }
+}
+
 fn sweep(args: SweepArgs) -> Result<()> {
     let base = match &args.config {
         Some(p) => SimConfig::from_file(p)?,
@@ -382,8 +434,8 @@ fn sweep(args: SweepArgs) -> Result<()> {
         .iter()
         .map(|a| sweep::parse_axis(a))
         .collect::<Result<Vec<_>>>()?;
-    if args.seeds == 0 {
-        bail!("--seeds 0: expected at least one seed");
+    if args.seeds == 0 || args.seeds > MAX_SEEDS {
+        bail!("--seeds {}: expected 1..={MAX_SEEDS} seeds", args.seeds);
     }
     let points = sweep::points(&base, &args.policy, &axes, args.seeds)?;
     if args.list {
@@ -515,6 +567,7 @@ fn prepare(args: PrepareArgs) -> Result<()> {
         seed: args.seed,
         region_cells: args.region_cells,
         cache: args.cache.clone(),
+        force: args.force,
     };
     let started = std::time::Instant::now();
     let report = movi_engine::prepared::prepare(&spec)
@@ -533,6 +586,22 @@ fn prepare(args: PrepareArgs) -> Result<()> {
     }
     for b in &t.bad_rows {
         println!("  malformed: {}:{}: {}", b.file, b.line, b.problem);
+    }
+    if t.rows_with_offset > 0 {
+        println!(
+            "  times with a UTC offset, converted to New York local: {} rows",
+            t.rows_with_offset
+        );
+    }
+    for (i, f) in report.files.iter().enumerate() {
+        if let Some(first) = report.files[..i].iter().find(|g| g.sha256 == f.sha256) {
+            let msg = format!(
+                "warning: {} is the same file as {} (same SHA-256): its trips are counted twice",
+                f.file, first.file
+            );
+            println!("  {msg}");
+            eprintln!("{msg}");
+        }
     }
     match &report.network {
         Some(n) => println!(
@@ -560,6 +629,11 @@ fn prepare(args: PrepareArgs) -> Result<()> {
             p.borrowed.len(),
             p.borrowed[..p.borrowed.len().min(3)].join("; ")
         );
+    }
+    if let Some(osm) = &report.osm {
+        for (what, reason, n) in osm.problems() {
+            println!("  network {what} dropped {reason:<16} {n:>6}");
+        }
     }
     println!("  zones in area     {:>10}", report.zones_in_area);
     println!(

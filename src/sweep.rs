@@ -4,9 +4,12 @@
 //! Points are numbered in a fixed order — policy, then each `--set` in the order given,
 //! then seed — so `--list` and `--point K` agree on every machine, and a Slurm job array
 //! (`--emit-slurm`) runs point `$SLURM_ARRAY_TASK_ID` per task into the same layout:
-//! `DIR/policy=rhc/lambda=20/horizon=3/seed=1/{summary,timeseries,...}.parquet`. A point
-//! whose `manifest.json` is complete and records the same configuration is skipped on a
-//! rerun; anything else (a crash, a changed config) is run again.
+//! `DIR/policy=rhc/lambda=20/horizon=3/seed=1/{summary,timeseries,...}.parquet` (values
+//! percent-encoded where they hold anything but letters, digits and `._+-`, so that a path
+//! value stays one level). A point whose `manifest.json` is complete, records the same
+//! configuration and whose listed outputs all match their recorded size and SHA-256 is
+//! skipped on a rerun; anything else (a crash, a changed config, a deleted or truncated
+//! file) is run again.
 
 use anyhow::{Context, Result, bail};
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
@@ -120,11 +123,12 @@ pub fn points(
                     config
                         .apply_override(&format!("{}={}", axis.key, axis.values[v]))
                         .with_context(|| format!("sweep axis {}", axis.name))?;
-                    // Quotes of TOML strings stay out of directory names.
+                    // Quotes of TOML strings stay out of directory names, and a value
+                    // is one directory level whatever it holds (a path: `a/b`).
                     rel.push(format!(
                         "{}={}",
                         axis.name,
-                        axis.values[v].trim_matches('"')
+                        encode_value(axis.values[v].trim_matches('"'))
                     ));
                 }
                 rel.push(format!("seed={seed}"));
@@ -139,7 +143,24 @@ pub fn points(
     Ok(out)
 }
 
-/// Whether a point's directory holds a complete run of exactly this configuration.
+/// A value as one hive directory level: percent-encoding (as pyarrow and Polars decode
+/// hive values) of every byte outside `A-Z a-z 0-9 . _ + -`, so `/`, `\`, `%`, `=` and
+/// spaces never split or confuse the layout.
+pub fn encode_value(v: &str) -> String {
+    let mut out = String::with_capacity(v.len());
+    for b in v.bytes() {
+        if b.is_ascii_alphanumeric() || b"._+-".contains(&b) {
+            out.push(b as char);
+        } else {
+            out.push_str(&format!("%{b:02X}"));
+        }
+    }
+    out
+}
+
+/// Whether a point's directory holds a complete run of exactly this configuration: the
+/// manifest is complete, records the same configuration, and every output it lists is
+/// there with its recorded size and SHA-256.
 pub fn is_done(dir: &Path, config: &SimConfig) -> bool {
     let Ok(text) = std::fs::read_to_string(dir.join("manifest.json")) else {
         return false;
@@ -147,7 +168,8 @@ pub fn is_done(dir: &Path, config: &SimConfig) -> bool {
     let Ok(m) = serde_json::from_str::<serde_json::Value>(&text) else {
         return false;
     };
-    m["complete"] == true && m["config_toml"].as_str() == Some(config.to_toml_string().as_str())
+    m["config_toml"].as_str() == Some(config.to_toml_string().as_str())
+        && movi_engine::manifest::verify_run_dir(dir, true).is_none()
 }
 
 /// Runs the given points with `jobs` threads; returns (ran, skipped).

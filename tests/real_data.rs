@@ -326,6 +326,7 @@ fn spec(out: &Path, trips: Vec<PathBuf>, test: DateWindow) -> PrepareSpec {
         seed: 1,
         region_cells: 5,
         cache: None,
+        force: false,
     }
 }
 

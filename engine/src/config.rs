@@ -11,6 +11,12 @@ use serde::{Deserialize, Serialize};
 use std::path::Path;
 
 pub use crate::movement::{MovementConfig, MovementModel, StraightPace};
+/// Longest run, minutes: 366 days (a leap year).
+pub const MAX_DURATION_MIN: u32 = 366 * 1440;
+
+/// Longest planning horizon, dispatch cycles (a day of 15-minute cycles is 96; the
+/// paper's T is 1 to 3, and an LP of 24 slots already takes tens of seconds a solve).
+pub const MAX_HORIZON: u32 = 24;
 
 /// The whole configuration of one simulation run.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -521,7 +527,12 @@ impl SimConfig {
         let value: toml::Value = toml::from_str(&format!("v = {raw}"))
             .map(|t: toml::Table| t["v"].clone())
             .unwrap_or_else(|_| toml::Value::String(raw.to_string()));
-        let mut doc = toml::Value::try_from(&*self).expect("SimConfig serialises to a table");
+        // Only a value TOML cannot hold (a seed of 2^63 or more) fails here.
+        let mut doc = toml::Value::try_from(&*self).map_err(|e| EngineError::ConfigValue {
+            field: "seed".into(),
+            value: self.seed.to_string(),
+            expected: format!("a configuration TOML can hold: {e}"),
+        })?;
         let mut node = &mut doc;
         let parts: Vec<&str> = key.split('.').collect();
         for (i, part) in parts.iter().enumerate() {
@@ -566,11 +577,30 @@ impl SimConfig {
             })
         }
         self.start_time()?;
+        // TOML integers are signed 64-bit: a larger seed could not be written to the
+        // manifest, so it could not be replayed.
+        if self.seed > i64::MAX as u64 {
+            return bad(
+                "seed",
+                self.seed,
+                "at most 9223372036854775807 (2^63 - 1: the manifest's TOML stores signed 64-bit integers)",
+            );
+        }
         let s = &self.sim;
+        if s.duration_min > MAX_DURATION_MIN {
+            return bad(
+                "sim.duration_min",
+                s.duration_min,
+                &format!(
+                    "at most {MAX_DURATION_MIN} minutes ({} days)",
+                    MAX_DURATION_MIN / 1440
+                ),
+            );
+        }
         if s.step_s == 0 || 3600 % s.step_s != 0 {
             return bad("sim.step_s", s.step_s, "a positive divisor of 3600 seconds");
         }
-        if s.duration_min == 0 || !(s.duration_min * 60).is_multiple_of(s.step_s) {
+        if s.duration_min == 0 || !(s.duration_min as u64 * 60).is_multiple_of(s.step_s as u64) {
             return bad(
                 "sim.duration_min",
                 s.duration_min,
@@ -618,10 +648,16 @@ impl SimConfig {
         if !(d.lambda.is_finite() && d.lambda >= 0.0) {
             return bad("dispatch.lambda", d.lambda, "a non-negative penalty");
         }
-        if d.horizon == 0 {
-            return bad("dispatch.horizon", 0, "at least one cycle");
+        if d.horizon == 0 || d.horizon > MAX_HORIZON {
+            return bad(
+                "dispatch.horizon",
+                d.horizon,
+                &format!(
+                    "1..={MAX_HORIZON} cycles (RHC's LP grows with T: at T = 100 one solve takes minutes)"
+                ),
+            );
         }
-        if d.cycle_min == 0 || !(d.cycle_min * 60).is_multiple_of(s.step_s) {
+        if d.cycle_min == 0 || !(d.cycle_min as u64 * 60).is_multiple_of(s.step_s as u64) {
             return bad(
                 "dispatch.cycle_min",
                 d.cycle_min,
@@ -642,7 +678,7 @@ impl SimConfig {
         let dm = &self.demand;
         if dm.horizon_min == 0
             || dm.update_min == 0
-            || !(dm.update_min * 60).is_multiple_of(s.step_s)
+            || !(dm.update_min as u64 * 60).is_multiple_of(s.step_s as u64)
         {
             return bad(
                 "demand.update_min",
@@ -695,11 +731,25 @@ impl SimConfig {
             return bad("rhc.min_share", r.min_share, "a share in [0, 1)");
         }
         let y = &self.synthetic;
-        if y.avenues < 2 || y.streets < 2 {
+        if y.avenues < 2 {
+            return bad("synthetic.avenues", y.avenues, "at least 2 avenues");
+        }
+        if y.streets < 2 {
+            return bad("synthetic.streets", y.streets, "at least 2 streets");
+        }
+        // The city extends about 20 km north and east of its corner.
+        if !(y.origin_lat.is_finite() && y.origin_lat.abs() <= 80.0) {
             return bad(
-                "synthetic.avenues",
-                y.avenues,
-                "at least 2 avenues and 2 streets",
+                "synthetic.origin_lat",
+                y.origin_lat,
+                "a latitude in -80..=80 degrees",
+            );
+        }
+        if !(y.origin_lon.is_finite() && y.origin_lon.abs() <= 180.0) {
+            return bad(
+                "synthetic.origin_lon",
+                y.origin_lon,
+                "a longitude in -180..=180 degrees",
             );
         }
         for (field, v) in [
@@ -713,8 +763,11 @@ impl SimConfig {
                 return bad(field, v, "a positive number");
             }
         }
-        if y.arterial_every_avenues == 0 || y.arterial_every_streets == 0 {
+        if y.arterial_every_avenues == 0 {
             return bad("synthetic.arterial_every_avenues", 0, "at least 1");
+        }
+        if y.arterial_every_streets == 0 {
+            return bad("synthetic.arterial_every_streets", 0, "at least 1");
         }
         if !(y.weekday_requests.is_finite() && y.weekday_requests >= 0.0) {
             return bad(
@@ -780,7 +833,7 @@ impl SimConfig {
             return bad("dqn.target_sync_steps", 0, "at least 1 step");
         }
         if self.output.timeseries_bin_min == 0
-            || !(self.output.timeseries_bin_min * 60).is_multiple_of(s.step_s)
+            || !(self.output.timeseries_bin_min as u64 * 60).is_multiple_of(s.step_s as u64)
         {
             return bad(
                 "output.timeseries_bin_min",
@@ -788,7 +841,7 @@ impl SimConfig {
                 "a positive whole number of steps",
             );
         }
-        Ok(())
+        crate::budget::check_synthetic(self)
     }
 }
 

@@ -28,11 +28,15 @@
 //! - **Configuration and results** ([`config`], [`output`], [`manifest`]): the TOML
 //!   configuration, the Parquet schemas, and the manifest every run writes.
 //! - **The stage order** ([`stage`]): the [`stage::Stage`] set chained once per tick.
+//! - **Safety of files and sizes** ([`outdir`], [`budget`]): run and scenario directories
+//!   that never overwrite each other nor keep stale results; memory estimates that refuse
+//!   absurd sizes before anything is allocated.
 //!
 //! ## Determinism
 //! Everything here is deterministic given the configuration: no unseeded randomness, no
 //! iteration over hash maps where order matters, ties broken by id.
 
+pub mod budget;
 pub mod clock;
 pub mod components;
 pub mod config;
@@ -44,6 +48,7 @@ pub mod grid;
 pub mod ingest;
 pub mod manifest;
 pub mod movement;
+pub mod outdir;
 pub mod output;
 pub mod policy;
 pub mod prepared;

@@ -29,6 +29,8 @@ pub struct OutputFile {
     pub file: String,
     /// Rows written.
     pub rows: u64,
+    /// Size of the file, bytes.
+    pub bytes: u64,
     /// SHA-256 of the file, hex.
     pub sha256: String,
 }
@@ -84,12 +86,62 @@ impl Manifest {
         let path = dir.join("manifest.json");
         let tmp = dir.join("manifest.json.tmp");
         let text = serde_json::to_string_pretty(self).expect("a manifest serialises");
-        std::fs::write(&tmp, text).map_err(|source| EngineError::Io {
-            path: tmp.clone(),
-            source,
-        })?;
-        std::fs::rename(&tmp, &path).map_err(|source| EngineError::Io { path, source })
+        let written = std::fs::write(&tmp, text)
+            .map_err(|source| EngineError::Io {
+                path: tmp.clone(),
+                source,
+            })
+            .and_then(|()| {
+                std::fs::rename(&tmp, &path).map_err(|source| EngineError::Io { path, source })
+            });
+        if written.is_err() {
+            // A half-written manifest.json.tmp would only keep a full disk full.
+            let _ = std::fs::remove_file(&tmp);
+        }
+        written
     }
+}
+
+/// Why a run directory's outputs do not match its manifest, if they do not: the manifest
+/// is missing, unreadable, not `complete`, lists no outputs, or a listed file is missing
+/// or differs in size or (when `hash`) SHA-256 from what the manifest recorded.
+pub fn verify_run_dir(dir: &Path, hash: bool) -> Option<String> {
+    let path = dir.join("manifest.json");
+    let Ok(text) = std::fs::read_to_string(&path) else {
+        return Some("no readable manifest.json".into());
+    };
+    let Ok(m) = serde_json::from_str::<serde_json::Value>(&text) else {
+        return Some("manifest.json is not valid JSON".into());
+    };
+    if m["complete"] != true {
+        return Some("manifest.json does not say complete".into());
+    }
+    let Some(outputs) = m["outputs"].as_array().filter(|o| !o.is_empty()) else {
+        return Some("manifest.json lists no outputs".into());
+    };
+    for o in outputs {
+        let (Some(file), Some(bytes), Some(sha)) = (
+            o["file"].as_str(),
+            o["bytes"].as_u64(),
+            o["sha256"].as_str(),
+        ) else {
+            return Some("manifest.json lists an output without file, bytes and sha256".into());
+        };
+        let p = dir.join(file);
+        let Ok(meta) = std::fs::metadata(&p) else {
+            return Some(format!("{file} is missing"));
+        };
+        if meta.len() != bytes {
+            return Some(format!(
+                "{file} has {} bytes, the manifest says {bytes}",
+                meta.len()
+            ));
+        }
+        if hash && file_sha256(&p).ok().as_deref() != Some(sha) {
+            return Some(format!("{file} differs from its SHA-256 in the manifest"));
+        }
+    }
+    None
 }
 
 /// SHA-256 of a file, hex.

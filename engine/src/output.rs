@@ -496,15 +496,32 @@ impl<R: Table> TableWriter<R> {
     pub fn finish(mut self) -> Result<u64> {
         self.flush()?;
         let writer = self.writer.take().expect("finish is called once");
-        writer.close().map_err(|e| EngineError::Output {
-            path: self.path.clone(),
-            message: e.to_string(),
-        })?;
-        std::fs::rename(&self.tmp, &self.path).map_err(|e| EngineError::Output {
-            path: self.path.clone(),
-            message: format!("renaming {} into place: {e}", self.tmp.display()),
-        })?;
-        Ok(self.rows)
+        let done = writer
+            .close()
+            .map_err(|e| EngineError::Output {
+                path: self.path.clone(),
+                message: e.to_string(),
+            })
+            .and_then(|_| {
+                std::fs::rename(&self.tmp, &self.path).map_err(|e| EngineError::Output {
+                    path: self.path.clone(),
+                    message: format!("renaming {} into place: {e}", self.tmp.display()),
+                })
+            });
+        if done.is_err() {
+            let _ = std::fs::remove_file(&self.tmp);
+        }
+        done.map(|()| self.rows)
+    }
+}
+
+impl<R: Table> Drop for TableWriter<R> {
+    /// A writer dropped before [`TableWriter::finish`] (a failed or aborted run) removes
+    /// its temporary file: a `.tmp` left behind would only keep a full disk full.
+    fn drop(&mut self) {
+        if self.writer.take().is_some() {
+            let _ = std::fs::remove_file(&self.tmp);
+        }
     }
 }
 
@@ -525,11 +542,18 @@ pub fn write_batch(path: &Path, batch: &RecordBatch) -> Result<()> {
     };
     let tmp = path.with_extension("parquet.tmp");
     let file = File::create(&tmp).map_err(|e| err(e.to_string()))?;
-    let mut w = ArrowWriter::try_new(file, batch.schema(), Some(writer_properties()))
-        .map_err(|e| err(e.to_string()))?;
-    w.write(batch).map_err(|e| err(e.to_string()))?;
-    w.close().map_err(|e| err(e.to_string()))?;
-    std::fs::rename(&tmp, path).map_err(|e| err(format!("renaming into place: {e}")))
+    let written = (|| {
+        let mut w = ArrowWriter::try_new(file, batch.schema(), Some(writer_properties()))
+            .map_err(|e| err(e.to_string()))?;
+        w.write(batch).map_err(|e| err(e.to_string()))?;
+        w.close().map_err(|e| err(e.to_string()))?;
+        std::fs::rename(&tmp, path).map_err(|e| err(format!("renaming into place: {e}")))
+    })();
+    if written.is_err() {
+        // Never leave a `.parquet.tmp` behind (a full disk would stay full).
+        let _ = std::fs::remove_file(&tmp);
+    }
+    written
 }
 
 /// Reads every batch of a Parquet file.

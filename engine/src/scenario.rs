@@ -210,6 +210,12 @@ impl Scenario {
             to_s: end,
             od: Vec::new(),
         });
+        crate::budget::check_demand_scale(
+            scale,
+            pool.trips.len(),
+            pool.to_s - pool.from_s,
+            config,
+        )?;
         let mut rng = SimRng::new(config.seed).stream("demand.resample");
         let start = config.start_time()?;
         let mut trips = match config.demand.resampler {

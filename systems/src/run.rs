@@ -39,18 +39,14 @@ pub fn run_to_dir(
     build: &BuildInfo,
     on_tick: impl FnMut(&SimClock),
 ) -> Result<RunReport, SystemsError> {
+    // Never into a scenario (whatever the path's spelling); and nothing of an earlier run
+    // survives beside this one's manifest (see movi_engine::outdir).
+    movi_engine::outdir::guard_run_out(out_dir, scenario.source_dir.as_deref())?;
     std::fs::create_dir_all(out_dir).map_err(|source| EngineError::Io {
         path: out_dir.to_path_buf(),
         source,
     })?;
-    // A stale manifest from an earlier run must not vouch for this one's files.
-    let manifest_path = out_dir.join("manifest.json");
-    if manifest_path.exists() {
-        std::fs::remove_file(&manifest_path).map_err(|source| EngineError::Io {
-            path: manifest_path.clone(),
-            source,
-        })?;
-    }
+    movi_engine::outdir::clear_previous_run(out_dir)?;
     let started = Instant::now();
     let mut sim = SimulationBuilder::new(config, scenario)
         .output_dir(out_dir)
@@ -64,10 +60,18 @@ pub fn run_to_dir(
     let wall_seconds = started.elapsed().as_secs_f64();
     let mut outputs = Vec::new();
     for (file, rows) in &outcome.tables {
+        let path = out_dir.join(file);
+        let bytes = std::fs::metadata(&path)
+            .map_err(|source| EngineError::Io {
+                path: path.clone(),
+                source,
+            })?
+            .len();
         outputs.push(OutputFile {
             file: file.to_string(),
             rows: *rows,
-            sha256: file_sha256(&out_dir.join(file))?,
+            bytes,
+            sha256: file_sha256(&path)?,
         });
     }
     let inputs = scenario

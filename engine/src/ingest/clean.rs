@@ -79,6 +79,8 @@ pub enum DropReason {
     OffNetwork,
     /// Outside the requested dates.
     OutsideTimeWindow,
+    /// A number was NaN or infinite.
+    NonFiniteValue,
 }
 
 impl DropReason {
@@ -97,6 +99,7 @@ impl DropReason {
             DropReason::SpeedOutOfRange => "speed_out_of_range",
             DropReason::OffNetwork => "off_network",
             DropReason::OutsideTimeWindow => "outside_time_window",
+            DropReason::NonFiniteValue => "non_finite_value",
         }
     }
 }
@@ -124,6 +127,9 @@ pub struct CleaningReport {
     pub rows_kept: u64,
     /// Rows dropped, by reason.
     pub dropped: BTreeMap<String, u64>,
+    /// Rows whose times carried a UTC offset or a time zone (converted to New York
+    /// local time; the TLC's own files have none).
+    pub rows_with_offset: u64,
     /// The first malformed rows, with file and line.
     pub bad_rows: Vec<BadRow>,
 }
@@ -150,6 +156,7 @@ impl CleaningReport {
     pub fn merge(&mut self, other: CleaningReport) {
         self.rows_read += other.rows_read;
         self.rows_kept += other.rows_kept;
+        self.rows_with_offset += other.rows_with_offset;
         for (k, v) in other.dropped {
             *self.dropped.entry(k).or_default() += v;
         }
@@ -176,9 +183,89 @@ pub fn haversine_m(lon1: f64, lat1: f64, lon2: f64, lat2: f64) -> f64 {
 }
 
 impl CleaningRules {
+    /// Checks every threshold before any file is read: finite, in range, `min <= max`, and
+    /// a service area that is a real lon/lat box (west < east, south < north) small enough
+    /// for its 150 m grid to fit in memory. Errors name the field as the rules file spells it.
+    pub fn validate(&self) -> crate::error::Result<()> {
+        let bad = |field: &str, value: f64, expected: &str| {
+            Err(crate::error::EngineError::ConfigValue {
+                field: format!("rules.{field}"),
+                value: value.to_string(),
+                expected: expected.to_string(),
+            })
+        };
+        let a = &self.service_area;
+        for (f, v, lim) in [
+            ("service_area.lon_min", a.lon_min, 180.0),
+            ("service_area.lon_max", a.lon_max, 180.0),
+            ("service_area.lat_min", a.lat_min, 90.0),
+            ("service_area.lat_max", a.lat_max, 90.0),
+        ] {
+            if !v.is_finite() || v.abs() > lim {
+                return bad(f, v, &format!("a finite degree in -{lim}..={lim}"));
+            }
+        }
+        if a.lon_min >= a.lon_max {
+            return bad(
+                "service_area.lon_max",
+                a.lon_max,
+                &format!("more than lon_min = {} (west < east)", a.lon_min),
+            );
+        }
+        if a.lat_min >= a.lat_max {
+            return bad(
+                "service_area.lat_max",
+                a.lat_max,
+                &format!("more than lat_min = {} (south < north)", a.lat_min),
+            );
+        }
+        for (f, v) in [
+            ("min_duration_s", self.min_duration_s),
+            ("max_duration_s", self.max_duration_s),
+            ("min_distance_m", self.min_distance_m),
+            ("max_distance_m", self.max_distance_m),
+            ("min_speed_kmh", self.min_speed_kmh),
+            ("max_speed_kmh", self.max_speed_kmh),
+            ("max_snap_m", self.max_snap_m),
+        ] {
+            if !v.is_finite() || v < 0.0 {
+                return bad(f, v, "a finite number >= 0");
+            }
+        }
+        for (lo, hi, f, v) in [
+            (
+                self.min_duration_s,
+                self.max_duration_s,
+                "max_duration_s",
+                self.max_duration_s,
+            ),
+            (
+                self.min_distance_m,
+                self.max_distance_m,
+                "max_distance_m",
+                self.max_distance_m,
+            ),
+            (
+                self.min_speed_kmh,
+                self.max_speed_kmh,
+                "max_speed_kmh",
+                self.max_speed_kmh,
+            ),
+        ] {
+            if hi < lo {
+                return bad(f, v, &format!("at least its minimum {lo}"));
+            }
+        }
+        crate::budget::check_service_area(a)
+    }
+
     /// The first rule a trip breaks, if any (the coordinates and service area are
     /// checked by the caller, which knows whether ends came as points or zones).
     pub fn check_ride(&self, duration_s: f64, distance_m: f64) -> Option<DropReason> {
+        // NaN and infinities compare false with every threshold: catch them first.
+        if !distance_m.is_finite() {
+            return Some(DropReason::NonFiniteValue);
+        }
         if duration_s < 0.0 {
             return Some(DropReason::DropoffBeforePickup);
         }

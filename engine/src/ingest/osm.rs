@@ -75,6 +75,55 @@ pub struct OsmReport {
     pub ways_skipped: BTreeMap<String, u64>,
     /// Edges whose node was missing from the file.
     pub edges_missing_node: u64,
+    /// Nodes dropped for a bad value, by reason (`non_finite_coordinates`,
+    /// `coordinates_out_of_range`).
+    pub nodes_skipped: BTreeMap<String, u64>,
+    /// Edges dropped for a bad value, by reason (`bad_length`: negative or not finite;
+    /// `bad_speed`: not positive or not finite; `node_skipped`: an end was dropped).
+    pub edges_skipped: BTreeMap<String, u64>,
+}
+
+impl OsmReport {
+    /// Every problem with the network's values, as `(what, reason, count)`, for stdout.
+    pub fn problems(&self) -> Vec<(&'static str, String, u64)> {
+        let mut out = Vec::new();
+        for (r, n) in &self.nodes_skipped {
+            out.push(("nodes", r.clone(), *n));
+        }
+        for (r, n) in &self.edges_skipped {
+            out.push(("edges", r.clone(), *n));
+        }
+        if self.edges_missing_node > 0 {
+            out.push(("edges", "missing_node".to_string(), self.edges_missing_node));
+        }
+        out
+    }
+}
+
+fn count(map: &mut BTreeMap<String, u64>, why: &str) {
+    *map.entry(why.to_string()).or_default() += 1;
+}
+
+/// Why a node's coordinates are unusable, if they are.
+fn bad_node(lon: f64, lat: f64) -> Option<&'static str> {
+    if !(lon.is_finite() && lat.is_finite()) {
+        Some("non_finite_coordinates")
+    } else if lon.abs() > 180.0 || lat.abs() > 90.0 {
+        Some("coordinates_out_of_range")
+    } else {
+        None
+    }
+}
+
+/// Why an edge's length or speed is unusable, if it is.
+fn bad_edge(len: f64, speed: f64) -> Option<&'static str> {
+    if !(len.is_finite() && len >= 0.0) {
+        Some("bad_length")
+    } else if !(speed.is_finite() && speed > 0.0) {
+        Some("bad_speed")
+    } else {
+        None
+    }
 }
 
 /// A network read from a file, before projection.
@@ -298,6 +347,8 @@ pub fn read_csv_network(nodes_path: &Path) -> Result<NetworkSource> {
     let cols = csv_columns(nodes_path, &mut rdr, &["osm_node_id", "lon", "lat"])?;
     let mut nodes = Vec::new();
     let mut index = HashMap::new();
+    let mut report = OsmReport::default();
+    let mut skipped_nodes = std::collections::HashSet::new();
     for (i, rec) in rdr.records().enumerate() {
         let line = i + 2;
         let err = |m: String| EngineError::Input {
@@ -315,10 +366,22 @@ pub fn read_csv_network(nodes_path: &Path) -> Result<NetworkSource> {
         let lat: f64 = f(2)
             .parse()
             .map_err(|_| err(format!("bad lat `{}`", f(2))))?;
+        if let Some(why) = bad_node(lon, lat) {
+            count(&mut report.nodes_skipped, why);
+            skipped_nodes.insert(id);
+            continue;
+        }
         if index.insert(id, nodes.len() as u32).is_some() {
             return Err(err(format!("node {id} appears twice")));
         }
         nodes.push((id, lon, lat));
+    }
+    if nodes.is_empty() {
+        return Err(EngineError::Network(format!(
+            "{}: no usable nodes (skipped: {:?})",
+            nodes_path.display(),
+            report.nodes_skipped
+        )));
     }
     let mut rdr = open(&edges_path)?;
     let cols = csv_columns(
@@ -327,7 +390,6 @@ pub fn read_csv_network(nodes_path: &Path) -> Result<NetworkSource> {
         &["from_node", "to_node", "length_m", "freespeed_mps"],
     )?;
     let mut edges = Vec::new();
-    let mut report = OsmReport::default();
     for (i, rec) in rdr.records().enumerate() {
         let line = i + 2;
         let err = |m: String| EngineError::Input {
@@ -347,15 +409,23 @@ pub fn read_csv_network(nodes_path: &Path) -> Result<NetworkSource> {
             .parse()
             .map_err(|_| err(format!("bad to_node `{}`", f(1))))?;
         let (len, speed) = (num(2, "length_m")?, num(3, "freespeed_mps")?);
+        if let Some(why) = bad_edge(len, speed) {
+            count(&mut report.edges_skipped, why);
+            continue;
+        }
         match (index.get(&a), index.get(&b)) {
             (Some(&x), Some(&y)) => edges.push((x, y, len, speed)),
+            _ if skipped_nodes.contains(&a) || skipped_nodes.contains(&b) => {
+                count(&mut report.edges_skipped, "node_skipped")
+            }
             _ => report.edges_missing_node += 1,
         }
     }
     if edges.is_empty() {
         return Err(EngineError::Network(format!(
-            "{}: no edges",
-            edges_path.display()
+            "{}: no usable edges (skipped: {:?})",
+            edges_path.display(),
+            report.edges_skipped
         )));
     }
     Ok(NetworkSource {

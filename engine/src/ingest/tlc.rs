@@ -12,6 +12,7 @@
 //! column is an error naming it; a malformed row never aborts the load — it is counted
 //! under `unparseable` and the first few are reported with file and line.
 //!
+//! CSV files may be compressed (gzip, zstd, bzip2; recognised by their first bytes).
 //! CSV is read in blocks of a few MB cut at line ends and parsed in parallel (rayon), then
 //! merged in file order: memory stays bounded by the output, and results do not depend on
 //! the thread count. TLC files are unquoted; a line containing quotes is parsed by the
@@ -176,6 +177,8 @@ struct RawRow {
     dropoff: i64,
     distance_miles: f64,
     ends: RawEnds,
+    /// A time carried a UTC offset (and was converted to New York local).
+    zoned: bool,
 }
 
 enum RawEnds {
@@ -194,7 +197,11 @@ impl TripFilter<'_> {
         }
         let (o_lon, o_lat, d_lon, d_lat) = match row.ends {
             RawEnds::Points(a, b, c, d) => {
-                if [a, b, c, d].iter().any(|v| *v == 0.0 || !v.is_finite()) {
+                if [a, b, c, d].iter().any(|v| !v.is_finite()) {
+                    report.drop(DropReason::NonFiniteValue);
+                    return None;
+                }
+                if [a, b, c, d].contains(&0.0) {
                     report.drop(DropReason::MissingCoordinates);
                     return None;
                 }
@@ -266,8 +273,71 @@ pub fn civil_to_seconds(y: i64, mo: u32, d: u32, h: u32, mi: u32, s: u32) -> i64
     days * 86_400 + h as i64 * 3600 + mi as i64 * 60 + s as i64
 }
 
-/// Parses `YYYY-MM-DD HH:MM:SS` (or with `T`, optional fractional seconds).
-pub fn parse_datetime(b: &[u8]) -> Option<i64> {
+/// Days since 1970-01-01 of a civil date (proleptic Gregorian).
+fn days_from_civil(y: i64, mo: u32, d: u32) -> i64 {
+    civil_to_seconds(y, mo, d, 0, 0, 0).div_euclid(86_400)
+}
+
+/// The civil date of days since 1970-01-01 (Howard Hinnant's civil_from_days).
+fn civil_from_days(z: i64) -> (i64, u32, u32) {
+    let z = z + 719_468;
+    let era = z.div_euclid(146_097);
+    let doe = z - era * 146_097;
+    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
+    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
+    let mp = (5 * doy + 2) / 153;
+    let d = (doy - (153 * mp + 2) / 5 + 1) as u32;
+    let m = (if mp < 10 { mp + 3 } else { mp - 9 }) as u32;
+    (yoe + era * 400 + i64::from(m <= 2), m, d)
+}
+
+fn days_in_month(y: i64, mo: u32) -> u32 {
+    match mo {
+        4 | 6 | 9 | 11 => 30,
+        2 if (y % 4 == 0 && y % 100 != 0) || y % 400 == 0 => 29,
+        2 => 28,
+        _ => 31,
+    }
+}
+
+/// Days since 1970 of the `n`-th (1-based; 0 = last) Sunday of a month.
+fn sunday(y: i64, mo: u32, n: u32) -> i64 {
+    let weekday = |days: i64| (days + 4).rem_euclid(7); // 0 = Sunday; 1970-01-01 a Thursday
+    if n == 0 {
+        let last = days_from_civil(y, mo, days_in_month(y, mo));
+        last - weekday(last)
+    } else {
+        let first = days_from_civil(y, mo, 1);
+        first + (7 - weekday(first)) % 7 + 7 * (n as i64 - 1)
+    }
+}
+
+/// New York local (naive) seconds of a UTC instant: US Eastern time, UTC−5, and UTC−4
+/// in daylight-saving time (since 2007 from the second Sunday of March to the first of
+/// November, 1987–2006 from the first Sunday of April to the last of October, changing at
+/// 2 a.m. local; earlier years take the 1987 rule). The TLC's records are New York local.
+pub fn utc_to_new_york(utc_s: i64) -> i64 {
+    let standard = utc_s - 5 * 3600;
+    let (y, _, _) = civil_from_days(standard.div_euclid(86_400));
+    let (start, end) = if y >= 2007 {
+        (sunday(y, 3, 2), sunday(y, 11, 1))
+    } else {
+        (sunday(y, 4, 1), sunday(y, 10, 0))
+    };
+    // 2 a.m. standard time starts DST; 2 a.m. daylight (1 a.m. standard) ends it.
+    let (from, to) = (start * 86_400 + 2 * 3600, end * 86_400 + 3600);
+    if standard >= from && standard < to {
+        standard + 3600
+    } else {
+        standard
+    }
+}
+
+/// Parses `YYYY-MM-DD HH:MM:SS` (or with `T`, optional fractional seconds) as naive New
+/// York local seconds. An offset after the time (`Z`, `+02:00`, `-0500`, `+02`, ` UTC`,
+/// optionally after a space) makes it an instant, converted to New York local; the flag
+/// says so. Impossible dates (`2016-06-31`) and anything else after the time are `None`.
+pub fn parse_datetime_zoned(b: &[u8]) -> Option<(i64, bool)> {
     if b.len() < 19
         || b[4] != b'-'
         || b[7] != b'-'
@@ -295,10 +365,59 @@ pub fn parse_datetime(b: &[u8]) -> Option<i64> {
         num(14..16)?,
         num(17..19)?,
     );
-    if !(1..=12).contains(&mo) || !(1..=31).contains(&d) || h > 23 || mi > 59 || s > 60 {
+    if !(1..=12).contains(&mo)
+        || d == 0
+        || d > days_in_month(y as i64, mo)
+        || h > 23
+        || mi > 59
+        || s > 60
+    {
         return None;
     }
-    Some(civil_to_seconds(y as i64, mo, d, h, mi, s))
+    let naive = civil_to_seconds(y as i64, mo, d, h, mi, s);
+    let mut rest = &b[19..];
+    if let Some(r) = rest.strip_prefix(b".") {
+        let digits = r.iter().take_while(|c| c.is_ascii_digit()).count();
+        if digits == 0 {
+            return None;
+        }
+        rest = &r[digits..];
+    }
+    let rest = rest.strip_prefix(b" ").unwrap_or(rest);
+    let offset_s: i64 = match rest {
+        [] => return Some((naive, false)),
+        b"Z" | b"z" | b"UTC" | b"GMT" => 0,
+        [sign @ (b'+' | b'-'), tail @ ..] => {
+            let digits: Vec<u8> = tail.iter().copied().filter(|c| *c != b':').collect();
+            if digits.iter().any(|c| !c.is_ascii_digit())
+                || !(digits.len() == 2 || digits.len() == 4)
+                || (tail.len() == 5 && tail[2] != b':')
+            {
+                return None;
+            }
+            let v = |i: usize| (digits[i] - b'0') as i64;
+            let (oh, om) = (
+                v(0) * 10 + v(1),
+                if digits.len() == 4 {
+                    v(2) * 10 + v(3)
+                } else {
+                    0
+                },
+            );
+            if oh > 14 || om > 59 {
+                return None;
+            }
+            let o = oh * 3600 + om * 60;
+            if *sign == b'-' { -o } else { o }
+        }
+        _ => return None,
+    };
+    Some((utc_to_new_york(naive - offset_s), true))
+}
+
+/// [`parse_datetime_zoned`] without the flag.
+pub fn parse_datetime(b: &[u8]) -> Option<i64> {
+    parse_datetime_zoned(b).map(|(s, _)| s)
 }
 
 fn parse_f64(b: &[u8]) -> Option<f64> {
@@ -321,15 +440,15 @@ fn parse_fields(fields: &[&[u8]], l: &Layout) -> std::result::Result<RawRow, Str
         return Err(format!("{} fields, expected {}", fields.len(), l.width));
     }
     let dt = |i: usize, what: &str| {
-        parse_datetime(fields[i].trim_ascii())
+        parse_datetime_zoned(fields[i].trim_ascii())
             .ok_or_else(|| format!("bad {what} `{}`", String::from_utf8_lossy(fields[i])))
     };
     let num = |i: usize, what: &str| {
         parse_f64(fields[i])
             .ok_or_else(|| format!("bad {what} `{}`", String::from_utf8_lossy(fields[i])))
     };
-    let pickup = dt(l.pickup, "pickup time")?;
-    let dropoff = dt(l.dropoff, "drop-off time")?;
+    let (pickup, zoned_pickup) = dt(l.pickup, "pickup time")?;
+    let (dropoff, zoned_dropoff) = dt(l.dropoff, "drop-off time")?;
     let distance_miles = num(l.distance, "trip_distance")?;
     let ends = match l.ends {
         EndColumns::Points {
@@ -362,6 +481,7 @@ fn parse_fields(fields: &[&[u8]], l: &Layout) -> std::result::Result<RawRow, Str
         dropoff,
         distance_miles,
         ends,
+        zoned: zoned_pickup || zoned_dropoff,
     })
 }
 
@@ -403,6 +523,7 @@ fn parse_block(
         };
         match parsed {
             Ok(row) => {
+                report.rows_with_offset += u64::from(row.zoned);
                 if let Some(t) = filter.keep(row, (file_id << 40) ^ line, &mut report) {
                     out.push(t);
                 }
@@ -411,6 +532,38 @@ fn parse_block(
         }
     }
     (out, report)
+}
+
+/// Opens a CSV file, decompressing `.gz`, `.zst` and `.bz2` transparently (recognised by
+/// their magic bytes, so a misnamed file reads too): the TLC and its mirrors ship them.
+pub fn open_maybe_compressed(path: &Path) -> Result<Box<dyn Read + Send>> {
+    let io = |e: std::io::Error| EngineError::Io {
+        path: path.to_path_buf(),
+        source: e,
+    };
+    let mut magic = [0u8; 4];
+    let n = {
+        let mut f = std::fs::File::open(path).map_err(io)?;
+        let mut n = 0;
+        while n < magic.len() {
+            match f.read(&mut magic[n..]).map_err(io)? {
+                0 => break,
+                k => n += k,
+            }
+        }
+        n
+    };
+    let f = std::io::BufReader::new(std::fs::File::open(path).map_err(io)?);
+    let m = &magic[..n];
+    Ok(if m.starts_with(&[0x1f, 0x8b]) {
+        Box::new(flate2::read::MultiGzDecoder::new(f))
+    } else if m.starts_with(&[0x28, 0xb5, 0x2f, 0xfd]) {
+        Box::new(zstd::stream::read::Decoder::with_buffer(f).map_err(io)?)
+    } else if m.starts_with(b"BZh") {
+        Box::new(bzip2::read::MultiBzDecoder::new(f))
+    } else {
+        Box::new(f)
+    })
 }
 
 /// Block size for parallel CSV parsing.
@@ -428,7 +581,7 @@ pub fn read_csv(
         path: path.to_path_buf(),
         source: e,
     };
-    let mut f = std::fs::File::open(path).map_err(io)?;
+    let mut f = open_maybe_compressed(path)?;
     let mut carry: Vec<u8> = Vec::new();
     let mut buf = vec![0u8; BLOCK];
     // Header: read until the first newline.
@@ -500,13 +653,27 @@ pub fn read_csv(
     Ok(out)
 }
 
-/// Seconds of a timestamp cell, any unit, or a datetime string.
-fn seconds_at(col: &ArrayRef, i: usize) -> Option<i64> {
+/// Naive New York seconds of a timestamp cell (any unit; a time zone makes the value a
+/// UTC instant, converted) or a datetime string, and whether it was zoned.
+fn seconds_at(col: &ArrayRef, i: usize) -> Option<(i64, bool)> {
     use arrow_array::cast::AsArray;
-    use arrow_array::types::*;
     if col.is_null(i) {
         return None;
     }
+    match col.data_type() {
+        DataType::Utf8 => parse_datetime_zoned(col.as_string::<i32>().value(i).as_bytes()),
+        DataType::LargeUtf8 => parse_datetime_zoned(col.as_string::<i64>().value(i).as_bytes()),
+        DataType::Timestamp(_, Some(_)) => {
+            raw_seconds_at(col, i).map(|s| (utc_to_new_york(s), true))
+        }
+        _ => raw_seconds_at(col, i).map(|s| (s, false)),
+    }
+}
+
+/// Seconds of a timestamp cell as stored.
+fn raw_seconds_at(col: &ArrayRef, i: usize) -> Option<i64> {
+    use arrow_array::cast::AsArray;
+    use arrow_array::types::*;
     Some(match col.data_type() {
         DataType::Timestamp(TimeUnit::Second, _) => {
             col.as_primitive::<TimestampSecondType>().value(i)
@@ -523,8 +690,6 @@ fn seconds_at(col: &ArrayRef, i: usize) -> Option<i64> {
             .as_primitive::<TimestampNanosecondType>()
             .value(i)
             .div_euclid(1_000_000_000),
-        DataType::Utf8 => return parse_datetime(col.as_string::<i32>().value(i).as_bytes()),
-        DataType::LargeUtf8 => return parse_datetime(col.as_string::<i64>().value(i).as_bytes()),
         _ => return None,
     })
 }
@@ -612,13 +777,15 @@ pub fn read_parquet(
                 number_at(&ds, i),
                 ends,
             ) {
-                (Some(pickup), Some(dropoff), Some(distance_miles), Some(ends)) => {
+                (Some((pickup, zp)), Some((dropoff, zd)), Some(distance_miles), Some(ends)) => {
                     let row = RawRow {
                         pickup,
                         dropoff,
                         distance_miles,
                         ends,
+                        zoned: zp || zd,
                     };
+                    report.rows_with_offset += u64::from(row.zoned);
                     if let Some(t) = filter.keep(row, (file_id << 40) ^ row_no, report) {
                         out.push(t);
                     }
@@ -634,7 +801,8 @@ pub fn read_parquet(
     Ok(out)
 }
 
-/// Reads a trip file by its extension (`.parquet`, otherwise CSV).
+/// Reads a trip file by its extension (`.parquet`, otherwise CSV, plain or compressed:
+/// `.csv.gz`, `.csv.zst`, `.csv.bz2`).
 pub fn read_trips(
     path: &Path,
     file_id: u64,
@@ -665,6 +833,113 @@ mod tests {
         );
         assert_eq!(parse_datetime(b"2016-13-06 04:00:00"), None);
         assert_eq!(parse_datetime(b"06/06/2016 04:00"), None);
+    }
+
+    #[test]
+    fn impossible_dates_and_trailing_junk_are_rejected() {
+        assert_eq!(parse_datetime(b"2016-06-31 04:00:00"), None);
+        assert_eq!(parse_datetime(b"2015-02-29 04:00:00"), None);
+        assert!(parse_datetime(b"2016-02-29 04:00:00").is_some());
+        assert_eq!(parse_datetime(b"2016-06-06 04:00:00 tomorrow"), None);
+        assert_eq!(parse_datetime(b"2016-06-06 04:00:00+2:00"), None);
+    }
+
+    #[test]
+    fn offsets_become_new_york_local_time() {
+        let local = parse_datetime(b"2016-06-06 04:00:00").unwrap();
+        // June: EDT, UTC-4.
+        for s in [
+            &b"2016-06-06T08:00:00Z"[..],
+            b"2016-06-06 08:00:00 UTC",
+            b"2016-06-06T10:00:00+02:00",
+            b"2016-06-06T10:00:00.250+0200",
+            b"2016-06-06 03:00:00-05",
+        ] {
+            assert_eq!(parse_datetime_zoned(s), Some((local, true)), "{s:?}");
+        }
+        // January: EST, UTC-5.
+        assert_eq!(
+            parse_datetime(b"2016-01-15T17:30:00Z"),
+            parse_datetime(b"2016-01-15 12:30:00")
+        );
+        // The changes of 2016: 13 March 07:00 UTC, 6 November 06:00 UTC.
+        let at = |s: &[u8]| parse_datetime(s).unwrap();
+        assert_eq!(at(b"2016-03-13T06:59:59Z"), at(b"2016-03-13 01:59:59"));
+        assert_eq!(at(b"2016-03-13T07:00:00Z"), at(b"2016-03-13 03:00:00"));
+        assert_eq!(at(b"2016-11-06T05:59:59Z"), at(b"2016-11-06 01:59:59"));
+        assert_eq!(at(b"2016-11-06T06:00:00Z"), at(b"2016-11-06 01:00:00"));
+        // 2006 rules: first Sunday of April (2nd), last of October (29th).
+        assert_eq!(at(b"2006-04-02T07:00:00Z"), at(b"2006-04-02 03:00:00"));
+        assert_eq!(at(b"2006-10-29T06:00:00Z"), at(b"2006-10-29 01:00:00"));
+    }
+
+    mod fuzz {
+        //! Property tests: no row, however malformed, makes the parser panic.
+        use super::super::*;
+        use proptest::prelude::*;
+
+        const HEADER: &str = "VendorID,tpep_pickup_datetime,tpep_dropoff_datetime,passenger_count,\
+            trip_distance,pickup_longitude,pickup_latitude,RatecodeID,store_and_fwd_flag,\
+            dropoff_longitude,dropoff_latitude,payment_type,fare_amount,extra,mta_tax,\
+            tip_amount,tolls_amount,improvement_surcharge,total_amount";
+
+        /// A field: plausible values, edge cases and junk.
+        fn field() -> impl Strategy<Value = String> {
+            prop_oneof![
+                Just("2016-06-09 21:06:36".to_string()),
+                Just("2016-06-31 25:61:61".to_string()),
+                Just("2016-06-09T21:06:36.5+02:00".to_string()),
+                Just("2016-06-09 21:06:36Z".to_string()),
+                Just("-73.99".to_string()),
+                Just("40.75".to_string()),
+                Just("NaN".to_string()),
+                Just("-inf".to_string()),
+                Just("1e308".to_string()),
+                Just(String::new()),
+                Just("\"".to_string()),
+                any::<f64>().prop_map(|v| v.to_string()),
+                any::<i64>().prop_map(|v| v.to_string()),
+                "[ -~]{0,24}",
+            ]
+        }
+
+        fn layout(header: &str) -> Layout {
+            let names: Vec<String> = header.split(',').map(|s| s.trim().to_string()).collect();
+            Layout::from_names(&names, "fuzz.csv").unwrap()
+        }
+
+        proptest! {
+            #![proptest_config(ProptestConfig::with_cases(256))]
+
+            #[test]
+            fn rows_of_plausible_fields_never_panic(
+                rows in proptest::collection::vec(proptest::collection::vec(field(), 0..22), 0..12)
+            ) {
+                let text: Vec<String> = rows.iter().map(|r| r.join(",")).collect();
+                let block = text.join("\n");
+                let rules = CleaningRules::default();
+                let filter = TripFilter::rules_only(&rules);
+                let (trips, report) =
+                    parse_block(block.as_bytes(), 2, &layout(HEADER), 0, "fuzz.csv", &filter);
+                prop_assert!(report.rows_kept as usize == trips.len());
+                prop_assert!(trips.iter().all(|t| t.distance_m.is_finite() && t.dropoff_s > t.pickup_s));
+            }
+
+            #[test]
+            fn arbitrary_bytes_never_panic(block in proptest::collection::vec(any::<u8>(), 0..600)) {
+                let rules = CleaningRules::default();
+                let filter = TripFilter::rules_only(&rules);
+                let zones = "tpep_pickup_datetime,tpep_dropoff_datetime,trip_distance,PULocationID,DOLocationID";
+                for h in [HEADER, zones] {
+                    let _ = parse_block(&block, 2, &layout(h), 0, "fuzz.csv", &filter);
+                }
+            }
+
+            #[test]
+            fn datetimes_never_panic(b in proptest::collection::vec(any::<u8>(), 0..40)) {
+                let _ = parse_datetime_zoned(&b);
+            }
+        }
     }
 
     #[test]

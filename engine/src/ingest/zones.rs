@@ -191,6 +191,66 @@ impl TaxiZones {
         })
     }
 
+    /// An error naming the likely cause when no zone lies in the service area: the
+    /// file's coordinates are projected (feet or metres, such as the TLC's own NY State
+    /// Plane, EPSG:2263), its axes are swapped (lat, lon), or it covers another place.
+    /// `zones_in_area` is what [`ZoneGrid::assign`] found.
+    pub fn check_in_area(
+        &self,
+        path: &Path,
+        area: &crate::geo::LonLatBox,
+        zones_in_area: usize,
+    ) -> Result<()> {
+        if zones_in_area > 0 {
+            return Ok(());
+        }
+        let mut b = [
+            f64::INFINITY,
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+            f64::NEG_INFINITY,
+        ];
+        for z in &self.zones {
+            b = [
+                b[0].min(z.bbox[0]),
+                b[1].min(z.bbox[1]),
+                b[2].max(z.bbox[2]),
+                b[3].max(z.bbox[3]),
+            ];
+        }
+        let overlaps = |x0: f64, y0: f64, x1: f64, y1: f64| {
+            x0 <= area.lon_max && x1 >= area.lon_min && y0 <= area.lat_max && y1 >= area.lat_min
+        };
+        let cause =
+            if b[0].abs() > 180.0 || b[2].abs() > 180.0 || b[1].abs() > 90.0 || b[3].abs() > 90.0 {
+                "its coordinates are not degrees: the file looks projected (feet or metres, e.g. \
+             the TLC's NY State Plane, EPSG:2263); convert it to WGS84 lon/lat (EPSG:4326)"
+                    .to_string()
+            } else if overlaps(b[1], b[0], b[3], b[2]) {
+                "its axes look swapped (lat, lon instead of GeoJSON's lon, lat)".to_string()
+            } else {
+                "it covers another place than the service area (check the file, or the rules' \
+             service_area)"
+                    .to_string()
+            };
+        Err(EngineError::Input {
+            path: path.to_path_buf(),
+            message: format!(
+                "0 of {} zones lie in the service area (lon {}..{}, lat {}..{}; the file spans \
+                 x {:.4}..{:.4}, y {:.4}..{:.4}): {cause}",
+                self.ids().len(),
+                area.lon_min,
+                area.lon_max,
+                area.lat_min,
+                area.lat_max,
+                b[0],
+                b[2],
+                b[1],
+                b[3]
+            ),
+        })
+    }
+
     /// The zones, sorted by id.
     pub fn zones(&self) -> &[Zone] {
         &self.zones

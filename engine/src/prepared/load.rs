@@ -57,6 +57,120 @@ fn read_trip_file(path: &Path, start: i64) -> Result<Vec<(Trip, CleanTrip)>> {
     Ok(out)
 }
 
+/// Refuses trip rows a run cannot replay (a scenario edited or written by another tool):
+/// a repeated `trip_id`, a drop-off before its pickup, a non-finite or out-of-range
+/// coordinate or distance. Each error names the file, the column and the row.
+fn check_trips(path: &Path, rows: &[(Trip, CleanTrip)]) -> Result<()> {
+    for (i, (t, c)) in rows.iter().enumerate() {
+        let row = i + 1;
+        if c.dropoff_s < c.pickup_s {
+            return Err(err(
+                path,
+                format!(
+                    "row {row} (trip_id {}): dropoff_time precedes pickup_time",
+                    t.id
+                ),
+            ));
+        }
+        for (name, v, lim) in [
+            ("pickup_lon", c.o_lon, 180.0),
+            ("pickup_lat", c.o_lat, 90.0),
+            ("dropoff_lon", c.d_lon, 180.0),
+            ("dropoff_lat", c.d_lat, 90.0),
+        ] {
+            if !v.is_finite() || v.abs() > lim {
+                return Err(err(
+                    path,
+                    format!(
+                        "row {row} (trip_id {}): column `{name}` = {v}, expected a finite degree in -{lim}..={lim}",
+                        t.id
+                    ),
+                ));
+            }
+        }
+        if !(c.distance_m.is_finite() && c.distance_m >= 0.0) {
+            return Err(err(
+                path,
+                format!(
+                    "row {row} (trip_id {}): column `distance_m` = {}, expected a finite distance >= 0",
+                    t.id, c.distance_m
+                ),
+            ));
+        }
+    }
+    let mut ids: Vec<(u64, usize)> = rows
+        .iter()
+        .enumerate()
+        .map(|(i, (t, _))| (t.id, i + 1))
+        .collect();
+    ids.sort_unstable();
+    if let Some(w) = ids.windows(2).find(|w| w[0].0 == w[1].0) {
+        return Err(err(
+            path,
+            format!(
+                "trip_id {} appears more than once (rows {} and {}): every request needs its own id",
+                w[0].0, w[0].1, w[1].1
+            ),
+        ));
+    }
+    Ok(())
+}
+
+/// Refuses a `scenario.json` whose geometry would make a run divide by zero, overflow
+/// or allocate without bound (a file edited by hand or damaged).
+fn check_meta(path: &Path, meta: &ScenarioMeta) -> Result<()> {
+    let g = &meta.grid;
+    let p = &meta.projection;
+    if !(g.cell_m.is_finite() && g.cell_m > 0.0 && g.min.is_finite()) {
+        return Err(err(
+            path,
+            format!(
+                "grid: cell_m = {}, min = {}: expected a positive cell and a finite corner",
+                g.cell_m, g.min
+            ),
+        ));
+    }
+    if g.cols == 0 || g.rows == 0 || g.cols as u64 * g.rows as u64 > u32::MAX as u64 {
+        return Err(err(
+            path,
+            format!(
+                "grid: {} x {} cells: expected at least one and at most {} cells",
+                g.cols,
+                g.rows,
+                u32::MAX
+            ),
+        ));
+    }
+    crate::budget::check(
+        &format!("the scenario's grid ({} x {} cells)", g.cols, g.rows),
+        g.cols as f64 * g.rows as f64 * crate::budget::BYTES_PER_CELL as f64,
+        "scenario.json grid",
+        format!("{} x {}", g.cols, g.rows),
+    )?;
+    if !(p.lat0.is_finite() && p.lat0.abs() < 89.0 && p.lon0.is_finite() && p.lon0.abs() <= 180.0) {
+        return Err(err(
+            path,
+            format!(
+                "projection: lon0 = {}, lat0 = {}: expected finite degrees (|lat0| < 89)",
+                p.lon0, p.lat0
+            ),
+        ));
+    }
+    if meta.region_cells == 0 {
+        return Err(err(path, "region_cells = 0: expected at least one cell"));
+    }
+    if meta.requests_span.1 <= meta.requests_span.0 {
+        return Err(err(
+            path,
+            format!(
+                "requests_span {:?}: expected a start before its end",
+                meta.requests_span
+            ),
+        ));
+    }
+    Ok(())
+}
+
 /// Loads a prepared scenario for a run configured by `config` (its `sim.start` must lie in
 /// the scenario's test window).
 pub fn load(dir: &Path, config: &SimConfig) -> Result<Scenario> {
@@ -74,6 +188,7 @@ pub fn load(dir: &Path, config: &SimConfig) -> Result<Scenario> {
     }
     let meta: ScenarioMeta =
         serde_json::from_value(raw).map_err(|e| err(&meta_path, format!("malformed: {e}")))?;
+    check_meta(&meta_path, &meta)?;
     let start: NaiveDateTime = config.start_time()?;
     let start_s = start.and_utc().timestamp();
     let end_s = start_s + config.sim.duration_min as i64 * 60;
@@ -100,10 +215,21 @@ pub fn load(dir: &Path, config: &SimConfig) -> Result<Scenario> {
         t.dest = proj.to_local(c.d_lon, c.d_lat);
         t
     };
-    let mut pool: Vec<Trip> = read_trip_file(&dir.join("requests.parquet"), start_s)?
-        .into_iter()
-        .map(to_trip)
-        .collect();
+    if let Some((h, f)) = meta
+        .congestion
+        .iter()
+        .enumerate()
+        .find(|(_, f)| !(f.is_finite() && **f > 0.0))
+    {
+        return Err(err(
+            &meta_path,
+            format!("congestion[{h}] = {f}: expected a positive, finite factor"),
+        ));
+    }
+    let requests_path = dir.join("requests.parquet");
+    let rows = read_trip_file(&requests_path, start_s)?;
+    check_trips(&requests_path, &rows)?;
+    let mut pool: Vec<Trip> = rows.into_iter().map(to_trip).collect();
     trips::sort_for_replay(&mut pool);
     let end = end_s - start_s;
     let run_trips: Vec<Trip> = pool
@@ -111,10 +237,10 @@ pub fn load(dir: &Path, config: &SimConfig) -> Result<Scenario> {
         .filter(|t| t.request_s >= 0 && t.request_s < end)
         .copied()
         .collect();
-    let mut history: Vec<Trip> = read_trip_file(&dir.join("history.parquet"), start_s)?
-        .into_iter()
-        .map(to_trip)
-        .collect();
+    let history_path = dir.join("history.parquet");
+    let rows = read_trip_file(&history_path, start_s)?;
+    check_trips(&history_path, &rows)?;
+    let mut history: Vec<Trip> = rows.into_iter().map(to_trip).collect();
     trips::sort_for_replay(&mut history);
 
     let network = match meta.network {
@@ -204,6 +330,16 @@ fn read_network(dir: &Path, proj: &crate::geo::Projection) -> Result<RoadNetwork
         let lon = column::<Float64Type>(&b, "lon", &nodes_path)?;
         let lat = column::<Float64Type>(&b, "lat", &nodes_path)?;
         for i in 0..b.num_rows() {
+            let (x, y) = (lon.value(i), lat.value(i));
+            if !(x.is_finite() && y.is_finite() && x.abs() <= 180.0 && y.abs() <= 90.0) {
+                return Err(err(
+                    &nodes_path,
+                    format!(
+                        "road network: node {} has lon/lat ({x}, {y}), expected finite degrees",
+                        nodes.len()
+                    ),
+                ));
+            }
             nodes.push(RoadNode {
                 pos: proj.to_local(lon.value(i), lat.value(i)),
                 source_id: sid.value(i),
@@ -218,6 +354,17 @@ fn read_network(dir: &Path, proj: &crate::geo::Projection) -> Result<RoadNetwork
         let len = column::<Float32Type>(&b, "length_m", &edges_path)?;
         let time = column::<Float32Type>(&b, "time_s", &edges_path)?;
         for i in 0..b.num_rows() {
+            let (l, t) = (len.value(i), time.value(i));
+            if !(l.is_finite() && l >= 0.0 && t.is_finite() && t > 0.0) {
+                return Err(err(
+                    &edges_path,
+                    format!(
+                        "road network: edge {} has length_m = {l}, time_s = {t}; expected a \
+                         finite length >= 0 and a positive, finite time",
+                        edges.len()
+                    ),
+                ));
+            }
             edges.push((
                 from.value(i),
                 to.value(i),

@@ -112,6 +112,9 @@ pub struct PrepareSpec {
     pub region_cells: u32,
     /// Directory of cached travel-time tables (keyed by checksums), if any.
     pub cache: Option<PathBuf>,
+    /// Replace an earlier scenario in `out` even if the directory holds files movi did
+    /// not write (they are kept; only movi's files are replaced).
+    pub force: bool,
 }
 
 /// How `movi prepare` cuts the service area into cells.
@@ -373,43 +376,28 @@ pub fn prepare(spec: &PrepareSpec) -> Result<PrepareReport> {
             expected: "at least one trip file".into(),
         });
     }
-    let tmp = spec.out.with_file_name(format!(
-        ".{}.partial-{}",
-        spec.out
-            .file_name()
-            .and_then(|n| n.to_str())
-            .unwrap_or("scenario"),
-        std::process::id()
-    ));
+    spec.rules.validate()?;
+    if !(1..=1000).contains(&spec.region_cells) {
+        return Err(EngineError::ConfigValue {
+            field: "--region-cells".into(),
+            value: spec.region_cells.to_string(),
+            expected: "1..=1000 cells".into(),
+        });
+    }
+    // Directory handling (crate::outdir): never over a run, never deleting files movi
+    // did not write, no partial directory left by this prepare or a killed earlier one.
+    crate::outdir::guard_prepare_out(&spec.out)?;
+    let (out, tmp) = crate::outdir::partial_dir(&spec.out)?;
+    crate::outdir::sweep_stale_partials(&out)?;
+    crate::outdir::check_scenario_out(&out, spec.force)?;
     let _ = std::fs::remove_dir_all(&tmp);
     std::fs::create_dir_all(&tmp).map_err(|e| EngineError::Io {
         path: tmp.clone(),
         source: e,
     })?;
-    let result = prepare_into(spec, &tmp);
-    match result {
+    match prepare_into(spec, &tmp) {
         Ok(report) => {
-            if spec.out.exists() {
-                if !spec.out.join("scenario.json").exists()
-                    && std::fs::read_dir(&spec.out)
-                        .map(|mut d| d.next().is_some())
-                        .unwrap_or(true)
-                {
-                    let _ = std::fs::remove_dir_all(&tmp);
-                    return Err(err(
-                        &spec.out,
-                        "exists and is not a prepared scenario; refusing to replace it",
-                    ));
-                }
-                std::fs::remove_dir_all(&spec.out).map_err(|e| EngineError::Io {
-                    path: spec.out.clone(),
-                    source: e,
-                })?;
-            }
-            std::fs::rename(&tmp, &spec.out).map_err(|e| EngineError::Io {
-                path: spec.out.clone(),
-                source: e,
-            })?;
+            crate::outdir::install_scenario(&tmp, &out, spec.force)?;
             Ok(report)
         }
         Err(e) => {
@@ -432,19 +420,8 @@ fn prepare_into(spec: &PrepareSpec, dir: &Path) -> Result<PrepareReport> {
     let regions = RegionGrid::new(grid, spec.region_cells);
     let zones = TaxiZones::from_geojson(&spec.zones)?;
     let zone_grid = ZoneGrid::assign(&zones, &grid, &projection);
-    if zone_grid.zones_in_area.is_empty() {
-        return Err(err(
-            &spec.zones,
-            format!(
-                "none of its {} zones lies in the service area (lon {}..{}, lat {}..{}): is the file in another coordinate system (e.g. feet, EPSG:2263) or are its axes swapped? Zones must be WGS84 lon/lat",
-                zones.ids().len(),
-                area.lon_min,
-                area.lon_max,
-                area.lat_min,
-                area.lat_max
-            ),
-        ));
-    }
+    // An error naming the likely cause (projected coordinates, swapped axes).
+    zones.check_in_area(&spec.zones, &area, zone_grid.zones_in_area.len())?;
     let road = match &spec.network {
         Some(path) => {
             let source = read_network(path)?;

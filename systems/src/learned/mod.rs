@@ -9,8 +9,11 @@
 //!
 //! `models.eta`, `models.demand` and `models.dqn` choose them: `auto` takes the weights
 //! shipped in `assets/models/` (embedded at build time) when the scenario is the one they
-//! were trained on — same road network checksum and grid — and the non-learned model
-//! otherwise; a path loads a checkpoint, refusing one of another kind, feature set or grid.
+//! were trained on — same road network checksum and grid, and inside the area its
+//! coordinate features learned (a city moved elsewhere falls back, with a warning) — and
+//! the non-learned model otherwise; a path loads a checkpoint, refusing one of another
+//! kind, feature set or grid, one whose normalisation has a zero or non-finite standard
+//! deviation, and one applied to a scenario far outside the area it learned.
 
 pub mod demand;
 pub mod eta;
@@ -62,15 +65,117 @@ pub fn load_builtin(entry: (&str, &[u8], &str)) -> Result<Loaded, SystemsError> 
     Ok(checkpoint::load_bytes(weights, sidecar, &label)?)
 }
 
-/// The built-in checkpoint if it was trained on `scenario`.
+/// Refuses a checkpoint whose normalisation would divide by zero or is not finite (a
+/// feature constant in its training data, or a damaged sidecar).
+pub fn check_normalisation(loaded: &Loaded) -> Result<(), SystemsError> {
+    let n = &loaded.sidecar.normalisation;
+    let bad = |what: String| {
+        Err(SystemsError::Scenario(format!(
+            "model {}: its sidecar's {what}; a model normalised so cannot be used (retrain it)",
+            loaded.source.display()
+        )))
+    };
+    for (i, (m, s)) in n.input_mean.iter().zip(&n.input_std).enumerate() {
+        let name = loaded.sidecar.features.get(i).map_or("?", String::as_str);
+        if !(s.is_finite() && *s > 0.0) {
+            return bad(format!(
+                "input_std[{i}] (feature {name}) is {s}, expected > 0"
+            ));
+        }
+        if !m.is_finite() {
+            return bad(format!("input_mean[{i}] (feature {name}) is {m}"));
+        }
+    }
+    if !(n.target_std.is_finite() && n.target_std > 0.0 && n.target_mean.is_finite()) {
+        return bad(format!(
+            "target normalisation is mean {} std {}, expected a finite mean and std > 0",
+            n.target_mean, n.target_std
+        ));
+    }
+    Ok(())
+}
+
+/// How many training standard deviations a scenario's coordinates may lie from the
+/// mean of a model's coordinate features (a city spans about ±2.5).
+const MAX_COORD_Z: f32 = 6.0;
+
+/// Why `scenario` lies outside the area a model learned, if it does: a corner of its
+/// grid is more than [`MAX_COORD_Z`] training standard deviations away in a latitude or
+/// longitude feature (the synthetic city moved to latitude 60, say).
+pub fn outside_domain(loaded: &Loaded, scenario: &Scenario) -> Option<String> {
+    let n = &loaded.sidecar.normalisation;
+    let corners =
+        [scenario.grid.min, scenario.grid.max()].map(|p| scenario.projection.to_lonlat(p));
+    for (i, f) in loaded.sidecar.features.iter().enumerate() {
+        let lat = f.ends_with("_lat");
+        if !(lat || f.ends_with("_lon")) {
+            continue;
+        }
+        let (Some(m), Some(s)) = (n.input_mean.get(i), n.input_std.get(i)) else {
+            continue;
+        };
+        for c in corners {
+            let v = (if lat { c.1 } else { c.0 }) as f32;
+            let z = (v - m) / s;
+            if !(z.abs() <= MAX_COORD_Z) {
+                return Some(format!(
+                    "the scenario's {f} reaches {v:.3}, {z:.0} standard deviations from the \
+                     model's training mean {m:.3} (at most {MAX_COORD_Z})"
+                ));
+            }
+        }
+    }
+    None
+}
+
+/// The built-in checkpoint if it was trained on `scenario` (same stamp, and the scenario
+/// inside the area it learned; a stamp that matches a city moved elsewhere falls back
+/// with a warning).
 fn builtin_for(
     entry: Option<(&'static str, &'static [u8], &'static str)>,
     scenario: &Scenario,
 ) -> Result<Option<Loaded>, SystemsError> {
-    let Some(entry) = entry else { return Ok(None) };
+    let (loaded, warning) = builtin_applies(entry, scenario)?;
+    if let Some(w) = warning {
+        eprintln!("warning: {w}");
+    }
+    Ok(loaded)
+}
+
+/// [`builtin_for`] without printing: the checkpoint if it applies, else why not when the
+/// reason deserves a warning (the stamp matches, the place does not).
+fn builtin_applies(
+    entry: Option<(&'static str, &'static [u8], &'static str)>,
+    scenario: &Scenario,
+) -> Result<(Option<Loaded>, Option<String>), SystemsError> {
+    let Some(entry) = entry else {
+        return Ok((None, None));
+    };
     let loaded = load_builtin(entry)?;
     let here = ScenarioStamp::of(scenario);
-    Ok((ScenarioStamp::recorded(&loaded).as_ref() == Some(&here)).then_some(loaded))
+    if ScenarioStamp::recorded(&loaded).as_ref() != Some(&here) {
+        return Ok((None, None));
+    }
+    check_normalisation(&loaded)?;
+    if let Some(why) = outside_domain(&loaded, scenario) {
+        let w = format!(
+            "not using the built-in {}: {why}; the non-learned model runs instead",
+            loaded.source.display()
+        );
+        return Ok((None, Some(w)));
+    }
+    Ok((Some(loaded), None))
+}
+
+/// A checkpoint named by path: loaded, its normalisation checked, and refused where the
+/// scenario lies outside the area it learned.
+fn checkpoint_for(path: &str, scenario: &Scenario) -> Result<Loaded, SystemsError> {
+    let loaded = checkpoint::load_file(Path::new(path))?;
+    check_normalisation(&loaded)?;
+    if let Some(why) = outside_domain(&loaded, scenario) {
+        return Err(SystemsError::Scenario(format!("model {path}: {why}")));
+    }
+    Ok(loaded)
 }
 
 /// The travel-time provider `models.eta` names.
@@ -90,7 +195,7 @@ pub fn travel_times(
             None => Ok(road()),
         },
         path => {
-            let loaded = checkpoint::load_file(Path::new(path))?;
+            let loaded = checkpoint_for(path, scenario)?;
             Ok(Box::new(eta::LearnedEta::new(loaded, scenario)?))
         }
     }
@@ -123,7 +228,7 @@ pub fn demand_model(
             }
         }
         path => {
-            let loaded = checkpoint::load_file(Path::new(path))?;
+            let loaded = checkpoint_for(path, scenario)?;
             Ok(Box::new(demand::CnnDemand::new(
                 loaded,
                 config,
@@ -162,11 +267,8 @@ pub fn model_inputs(
         }
         Ok(())
     };
-    let here = ScenarioStamp::of(scenario);
     let trained_here = |b: Option<(&'static str, &'static [u8], &'static str)>| {
-        b.and_then(|e| load_builtin(e).ok())
-            .and_then(|l| ScenarioStamp::recorded(&l))
-            .is_some_and(|s| s == here)
+        builtin_applies(b, scenario).is_ok_and(|(l, _)| l.is_some())
     };
     add(
         "model.eta",
