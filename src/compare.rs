@@ -120,8 +120,7 @@ pub fn compare(dir: &Path, average_over: &[String]) -> Result<String> {
     dirs.sort();
     // group -> problems; (path without seed) -> (config without seed, first point having it)
     let mut problems: BTreeMap<String, Vec<String>> = BTreeMap::new();
-    let mut configs: BTreeMap<String, (String, Vec<(serde_json::Value, String)>)> =
-        BTreeMap::new();
+    let mut configs: BTreeMap<String, (String, Vec<(serde_json::Value, String)>)> = BTreeMap::new();
     // group (path without seed and averaged axes) -> seed -> metric -> values
     let mut per_seed: BTreeMap<String, BTreeMap<String, BTreeMap<&str, Vec<f64>>>> =
         BTreeMap::new();

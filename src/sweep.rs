@@ -5,7 +5,7 @@
 //! then seed — so `--list` and `--point K` agree on every machine, and a Slurm job array
 //! (`--emit-slurm`) runs point `$SLURM_ARRAY_TASK_ID` per task into the same layout:
 //! `DIR/policy=rhc/lambda=20/horizon=3/seed=1/{summary,timeseries,...}.parquet` (values
-//! percent-encoded where they hold anything but letters, digits and `._+-`, so that a path
+//! percent-encoded where they hold anything but letters, digits and `._+-:`, so that a path
 //! value stays one level). A point whose `manifest.json` is complete, records the same
 //! configuration and whose listed outputs all match their recorded size and SHA-256 is
 //! skipped on a rerun; anything else (a crash, a changed config, a deleted or truncated
@@ -149,7 +149,7 @@ pub fn points(
 pub fn encode_value(v: &str) -> String {
     let mut out = String::with_capacity(v.len());
     for b in v.bytes() {
-        if b.is_ascii_alphanumeric() || b"._+-".contains(&b) {
+        if b.is_ascii_alphanumeric() || b"._+-:".contains(&b) {
             out.push(b as char);
         } else {
             out.push_str(&format!("%{b:02X}"));

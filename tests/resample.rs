@@ -169,6 +169,7 @@ fn the_pooled_resampler_is_closer_to_the_real_dense_slice_than_the_hour_of_week_
         seed: 1,
         region_cells: 5,
         cache: None,
+        force: false,
     })
     .unwrap();
 

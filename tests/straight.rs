@@ -33,6 +33,7 @@ fn spec(out: &Path, network: Option<PathBuf>) -> PrepareSpec {
         seed: 1,
         region_cells: 5,
         cache: None,
+        force: false,
     }
 }
 

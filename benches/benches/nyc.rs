@@ -47,6 +47,7 @@ fn spec(out: &Path) -> PrepareSpec {
         seed: 1,
         region_cells: 5,
         cache: None,
+        force: false,
     }
 }
 

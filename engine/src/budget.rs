@@ -65,31 +65,42 @@ pub fn check(what: &str, estimate: f64, field: &str, value: impl ToString) -> Re
     Ok(())
 }
 
-/// Cells of the 150 m grid over a lon/lat box.
-pub fn service_area_cells(area: &LonLatBox) -> f64 {
+/// Cells of a grid of `cell_w × cell_h` metre cells over a lon/lat box.
+pub fn grid_cells(area: &LonLatBox, cell_w: f64, cell_h: f64) -> f64 {
     let p = Projection::new(area.lon_min, area.lat_min);
     let max = p.to_local(area.lon_max, area.lat_max);
-    ((max.x as f64 / CELL_M).ceil().max(1.0)) * ((max.y as f64 / CELL_M).ceil().max(1.0))
+    ((max.x as f64 / cell_w).ceil().max(1.0)) * ((max.y as f64 / cell_h).ceil().max(1.0))
 }
 
-/// The service grid of a prepare: its cells must fit in memory (and be countable in u32).
+/// Cells of the 150 m grid over a lon/lat box.
+pub fn service_area_cells(area: &LonLatBox) -> f64 {
+    grid_cells(area, CELL_M, CELL_M)
+}
+
+/// The service grid of a prepare, 150 m cells: it must fit in memory (and be countable
+/// in u32).
 pub fn check_service_area(area: &LonLatBox) -> Result<()> {
-    let cells = service_area_cells(area);
-    if cells > u32::MAX as f64 {
+    check_grid(area, CELL_M, CELL_M, "rules.service_area")
+}
+
+/// A grid of `cell_w × cell_h` metre cells over `area`; `field` names what to change.
+pub fn check_grid(area: &LonLatBox, cell_w: f64, cell_h: f64, field: &str) -> Result<()> {
+    let cells = grid_cells(area, cell_w, cell_h);
+    if !(cells <= u32::MAX as f64) {
         return Err(EngineError::ConfigValue {
-            field: "rules.service_area".into(),
-            value: format!("{area:?}"),
+            field: field.into(),
+            value: format!("{area:?}, cells {cell_w:.1} x {cell_h:.1} m"),
             expected: format!(
-                "an area of at most {} cells of 150 m (it would have {cells:.3e})",
+                "a grid of at most {} cells (it would have {cells:.3e})",
                 u32::MAX
             ),
         });
     }
     check(
-        &format!("the service grid ({cells:.3e} cells of 150 m)"),
+        &format!("the service grid ({cells:.3e} cells)"),
         cells * BYTES_PER_CELL as f64,
-        "rules.service_area",
-        format!("{area:?}"),
+        field,
+        format!("{area:?}, cells {cell_w:.1} x {cell_h:.1} m"),
     )
 }
 

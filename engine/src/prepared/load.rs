@@ -121,12 +121,13 @@ fn check_trips(path: &Path, rows: &[(Trip, CleanTrip)]) -> Result<()> {
 fn check_meta(path: &Path, meta: &ScenarioMeta) -> Result<()> {
     let g = &meta.grid;
     let p = &meta.projection;
-    if !(g.cell_m.is_finite() && g.cell_m > 0.0 && g.min.is_finite()) {
+    let positive = |v: f32| v.is_finite() && v > 0.0;
+    if !(positive(g.cell_w) && positive(g.cell_h) && g.min.is_finite()) {
         return Err(err(
             path,
             format!(
-                "grid: cell_m = {}, min = {}: expected a positive cell and a finite corner",
-                g.cell_m, g.min
+                "grid: cell_w = {}, cell_h = {}, min = {}: expected positive cells and a finite corner",
+                g.cell_w, g.cell_h, g.min
             ),
         ));
     }

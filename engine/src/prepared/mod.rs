@@ -377,6 +377,27 @@ pub fn prepare(spec: &PrepareSpec) -> Result<PrepareReport> {
         });
     }
     spec.rules.validate()?;
+    let (cell_w, cell_h) = match spec.cells {
+        CellSpec::Metres(m) => (m as f64, m as f64),
+        CellSpec::Degrees(d) => {
+            let k = crate::geo::EARTH_RADIUS_M * std::f64::consts::PI / 180.0 * d;
+            let lat = spec.rules.service_area.lat_min.to_radians().cos();
+            (k * lat, k)
+        }
+    };
+    if !(cell_w.is_finite() && cell_w > 0.0 && cell_h.is_finite() && cell_h > 0.0) {
+        return Err(EngineError::ConfigValue {
+            field: "--cells".into(),
+            value: format!("{:?}", spec.cells),
+            expected: "a positive cell size".into(),
+        });
+    }
+    crate::budget::check_grid(
+        &spec.rules.service_area,
+        cell_w,
+        cell_h,
+        "--cells / rules.service_area",
+    )?;
     if !(1..=1000).contains(&spec.region_cells) {
         return Err(EngineError::ConfigValue {
             field: "--region-cells".into(),
