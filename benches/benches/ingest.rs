@@ -1,8 +1,9 @@
 //! Real-data benchmarks:
 //! - `ingest`: TLC CSV rows per second through reading and cleaning, on a generated file
 //!   (`MOVI_BENCH_ROWS`, default 1 000 000 rows; the target is ≥ 1 M rows/s);
-//! - `manhattan`: A* routes on the Manhattan network and the region travel-time table
-//!   (needs `../shared/data/nyc` or `$MOVI_DATA`).
+//! - `manhattan`: routes on the Manhattan network by A* and by the contraction hierarchy
+//!   (and the hierarchy's build), and the region travel-time table (needs
+//!   `../shared/data/nyc` or `$MOVI_DATA`).
 
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use movi_engine::geo::LonLatBox;
@@ -60,9 +61,21 @@ fn manhattan(c: &mut Criterion) {
     g.bench_function("astar_route_x4/6287_nodes", |b| {
         b.iter(|| {
             for (a, z) in &pairs {
+                black_box(net.route_astar(*a, *z));
+            }
+        })
+    });
+    net.prepare_routing();
+    g.bench_function("ch_route_x4/6287_nodes", |b| {
+        b.iter(|| {
+            for (a, z) in &pairs {
                 black_box(net.route(*a, *z));
             }
         })
+    });
+    g.sample_size(10);
+    g.bench_function("ch_build/6287_nodes", |b| {
+        b.iter(|| black_box(src.build(&proj).unwrap().0.prepare_routing()))
     });
     let regions = RegionGrid::new(grid, 5);
     let mut has = vec![false; regions.len()];
@@ -75,7 +88,6 @@ fn manhattan(c: &mut Criterion) {
         .filter(|r| has[*r as usize])
         .map(|r| (r, regions.center(r)))
         .collect();
-    g.sample_size(10);
     g.bench_function(format!("region_table/{}_regions", places.len()), |b| {
         b.iter(|| black_box(TravelTable::build(&net, &places).seconds.len()))
     });

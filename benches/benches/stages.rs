@@ -1,6 +1,6 @@
 //! Criterion benchmarks, one group per concern:
 //! - `spatial`: nearest-vehicle queries of the matching index at 1k and 10k vehicles;
-//! - `road`: A* routes across the synthetic city;
+//! - `road`: routes across the synthetic city by A* and by the contraction hierarchy;
 //! - `tick`: one whole tick of a warmed world at the default scale and at paper scale
 //!   (8000 vehicles, 400 000 requests a day);
 //! - `day`: a whole default day, no dispatch (the README's main command, minus I/O).
@@ -54,6 +54,14 @@ fn road(c: &mut Criterion) {
         .collect();
     let mut g = c.benchmark_group("road");
     g.bench_function("astar_route_x200/synthetic_2170_nodes", |b| {
+        b.iter(|| {
+            for (a, z) in &pairs {
+                black_box(net.route_astar(*a, *z));
+            }
+        })
+    });
+    net.prepare_routing();
+    g.bench_function("ch_route_x200/synthetic_2170_nodes", |b| {
         b.iter(|| {
             for (a, z) in &pairs {
                 black_box(net.route(*a, *z));

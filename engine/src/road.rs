@@ -1,5 +1,6 @@
 //! The road network: a directed petgraph graph with travel times, nearest-node snapping
-//! through an R-tree, and A* routes.
+//! through an R-tree, and fastest routes by a contraction hierarchy ([`hierarchy`], built
+//! once per network), with A* as the reference and the fallback.
 //!
 //! Every leg a vehicle drives — to a pickup, to a drop-off, to a dispatch target — is a
 //! [`Route`]: the snapped start, the node sequence of the fastest path, the snapped end,
@@ -18,6 +19,10 @@ use petgraph::visit::EdgeRef;
 use rstar::RTree;
 use rstar::primitives::GeomWithData;
 use serde::{Deserialize, Serialize};
+use std::sync::{Arc, OnceLock};
+
+mod hierarchy;
+pub use hierarchy::{CacheOutcome, Routing, WEIGHT_PER_SECOND};
 
 /// Speed assumed on the straight stubs between a point and its nearest node, m/s
 /// (about 20 km/h: manoeuvring in and out of the street network).
@@ -100,6 +105,9 @@ pub struct RoadNetwork {
     graph: DiGraph<RoadNode, RoadEdge>,
     index: RTree<NodePoint>,
     max_speed_mps: f32,
+    /// Set once, on the first route or from a cache; shared by clones (the graph never
+    /// changes after building).
+    router: Arc<OnceLock<hierarchy::Router>>,
 }
 
 impl RoadNetwork {
@@ -174,6 +182,7 @@ impl RoadNetwork {
                 graph,
                 index,
                 max_speed_mps: max_speed,
+                router: Arc::new(OnceLock::new()),
             },
             report,
         ))
@@ -312,15 +321,55 @@ impl RoadNetwork {
         })
     }
 
-    /// The fastest route from one point to another, through their nearest nodes.
+    /// Free-flow seconds along a node path (the fastest edge between consecutive nodes), or
+    /// `None` if two consecutive nodes share no edge.
+    pub fn path_time(&self, path: &[NodeIndex]) -> Option<f32> {
+        let mut t = 0.0f32;
+        for w in path.windows(2) {
+            t += self.fastest_edge(w[0], w[1])?.time_s;
+        }
+        Some(t)
+    }
+
+    fn fastest_edge(&self, a: NodeIndex, b: NodeIndex) -> Option<RoadEdge> {
+        self.graph
+            .edges_connecting(a, b)
+            .map(|e| *e.weight())
+            .min_by(|x, y| x.time_s.total_cmp(&y.time_s))
+    }
+
+    /// The fastest route from one point to another, through their nearest nodes, by the
+    /// contraction hierarchy (A* where the network has none, see [`RoadNetwork::routing`]).
     pub fn route(&self, from: Vec2, to: Vec2) -> Route {
+        self.route_by(from, to, |a, b| {
+            self.hierarchy()
+                .and_then(|h| h.path(a, b))
+                // A path that is not a chain of edges would be a hierarchy bug; A* decides.
+                .filter(|p| {
+                    p.first() == Some(&a) && p.last() == Some(&b) && self.path_time(p).is_some()
+                })
+                .or_else(|| self.shortest_path(a, b).map(|(_, p)| p))
+        })
+    }
+
+    /// [`RoadNetwork::route`] by A* on every call: the reference the hierarchy is tested
+    /// against.
+    pub fn route_astar(&self, from: Vec2, to: Vec2) -> Route {
+        self.route_by(from, to, |a, b| self.shortest_path(a, b).map(|(_, p)| p))
+    }
+
+    fn route_by(
+        &self,
+        from: Vec2,
+        to: Vec2,
+        path_of: impl FnOnce(NodeIndex, NodeIndex) -> Option<Vec<NodeIndex>>,
+    ) -> Route {
         let a = self.nearest_node(from);
         let b = self.nearest_node(to);
         if a == b {
             return Route::straight(from, to);
         }
-        let (_, path) = self
-            .shortest_path(a, b)
+        let path = path_of(a, b)
             .expect("the network is strongly connected, so every node pair has a path");
         let mut points = Vec::with_capacity(path.len() + 2);
         let mut cum = Vec::with_capacity(path.len() + 2);
@@ -336,10 +385,7 @@ impl RoadNetwork {
         cum.push(t);
         for w in path.windows(2) {
             let e = self
-                .graph
-                .edges_connecting(w[0], w[1])
-                .map(|e| *e.weight())
-                .min_by(|x, y| x.time_s.total_cmp(&y.time_s))
+                .fastest_edge(w[0], w[1])
                 .expect("consecutive path nodes share an edge");
             t += e.time_s;
             d += e.length_m;
@@ -420,6 +466,146 @@ mod tests {
         assert!(r.distance_m >= 1000.0);
         assert!((r.time_s() - (1414.0 / 20.0 + 20.0 / ACCESS_SPEED_MPS)).abs() < 0.01);
         assert!(r.cum_time_s.windows(2).all(|w| w[1] >= w[0]));
+    }
+
+    /// A two-way grid whose edge times all differ (a hash of the edge's index), so
+    /// shortest paths are unique.
+    fn uneven_grid(n: u32) -> RoadNetwork {
+        let mut nodes = Vec::new();
+        for y in 0..n {
+            for x in 0..n {
+                nodes.push(node(x as f32 * 100.0, y as f32 * 100.0));
+            }
+        }
+        let mut edges = Vec::new();
+        let mut link = |a: u32, b: u32| {
+            let k = edges.len() as u32;
+            let time_s = 8.0 + (k.wrapping_mul(7919) % 1009) as f32 * 0.004_13;
+            edges.push((
+                a,
+                b,
+                RoadEdge {
+                    length_m: 100.0,
+                    time_s,
+                },
+            ));
+        };
+        for y in 0..n {
+            for x in 0..n {
+                let i = y * n + x;
+                if x + 1 < n {
+                    link(i, i + 1);
+                    link(i + 1, i);
+                }
+                if y + 1 < n {
+                    link(i, i + n);
+                    link(i + n, i);
+                }
+            }
+        }
+        RoadNetwork::from_parts(nodes, edges).unwrap().0
+    }
+
+    fn points(n: usize, side: f32) -> Vec<Vec2> {
+        (0..n)
+            .map(|i| {
+                let i = i as f32 + 0.5;
+                Vec2::new(
+                    (i * 0.618_034).fract() * side,
+                    (i * 0.754_877_7).fract() * side,
+                )
+            })
+            .collect()
+    }
+
+    #[test]
+    fn the_hierarchy_routes_like_a_star() {
+        let net = uneven_grid(12);
+        assert_eq!(net.routing(), Routing::Pending);
+        assert_eq!(net.prepare_routing(), Routing::Hierarchy);
+        let (src, dst) = (points(60, 1100.0), points(61, 1100.0));
+        for (a, b) in src.iter().zip(dst.iter().rev()) {
+            let (ch, astar) = (net.route(*a, *b), net.route_astar(*a, *b));
+            assert!((ch.time_s() - astar.time_s()).abs() < 1e-3, "{a} -> {b}");
+            assert_eq!(ch.points, astar.points, "{a} -> {b}");
+        }
+    }
+
+    #[test]
+    fn times_below_the_hierarchys_resolution_fall_back_to_a_star() {
+        let nodes = vec![node(0.0, 0.0), node(100.0, 0.0), node(200.0, 0.0)];
+        let tiny = RoadEdge {
+            length_m: 100.0,
+            time_s: 1e-7,
+        };
+        let edges = vec![
+            (0, 1, tiny),
+            (1, 0, tiny),
+            (1, 2, edge(100.0, 10.0)),
+            (2, 1, edge(100.0, 10.0)),
+        ];
+        let (net, _) = RoadNetwork::from_parts(nodes, edges).unwrap();
+        let Routing::AStar(why) = net.prepare_routing() else {
+            panic!("{:?}", net.routing());
+        };
+        assert!(why.contains("1 µs"), "{why}");
+        let r = net.route(Vec2::new(0.0, 0.0), Vec2::new(200.0, 0.0));
+        assert_eq!(
+            r,
+            net.route_astar(Vec2::new(0.0, 0.0), Vec2::new(200.0, 0.0))
+        );
+        assert_eq!(r.points.len(), 5);
+    }
+
+    #[test]
+    fn a_cached_hierarchy_is_used_only_for_its_own_network() {
+        let dir = std::env::temp_dir().join(format!("movi_road_cache_{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("h.json");
+        let net = uneven_grid(9);
+        net.write_hierarchy(&path).unwrap();
+        // The same network built again: its cache is used and routes the same.
+        let again = uneven_grid(9);
+        assert_eq!(again.hierarchy_key(), net.hierarchy_key());
+        assert_eq!(again.use_cached_hierarchy(&path), CacheOutcome::Cached);
+        assert_eq!(again.routing(), Routing::Hierarchy);
+        assert_eq!(again.use_cached_hierarchy(&path), CacheOutcome::AlreadySet);
+        for (a, b) in points(30, 800.0).iter().zip(points(31, 800.0).iter().rev()) {
+            assert_eq!(again.route(*a, *b), net.route(*a, *b));
+        }
+        // Another network (one more row of nodes) rebuilds.
+        let other = uneven_grid(10);
+        let CacheOutcome::Built(Some(why)) = other.use_cached_hierarchy(&path) else {
+            panic!("another network's cache was used");
+        };
+        assert!(why.contains("another network"), "{why}");
+        assert_eq!(other.routing(), Routing::Hierarchy);
+        // A damaged file rebuilds; a missing one builds quietly.
+        let mut bytes = std::fs::read(&path).unwrap();
+        let last = bytes.len() - 2;
+        bytes[last] = if bytes[last] == b'1' { b'2' } else { b'1' };
+        std::fs::write(&path, &bytes).unwrap();
+        let CacheOutcome::Built(Some(why)) = uneven_grid(9).use_cached_hierarchy(&path) else {
+            panic!("a damaged cache was used");
+        };
+        assert!(why.contains("damaged"), "{why}");
+        let missing = dir.join("none.json");
+        assert_eq!(
+            uneven_grid(9).use_cached_hierarchy(&missing),
+            CacheOutcome::Built(None)
+        );
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn the_hierarchy_is_the_same_on_every_build() {
+        let dir = std::env::temp_dir().join(format!("movi_road_det_{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let (p1, p2) = (dir.join("1.json"), dir.join("2.json"));
+        uneven_grid(15).write_hierarchy(&p1).unwrap();
+        uneven_grid(15).write_hierarchy(&p2).unwrap();
+        assert!(std::fs::read(&p1).unwrap() == std::fs::read(&p2).unwrap());
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 
     #[test]

@@ -19,6 +19,10 @@ use glam::Vec2;
 use std::collections::BTreeMap;
 use std::path::Path;
 
+/// The road network's contraction hierarchy, keyed by the network (see
+/// [`RoadNetwork::use_cached_hierarchy`]).
+pub const HIERARCHY_FILE: &str = "network_hierarchy.json";
+
 fn read_trip_file(path: &Path, start: i64) -> Result<Vec<(Trip, CleanTrip)>> {
     let mut out = Vec::new();
     for b in read_batches(path)? {
@@ -228,7 +232,10 @@ fn read_network(dir: &Path, proj: &crate::geo::Projection) -> Result<RoadNetwork
             ));
         }
     }
-    Ok(RoadNetwork::from_parts(nodes, edges)?.0)
+    let (network, _) = RoadNetwork::from_parts(nodes, edges)?;
+    // Prepare stored the hierarchy; one for another network, or a missing one, is rebuilt.
+    network.use_cached_hierarchy(&dir.join(HIERARCHY_FILE));
+    Ok(network)
 }
 
 /// Reads a travel-time table of a prepared scenario (`region_times.parquet` or

@@ -19,6 +19,7 @@
 //! | `history.parquet` | training-window trips, same columns |
 //! | `other_trips.parquet` | cleaned trips outside both windows: only the resampler's pool |
 //! | `network_nodes.parquet`, `network_edges.parquet` | the kept road component (road scenarios) |
+//! | `network_hierarchy.json` | its contraction hierarchy for routing (a cache, keyed by the network) |
 //! | `cell_zones.parquet` | `cell, zone` (0 outside every zone) |
 //! | `zones.json` | zones in the area, adjacency, relabelled features |
 //! | `region_times.parquet`, `zone_times.parquet` | `from, to, seconds` free-flow tables |
@@ -744,4 +745,4 @@ mod write;
 use calibrate::{calibrate_congestion, calibrate_straight};
 use write::write_network;
 
-pub use load::{load, read_table};
+pub use load::{HIERARCHY_FILE, load, read_table};

@@ -8,7 +8,8 @@ use arrow_array::{ArrayRef, Float32Array, Float64Array, Int64Array, RecordBatch,
 use std::path::Path;
 use std::sync::Arc;
 
-/// Writes the kept road component as `network_nodes.parquet` and `network_edges.parquet`.
+/// Writes the kept road component as `network_nodes.parquet` and `network_edges.parquet`,
+/// and its contraction hierarchy as [`super::HIERARCHY_FILE`].
 pub(super) fn write_network(
     dir: &Path,
     network: &RoadNetwork,
@@ -73,5 +74,6 @@ pub(super) fn write_network(
         ),
     ])
     .expect("equal lengths");
-    write_batch(&dir.join("network_edges.parquet"), &edges)
+    write_batch(&dir.join("network_edges.parquet"), &edges)?;
+    network.write_hierarchy(&dir.join(super::HIERARCHY_FILE))
 }

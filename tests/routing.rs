@@ -1,0 +1,134 @@
+//! The contraction hierarchy against A*, the reference, on the synthetic city and the
+//! shared Manhattan network: the same free-flow time on every pair (within float
+//! rounding), and the same trajectory wherever the fastest path is unique — a different
+//! trajectory is only allowed when its time ties A*'s.
+
+mod common;
+
+use common::{data, temp_dir};
+use glam::Vec2;
+use movi_engine::config::SimConfig;
+use movi_engine::geo::{LonLatBox, Projection};
+use movi_engine::ingest::clean::CleaningRules;
+use movi_engine::ingest::osm::read_csv_network;
+use movi_engine::prepared::{self, DateWindow, PrepareSpec};
+use movi_engine::road::{CacheOutcome, RoadNetwork, Routing};
+use movi_engine::synthetic::SyntheticCity;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+/// Routes `pairs` random point pairs inside `lo..hi` both ways and returns how many
+/// trajectories differed (each one a tie).
+fn agree(net: &RoadNetwork, lo: Vec2, hi: Vec2, pairs: usize, seed: u64) -> usize {
+    assert_eq!(net.prepare_routing(), Routing::Hierarchy);
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut point = || Vec2::new(rng.random_range(lo.x..hi.x), rng.random_range(lo.y..hi.y));
+    let mut differ = 0;
+    for _ in 0..pairs {
+        let (a, b) = (point(), point());
+        let (ch, astar) = (net.route(a, b), net.route_astar(a, b));
+        let (tc, ta) = (ch.time_s(), astar.time_s());
+        assert!(
+            (tc - ta).abs() <= 1e-3 + 1e-5 * ta,
+            "{a} -> {b}: hierarchy {tc} s, A* {ta} s"
+        );
+        assert!(ch.cum_time_s.windows(2).all(|w| w[1] >= w[0]));
+        assert_eq!(ch.points.first(), Some(&a));
+        assert_eq!(ch.points.last(), Some(&b));
+        if ch.points != astar.points {
+            differ += 1;
+        }
+    }
+    differ
+}
+
+#[test]
+fn the_synthetic_city_routes_like_a_star() {
+    let city = SyntheticCity::new(&SimConfig::default().synthetic);
+    let (net, _) = city.road_network().unwrap();
+    let (lo, hi) = net.bounds();
+    let differ = agree(&net, lo, hi, 2000, 1);
+    // A regular grid at uniform speeds ties often; the times above still agree.
+    eprintln!("synthetic city: {differ} of 2000 trajectories differ, each a tie");
+}
+
+#[test]
+fn manhattan_routes_like_a_star() {
+    let proj = Projection::new(LonLatBox::NYC.lon_min, LonLatBox::NYC.lat_min);
+    let csv = read_csv_network(&data().join("osm/manhattan.nodes.csv")).unwrap();
+    let (net, _) = csv.build(&proj).unwrap();
+    let (lo, hi) = net.bounds();
+    let differ = agree(&net, lo, hi, 1000, 2);
+    // Real streets have distinct times: ties are rare.
+    assert!(
+        differ <= 10,
+        "{differ} of 1000 Manhattan trajectories differ"
+    );
+    eprintln!("manhattan: {differ} of 1000 trajectories differ, each a tie");
+}
+
+/// The same graph as a new network (nothing decided about its routing yet).
+fn rebuilt(net: &RoadNetwork) -> RoadNetwork {
+    let g = net.graph();
+    let edges: Vec<_> = g
+        .raw_edges()
+        .iter()
+        .map(|e| {
+            (
+                e.source().index() as u32,
+                e.target().index() as u32,
+                e.weight,
+            )
+        })
+        .collect();
+    RoadNetwork::from_parts(g.node_weights().copied().collect(), edges)
+        .unwrap()
+        .0
+}
+
+#[test]
+fn a_prepared_scenario_caches_the_hierarchy_of_its_own_network_only() {
+    let out = temp_dir("routing_cache").join("scenario");
+    let day = chrono::NaiveDate::from_ymd_opt(2016, 6, 9).unwrap();
+    prepared::prepare(&PrepareSpec {
+        name: "test".into(),
+        trips: vec![data().join("trips/yellow_tripdata_2016-06.head998.csv")],
+        network: data().join("osm/manhattan.nodes.csv"),
+        zones: data().join("zones/taxi_zones.geojson"),
+        out: out.clone(),
+        test: Some(DateWindow { from: day, to: day }),
+        train: None,
+        rules: CleaningRules::default(),
+        seed: 1,
+        region_cells: 5,
+        cache: None,
+    })
+    .unwrap();
+    let path = out.join(prepared::HIERARCHY_FILE);
+    assert!(path.is_file());
+    let mut c = SimConfig::default();
+    c.sim.start = "2016-06-09T21:05:00".into();
+    c.sim.duration_min = 10;
+    let scenario = prepared::load(&out, &c).unwrap();
+    assert_eq!(scenario.network.routing(), Routing::Hierarchy);
+    // The network read back has the key prepare wrote: the cache is what load used.
+    assert_eq!(
+        rebuilt(&scenario.network).use_cached_hierarchy(&path),
+        CacheOutcome::Cached
+    );
+    // Another network's hierarchy in its place is rebuilt, never used.
+    let city = SyntheticCity::new(&SimConfig::default().synthetic);
+    city.road_network()
+        .unwrap()
+        .0
+        .write_hierarchy(&path)
+        .unwrap();
+    let CacheOutcome::Built(Some(why)) = rebuilt(&scenario.network).use_cached_hierarchy(&path)
+    else {
+        panic!("another network's hierarchy was used");
+    };
+    assert!(why.contains("another network"), "{why}");
+    let again = prepared::load(&out, &c).unwrap();
+    let (lo, hi) = again.network.bounds();
+    agree(&again.network, lo, hi, 50, 3);
+}
