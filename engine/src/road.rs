@@ -341,52 +341,49 @@ impl RoadNetwork {
     /// The fastest route from one point to another, through their nearest nodes, by the
     /// contraction hierarchy (A* where the network has none, see [`RoadNetwork::routing`]).
     pub fn route(&self, from: Vec2, to: Vec2) -> Route {
-        self.route_by(from, to, |a, b| {
-            self.hierarchy()
-                .and_then(|h| h.path(a, b))
-                // A path that is not a chain of edges would be a hierarchy bug; A* decides.
-                .filter(|p| {
-                    p.first() == Some(&a) && p.last() == Some(&b) && self.path_time(p).is_some()
-                })
-                .or_else(|| self.shortest_path(a, b).map(|(_, p)| p))
-        })
+        let (a, b) = (self.nearest_node(from), self.nearest_node(to));
+        if a == b {
+            return Route::straight(from, to);
+        }
+        self.hierarchy()
+            .and_then(|h| h.path(a, b))
+            .filter(|p| p.first() == Some(&a) && p.last() == Some(&b))
+            .and_then(|p| self.assemble(from, to, &p))
+            // A path that is not a chain of edges would be a hierarchy bug: A* decides.
+            .unwrap_or_else(|| self.route_astar(from, to))
     }
 
     /// [`RoadNetwork::route`] by A* on every call: the reference the hierarchy is tested
     /// against.
     pub fn route_astar(&self, from: Vec2, to: Vec2) -> Route {
-        self.route_by(from, to, |a, b| self.shortest_path(a, b).map(|(_, p)| p))
-    }
-
-    fn route_by(
-        &self,
-        from: Vec2,
-        to: Vec2,
-        path_of: impl FnOnce(NodeIndex, NodeIndex) -> Option<Vec<NodeIndex>>,
-    ) -> Route {
-        let a = self.nearest_node(from);
-        let b = self.nearest_node(to);
+        let (a, b) = (self.nearest_node(from), self.nearest_node(to));
         if a == b {
             return Route::straight(from, to);
         }
-        let path = path_of(a, b)
+        let (_, path) = self
+            .shortest_path(a, b)
             .expect("the network is strongly connected, so every node pair has a path");
+        self.assemble(from, to, &path)
+            .expect("consecutive A* path nodes share an edge")
+    }
+
+    /// The route along a node path (at least one node), with straight stubs from `from` and
+    /// to `to`, or `None` if two consecutive nodes share no edge.
+    fn assemble(&self, from: Vec2, to: Vec2, path: &[NodeIndex]) -> Option<Route> {
         let mut points = Vec::with_capacity(path.len() + 2);
         let mut cum = Vec::with_capacity(path.len() + 2);
         let mut t = 0.0f32;
         let mut d = 0.0f32;
         points.push(from);
         cum.push(0.0);
-        let first = self.graph[path[0]].pos;
+        let first = self.graph[*path.first()?].pos;
         let stub = from.distance(first);
         d += stub;
         t += stub / ACCESS_SPEED_MPS;
         points.push(first);
         cum.push(t);
         for w in path.windows(2) {
-            let e = self
-                .fastest_edge(w[0], w[1])
-                .expect("consecutive path nodes share an edge");
+            let e = self.fastest_edge(w[0], w[1])?;
             t += e.time_s;
             d += e.length_m;
             points.push(self.graph[w[1]].pos);
@@ -397,11 +394,11 @@ impl RoadNetwork {
         t += stub / ACCESS_SPEED_MPS;
         points.push(to);
         cum.push(t);
-        Route {
+        Some(Route {
             points,
             cum_time_s: cum,
             distance_m: d,
-        }
+        })
     }
 }
 
