@@ -93,7 +93,8 @@ fn a_prepared_scenario_caches_the_hierarchy_of_its_own_network_only() {
     prepared::prepare(&PrepareSpec {
         name: "test".into(),
         trips: vec![data().join("trips/yellow_tripdata_2016-06.head998.csv")],
-        network: data().join("osm/manhattan.nodes.csv"),
+        network: Some(data().join("osm/manhattan.nodes.csv")),
+        cells: prepared::CellSpec::Degrees(prepared::PAPER_CELL_DEG),
         zones: data().join("zones/taxi_zones.geojson"),
         out: out.clone(),
         test: Some(DateWindow { from: day, to: day }),
@@ -110,10 +111,11 @@ fn a_prepared_scenario_caches_the_hierarchy_of_its_own_network_only() {
     c.sim.start = "2016-06-09T21:05:00".into();
     c.sim.duration_min = 10;
     let scenario = prepared::load(&out, &c).unwrap();
-    assert_eq!(scenario.network.routing(), Routing::Hierarchy);
+    let network = scenario.network.as_deref().expect("a road scenario");
+    assert_eq!(network.routing(), Routing::Hierarchy);
     // The network read back has the key prepare wrote: the cache is what load used.
     assert_eq!(
-        rebuilt(&scenario.network).use_cached_hierarchy(&path),
+        rebuilt(network).use_cached_hierarchy(&path),
         CacheOutcome::Cached
     );
     // Another network's hierarchy in its place is rebuilt, never used.
@@ -123,12 +125,12 @@ fn a_prepared_scenario_caches_the_hierarchy_of_its_own_network_only() {
         .0
         .write_hierarchy(&path)
         .unwrap();
-    let CacheOutcome::Built(Some(why)) = rebuilt(&scenario.network).use_cached_hierarchy(&path)
-    else {
+    let CacheOutcome::Built(Some(why)) = rebuilt(network).use_cached_hierarchy(&path) else {
         panic!("another network's hierarchy was used");
     };
     assert!(why.contains("another network"), "{why}");
     let again = prepared::load(&out, &c).unwrap();
-    let (lo, hi) = again.network.bounds();
-    agree(&again.network, lo, hi, 50, 3);
+    let network = again.network.as_deref().expect("a road scenario");
+    let (lo, hi) = network.bounds();
+    agree(network, lo, hi, 50, 3);
 }
