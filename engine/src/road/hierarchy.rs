@@ -121,7 +121,7 @@ fn input_graph(net: &RoadNetwork) -> std::result::Result<InputGraph, String> {
     for e in net.graph.edge_references() {
         let t = e.weight().time_s;
         let w = (t as f64 * WEIGHT_PER_SECOND).round();
-        if !(w >= 1.0 && w <= MAX_EDGE_WEIGHT) {
+        if !(1.0..=MAX_EDGE_WEIGHT).contains(&w) {
             return Err(format!(
                 "edge {} -> {} takes {t} s, outside the hierarchy's range of 1 µs to {} s",
                 e.source().index(),
