@@ -11,7 +11,7 @@
 //!
 //! and the loss is the Huber loss of `Q_online(s, a) − y`.
 
-use crate::qnet::{ACTIONS, AUX_PLANES, MAIN_PLANES, MAIN_SIDE, QModel};
+use crate::qnet::{ACTIONS, AUX_PLANES, MAIN_PLANES, MAIN_SIDE, NamedWeight, QModel};
 use crate::rmsprop::{RmsProp, RmsPropConfig};
 use crate::{ModelError, Result, device};
 use candle_core::{D, Tensor};
@@ -257,9 +257,9 @@ pub struct StepStats {
 #[derive(Debug, Clone, PartialEq)]
 pub struct LearnerState {
     /// Online weights: (name, shape, values), sorted by name.
-    pub online: Vec<(String, Vec<usize>, Vec<f32>)>,
+    pub online: Vec<NamedWeight>,
     /// Target weights, the same way.
-    pub target: Vec<(String, Vec<usize>, Vec<f32>)>,
+    pub target: Vec<NamedWeight>,
     /// RMSProp's squared-gradient average of each online weight, in the same order.
     pub optimiser: Vec<Vec<f32>>,
     /// Gradient steps taken.

@@ -304,6 +304,9 @@ impl WindowNet {
     }
 }
 
+/// One weight by name: (name, shape, values).
+pub type NamedWeight = (String, Vec<usize>, Vec<f32>);
+
 /// A Q-network with its variables and sidecar.
 pub struct QModel {
     varmap: VarMap,
@@ -376,7 +379,7 @@ impl QModel {
     }
 
     /// Every weight by name, sorted: (name, shape, values).
-    pub fn weights(&self) -> Result<Vec<(String, Vec<usize>, Vec<f32>)>> {
+    pub fn weights(&self) -> Result<Vec<NamedWeight>> {
         let data = self.varmap.data().lock().expect("varmap lock poisoned");
         let mut names: Vec<&String> = data.keys().collect();
         names.sort();
@@ -394,7 +397,7 @@ impl QModel {
     }
 
     /// Sets every weight from [`QModel::weights`]' output: names and shapes must match.
-    pub fn set_weights(&self, weights: &[(String, Vec<usize>, Vec<f32>)]) -> Result<()> {
+    pub fn set_weights(&self, weights: &[NamedWeight]) -> Result<()> {
         let data = self.varmap.data().lock().expect("varmap lock poisoned");
         if weights.len() != data.len() {
             return Err(ModelError::State(format!(

@@ -28,6 +28,9 @@ use std::path::{Path, PathBuf};
 pub const FORMAT: &str = "movi-dqn-state/1";
 const MAGIC: &[u8; 16] = b"movi-dqn-state\n\0";
 
+/// An episode's dispatch orders so far: (tick instant, order).
+pub type EpisodeOrders = Vec<(i64, DispatchCommand)>;
+
 /// What the acting policy hands over at a checkpoint.
 #[derive(Debug, Clone, PartialEq)]
 pub struct PolicySnapshot {
@@ -67,7 +70,7 @@ pub struct TrainingState {
     /// The acting policy's state.
     pub policy: PolicySnapshot,
     /// The episode's dispatch orders up to `policy.now_s`: (tick instant, order).
-    pub commands: Vec<(i64, DispatchCommand)>,
+    pub commands: EpisodeOrders,
 }
 
 /// `FILE.state` beside a checkpoint `FILE.safetensors`.
@@ -156,7 +159,7 @@ impl Reader<'_> {
     }
 }
 
-fn weights_blob(w: &[(String, Vec<usize>, Vec<f32>)]) -> Vec<u8> {
+fn weights_blob(w: &[movi_models::qnet::NamedWeight]) -> Vec<u8> {
     let mut b = Bytes::default();
     for (_, _, vals) in w {
         vals.iter().for_each(|v| b.f32(*v));

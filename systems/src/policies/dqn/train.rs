@@ -12,7 +12,7 @@
 //! checkpoint ([`super::resume`]) the same weights as one never interrupted.
 
 use super::Dqn;
-use super::resume::{PolicySnapshot, TrainingState, differing_fields};
+use super::resume::{EpisodeOrders, PolicySnapshot, TrainingState, differing_fields};
 use crate::error::SystemsError;
 use crate::sim::SimulationBuilder;
 use movi_engine::clock::SimSeconds;
@@ -264,7 +264,7 @@ fn restore(
     net: &qnet::Config,
     seed: u64,
     state: TrainingState,
-) -> Result<(Trainer, u64, PolicySnapshot, Vec<(i64, DispatchCommand)>), SystemsError> {
+) -> Result<(Trainer, u64, PolicySnapshot, EpisodeOrders), SystemsError> {
     let mut differ = differing_fields(&state.config_toml, &config.to_toml_string());
     if state.seed != seed {
         differ.push(format!("seed (state: {}, now: {seed})", state.seed));
