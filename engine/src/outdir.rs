@@ -30,6 +30,7 @@ pub const SCENARIO_FILES: &[&str] = &[
     "other_trips.parquet",
     "network_nodes.parquet",
     "network_edges.parquet",
+    "network_hierarchy.json",
     "cell_zones.parquet",
     "zones.json",
     "region_times.parquet",
