@@ -172,8 +172,8 @@ pub fn prepare_dqn(points: &mut [Point], explicit: bool) -> Result<Vec<String>> 
 }
 
 /// A value as one hive directory level: percent-encoding (as pyarrow and Polars decode
-/// hive values) of every byte outside `A-Z a-z 0-9 . _ + -`, so `/`, `\`, `%`, `=` and
-/// spaces never split or confuse the layout.
+/// hive values) of every byte outside `A-Z a-z 0-9 . _ + - :` (`:` stays, for the
+/// times of `day=`), so `/`, `\`, `%`, `=` and spaces never split or confuse the layout.
 pub fn encode_value(v: &str) -> String {
     let mut out = String::with_capacity(v.len());
     for b in v.bytes() {
