@@ -86,7 +86,7 @@ pub fn check_service_area(area: &LonLatBox) -> Result<()> {
 /// A grid of `cell_w × cell_h` metre cells over `area`; `field` names what to change.
 pub fn check_grid(area: &LonLatBox, cell_w: f64, cell_h: f64, field: &str) -> Result<()> {
     let cells = grid_cells(area, cell_w, cell_h);
-    if !(cells <= u32::MAX as f64) {
+    if cells.is_nan() || cells > u32::MAX as f64 {
         return Err(EngineError::ConfigValue {
             field: field.into(),
             value: format!("{area:?}, cells {cell_w:.1} x {cell_h:.1} m"),

@@ -117,7 +117,7 @@ pub fn outside_domain(loaded: &Loaded, scenario: &Scenario) -> Option<String> {
         for c in corners {
             let v = (if lat { c.1 } else { c.0 }) as f32;
             let z = (v - m) / s;
-            if !(z.abs() <= MAX_COORD_Z) {
+            if z.is_nan() || z.abs() > MAX_COORD_Z {
                 return Some(format!(
                     "the scenario's {f} reaches {v:.3}, {z:.0} standard deviations from the \
                      model's training mean {m:.3} (at most {MAX_COORD_Z})"
