@@ -305,7 +305,10 @@ fn bad_networks_are_clear_errors() {
     )
     .unwrap();
     let e = read_network(&nodes).unwrap_err().to_string();
-    assert!(e.contains("x.edges.csv") && e.contains("no usable edges"), "{e}");
+    assert!(
+        e.contains("x.edges.csv") && e.contains("no usable edges"),
+        "{e}"
+    );
     let e = read_network(&dir.join("roads.shp"))
         .unwrap_err()
         .to_string();
