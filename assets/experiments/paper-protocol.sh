@@ -30,6 +30,8 @@
 #   JOBS          points run at once
 #   DQN_MODEL     a trained Q-network to use instead of training one here
 #   DQN_STEPS     training steps (default 20000, the paper's)
+#   DQN_EXACT     evaluate the DQN with the exact sequential update (slow) instead of one
+#                 whole-map pass per tick
 #   DQN_ARGS      extra sweep arguments for the DQN points
 #   TRAINING      DQN training log(s) (Parquet) for the training-curve figure
 set -euo pipefail
@@ -91,7 +93,10 @@ if [[ -z "${DQN_MODEL:-}" ]]; then
   DQN_MODEL=$OUTDIR/dqn-paper-june.safetensors
   steps=${DQN_STEPS:-20000}
   [[ -n "${SMOKE:-}" ]] && steps=${DQN_STEPS:-120}
+  # One whole-map pass per tick while training: the exact sequential update costs a
+  # window pass per later vehicle after every move: 3x the CPU time in a 120-step probe.
   movi train dqn --scenario "$SCENARIO" --config "$CONFIG" --lambda 10 --steps "$steps" \
+    --set dqn.refresh_after_moves=1000000 --checkpoint-every 1000 \
     --quiet --out "$DQN_MODEL"
   TRAIN_LOGS+=("${DQN_MODEL%.safetensors}.training.parquet")
 fi
@@ -99,6 +104,10 @@ fi
 DQN_CONFIG=$OUTDIR/paper-protocol-dqn.toml
 cp "$CONFIG" "$DQN_CONFIG"
 printf '\n[models]\ndqn = "%s"\n' "$(realpath "$DQN_MODEL")" >> "$DQN_CONFIG"
+# Evaluation with one whole-map pass per tick unless DQN_EXACT=1 (the exact sequential
+# update of Algorithm 2 took 12x a whole-map pass per tick on the paper-scale synthetic
+# day; README, DQN speed).
+[[ -z "${DQN_EXACT:-}" ]] && printf '\n[dqn]\nrefresh_after_moves = 1000000\n' >> "$DQN_CONFIG"
 DQN_COMMON=(--config "$DQN_CONFIG" "${COMMON[@]:2}")
 echo "== sweep: dqn and dqn-star at λ = 10"
 movi sweep "${DQN_COMMON[@]}" --policy dqn,dqn-star --set lambda=10 --set day="$DAYS" \
