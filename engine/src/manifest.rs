@@ -120,24 +120,25 @@ pub fn verify_run_dir(dir: &Path, hash: bool) -> Option<String> {
         return Some("manifest.json lists no outputs".into());
     };
     for o in outputs {
-        let (Some(file), Some(bytes), Some(sha)) = (
-            o["file"].as_str(),
-            o["bytes"].as_u64(),
-            o["sha256"].as_str(),
-        ) else {
-            return Some("manifest.json lists an output without file, bytes and sha256".into());
+        let (Some(file), Some(sha)) = (o["file"].as_str(), o["sha256"].as_str()) else {
+            return Some("manifest.json lists an output without file and sha256".into());
         };
         let p = dir.join(file);
         let Ok(meta) = std::fs::metadata(&p) else {
             return Some(format!("{file} is missing"));
         };
-        if meta.len() != bytes {
+        // Manifests of movi before sizes were recorded carry only the SHA-256: a missing
+        // size is no evidence against the file, its hash is then always checked.
+        let bytes = o["bytes"].as_u64();
+        if let Some(bytes) = bytes
+            && meta.len() != bytes
+        {
             return Some(format!(
                 "{file} has {} bytes, the manifest says {bytes}",
                 meta.len()
             ));
         }
-        if hash && file_sha256(&p).ok().as_deref() != Some(sha) {
+        if (hash || bytes.is_none()) && file_sha256(&p).ok().as_deref() != Some(sha) {
             return Some(format!("{file} differs from its SHA-256 in the manifest"));
         }
     }
@@ -163,4 +164,28 @@ pub fn file_sha256(path: &Path) -> Result<String> {
         h.update(&buf[..n]);
     }
     Ok(format!("{:x}", h.finalize()))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Regression: sweeps written before output sizes were recorded stay complete (their
+    /// files are checked by SHA-256 instead); a damaged file still is not.
+    #[test]
+    fn a_manifest_without_sizes_is_verified_by_its_hashes() {
+        let dir = std::env::temp_dir().join(format!("movi-manifest-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        std::fs::write(dir.join("summary.parquet"), b"rows").unwrap();
+        let sha = file_sha256(&dir.join("summary.parquet")).unwrap();
+        let manifest = serde_json::json!({
+            "complete": true,
+            "outputs": [{"file": "summary.parquet", "rows": 1, "sha256": sha}],
+        });
+        std::fs::write(dir.join("manifest.json"), manifest.to_string()).unwrap();
+        assert_eq!(verify_run_dir(&dir, false), None);
+        std::fs::write(dir.join("summary.parquet"), b"rowz").unwrap();
+        assert!(verify_run_dir(&dir, false).unwrap().contains("SHA-256"));
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
 }
