@@ -188,6 +188,18 @@ fn volume(
     }
 }
 
+/// A request copying `src`'s recorded ride, made at `t` between the moved ends.
+fn copy_of(src: &Trip, id: u64, t: SimSeconds, origin: Vec2, dest: Vec2) -> Trip {
+    Trip {
+        id,
+        request_s: t,
+        origin,
+        dest,
+        duration_s: src.duration_s,
+        distance_m: src.distance_m,
+    }
+}
+
 /// Requests in `[0, end_s)` by the `pooled` resampler: volume from `pool`, trips from
 /// `od` (binned by [`pool_bin`]), ends moved by a kernel of `sigma_m` onto land.
 #[allow(clippy::too_many_arguments)]
@@ -211,14 +223,7 @@ pub fn resample_pooled(
         let src = &od[candidates[rng.random_range(0..candidates.len())]];
         let origin = landing.moved(src.origin, sigma_m, rng);
         let dest = landing.moved(src.dest, sigma_m, rng);
-        out.push(Trip {
-            id: out.len() as u64,
-            request_s: t,
-            origin,
-            dest,
-            duration_s: src.duration_s,
-            distance_m: src.distance_m,
-        });
+        out.push(copy_of(src, out.len() as u64, t, origin, dest));
     });
     (out, report)
 }
@@ -253,14 +258,7 @@ pub fn resample(
         let src = candidates[rng.random_range(0..candidates.len())];
         let origin = jitter(src.origin, rng);
         let dest = jitter(src.dest, rng);
-        out.push(Trip {
-            id: out.len() as u64,
-            request_s: t,
-            origin,
-            dest,
-            duration_s: src.duration_s,
-            distance_m: src.distance_m,
-        });
+        out.push(copy_of(src, out.len() as u64, t, origin, dest));
     });
     out
 }

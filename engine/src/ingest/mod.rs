@@ -4,4 +4,5 @@
 pub mod clean;
 pub mod osm;
 pub mod tlc;
+pub mod tlc_time;
 pub mod zones;
