@@ -27,6 +27,7 @@ use std::io::IsTerminal;
 
 mod compare;
 mod network;
+mod slurm;
 mod sweep;
 mod train;
 use std::path::PathBuf;
@@ -211,9 +212,16 @@ struct SweepArgs {
     /// Run only point K (as listed by --list), e.g. one task of a job array.
     #[arg(long, value_name = "K")]
     point: Option<usize>,
-    /// Write a Slurm job-array script (one task per point) to FILE and exit.
+    /// Write a Slurm job-array script (one task per point) to FILE, and FILE.collect (a job
+    /// running `movi compare` after it), and exit. README: "On a cluster".
     #[arg(long, value_name = "FILE")]
     emit_slurm: Option<PathBuf>,
+    /// With --emit-slurm: the partition the jobs ask for (#SBATCH --partition).
+    #[arg(long, value_name = "NAME", requires = "emit_slurm")]
+    slurm_partition: Option<String>,
+    /// With --emit-slurm: the account the jobs are charged to (#SBATCH --account).
+    #[arg(long, value_name = "NAME", requires = "emit_slurm")]
+    slurm_account: Option<String>,
     /// No progress bar.
     #[arg(long, short)]
     quiet: bool,
@@ -351,14 +359,15 @@ fn run(args: RunArgs) -> Result<()> {
         &args.overrides,
         args.lambda.is_some(),
     )?;
-    for note in network::prepare(&mut config, explicit)? {
-        eprintln!("{note}");
-    }
     let mut scenario = match &args.scenario {
         Some(dir) => movi_engine::prepared::load(dir, &config)
             .with_context(|| format!("loading scenario {}", dir.display()))?,
         None => Scenario::synthetic(&config).context("building the synthetic city")?,
     };
+    let here = movi_systems::learned::ScenarioStamp::of(&scenario);
+    for note in network::prepare(&mut config, explicit, Some(&here))? {
+        eprintln!("{note}");
+    }
     if let Some(k) = config.demand.scale {
         scenario.apply_demand_scale(k, &config)?;
     }
@@ -449,7 +458,7 @@ fn sweep(args: SweepArgs) -> Result<()> {
     let mut points = sweep::points(&base, &args.policy, &axes, args.seeds)?;
     let explicit = axes.iter().any(|a| a.key == "dispatch.lambda")
         || network::lambda_explicit(args.config.as_deref(), &[], false)?;
-    for note in sweep::prepare_dqn(&mut points, explicit)? {
+    for note in sweep::prepare_dqn(&mut points, explicit, args.scenario.as_deref())? {
         eprintln!("{note}");
     }
     if args.list {
@@ -468,20 +477,53 @@ fn sweep(args: SweepArgs) -> Result<()> {
                     skip_next = false;
                     continue;
                 }
-                if a == "--emit-slurm" || a == "--point" {
+                let own = [
+                    "--emit-slurm",
+                    "--point",
+                    "--slurm-partition",
+                    "--slurm-account",
+                ];
+                if own.contains(&a.as_str()) {
                     skip_next = true;
                     continue;
                 }
-                if a.starts_with("--emit-slurm=") || a.starts_with("--point=") || a == "--list" {
+                if own.iter().any(|o| a.starts_with(&format!("{o}="))) || a == "--list" {
                     continue;
                 }
                 out.push(a);
             }
             out
         };
-        std::fs::write(file, sweep::slurm_script(&forwarded, points.len()))
-            .with_context(|| format!("writing {}", file.display()))?;
-        println!("wrote {} ({} array tasks)", file.display(), points.len());
+        let workdir = std::env::current_dir().context("reading the current directory")?;
+        let out = workdir.join(&args.out);
+        let movi = std::env::current_exe().context("locating the movi executable")?;
+        let options = slurm::SlurmOptions {
+            partition: args.slurm_partition.clone(),
+            account: args.slurm_account.clone(),
+        };
+        // Slurm does not create the log directory: a task whose --output cannot be opened
+        // fails without a word.
+        let logs = out.join("slurm-logs");
+        std::fs::create_dir_all(&logs).with_context(|| format!("creating {}", logs.display()))?;
+        let array = slurm::array_script(&forwarded, &points, &out, &movi, &workdir, &options);
+        let collect_file = std::path::PathBuf::from(format!("{}.collect", file.display()));
+        let collect = slurm::collect_script(&out, &movi, &workdir, &options);
+        for (path, text) in [(file, &array), (&collect_file, &collect)] {
+            slurm::refuse_foreign(path)?;
+            std::fs::write(path, text).with_context(|| format!("writing {}", path.display()))?;
+        }
+        let r = slurm::Resources::max_over(&points);
+        println!(
+            "wrote {} ({} array tasks, {} MiB and {} min each) and {} (movi compare); submit with\n  \
+             jid=$(sbatch --parsable {}) && sbatch --dependency=afterok:$jid {}",
+            file.display(),
+            points.len(),
+            r.mem_mb,
+            r.time_min,
+            collect_file.display(),
+            file.display(),
+            collect_file.display()
+        );
         return Ok(());
     }
     let selected: Vec<sweep::Point> = match args.point {

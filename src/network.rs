@@ -4,6 +4,7 @@
 
 use anyhow::{Context, Result};
 use movi_engine::config::SimConfig;
+use movi_systems::learned::ScenarioStamp;
 use movi_systems::policies::dqn::network;
 use std::path::Path;
 
@@ -34,19 +35,43 @@ pub fn lambda_explicit(
         .is_some())
 }
 
-/// For a DQN run: adopts the network's λ unless `explicit`, then checks the network against
-/// the run. Returns lines to tell the user (the λ adopted, warnings about old checkpoints).
-pub fn prepare(config: &mut SimConfig, explicit: bool) -> Result<Vec<String>> {
+/// For a DQN run on the scenario stamped `here`: adopts the network's λ unless `explicit`,
+/// then checks the network against the run. Returns lines to tell the user (the λ adopted,
+/// warnings about old checkpoints or a shipped network that learned another city).
+pub fn prepare(
+    config: &mut SimConfig,
+    explicit: bool,
+    here: Option<&ScenarioStamp>,
+) -> Result<Vec<String>> {
     if !config.dispatch.policy.starts_with("dqn") {
         return Ok(Vec::new());
     }
     let mut notes = Vec::new();
-    if !explicit && let Some((l, source)) = network::adopt_lambda(config)? {
+    if !explicit && let Some((l, source)) = network::adopt_lambda(config, here)? {
         notes.push(format!(
             "λ = {l}, the λ the Q-network {source} was trained with"
         ));
     }
-    let (_, warnings) = network::load_checked(config)?;
+    let (_, warnings) = network::load_checked(config, here)?;
     notes.extend(warnings.into_iter().map(|w| format!("warning: {w}")));
     Ok(notes)
+}
+
+/// The stamp `models.dqn = "auto"` chooses a shipped network by, for a run of `config` on
+/// `scenario_dir` (or the synthetic city): `None` unless the run is a DQN on `auto` (the
+/// stamp of a prepared scenario costs loading it).
+pub fn auto_stamp(
+    config: &SimConfig,
+    scenario_dir: Option<&Path>,
+) -> Result<Option<ScenarioStamp>> {
+    if !config.dispatch.policy.starts_with("dqn") || network::model_path(config) != "auto" {
+        return Ok(None);
+    }
+    Ok(Some(match scenario_dir {
+        Some(dir) => ScenarioStamp::of(
+            &movi_engine::prepared::load(dir, config)
+                .with_context(|| format!("loading scenario {}", dir.display()))?,
+        ),
+        None => ScenarioStamp::of_synthetic(config).context("laying out the synthetic city")?,
+    }))
 }

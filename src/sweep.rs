@@ -147,11 +147,28 @@ pub fn points(
 /// point's network is checked before anything runs, so a λ without a network fails at once,
 /// naming the network to train (`models.dqn` may hold `{lambda}`: one network per λ).
 /// Returns the notes to print (adopted λ, warnings about old checkpoints), once each.
-pub fn prepare_dqn(points: &mut [Point], explicit: bool) -> Result<Vec<String>> {
+pub fn prepare_dqn(
+    points: &mut [Point],
+    explicit: bool,
+    scenario_dir: Option<&Path>,
+) -> Result<Vec<String>> {
     let mut notes = std::collections::BTreeSet::new();
     let mut failures = Vec::new();
+    // `auto` picks the shipped network by the scenario's stamp: one prepared scenario has
+    // one stamp; the synthetic city's depends on each point's `synthetic` section.
+    let mut prepared_stamp = None;
     for p in points.iter_mut() {
-        match crate::network::prepare(&mut p.config, explicit) {
+        let here = match (scenario_dir, &prepared_stamp) {
+            (Some(_), Some(s)) => Some(Clone::clone(s)),
+            _ => {
+                let s = crate::network::auto_stamp(&p.config, scenario_dir)?;
+                if scenario_dir.is_some() && s.is_some() {
+                    prepared_stamp.clone_from(&s);
+                }
+                s
+            }
+        };
+        match crate::network::prepare(&mut p.config, explicit, here.as_ref()) {
             Ok(n) => notes.extend(n),
             Err(e) => failures.push(format!(
                 "point {} ({}): {e:#}",
@@ -260,32 +277,4 @@ pub fn run_points(
     }
     let skipped = skipped.load(Ordering::Relaxed);
     Ok((points.len() - skipped, skipped))
-}
-
-/// A Slurm job-array script running one point per task with the same arguments.
-pub fn slurm_script(args: &[String], n_points: usize) -> String {
-    let quoted: Vec<String> = args.iter().map(|a| shell_quote(a)).collect();
-    format!(
-        "#!/bin/bash\n\
-         # movi sweep as a Slurm job array: one task per point ({n_points} points).\n\
-         # Submit with: sbatch THIS_FILE   (results land in the sweep's --out directory)\n\
-         #SBATCH --job-name=movi-sweep\n\
-         #SBATCH --array=0-{last}\n\
-         #SBATCH --cpus-per-task=2\n\
-         #SBATCH --output=movi-sweep-%A_%a.log\n\
-         set -euo pipefail\n\
-         exec movi sweep {args} --point \"$SLURM_ARRAY_TASK_ID\"\n",
-        last = n_points.saturating_sub(1),
-        args = quoted.join(" ")
-    )
-}
-
-fn shell_quote(s: &str) -> String {
-    if s.chars()
-        .all(|c| c.is_ascii_alphanumeric() || "-_./=,:".contains(c))
-    {
-        s.to_string()
-    } else {
-        format!("'{}'", s.replace('\'', "'\\''"))
-    }
 }

@@ -12,6 +12,7 @@ fn main() {
         ("ETA", "eta-synthetic"),
         ("DEMAND", "demand-synthetic"),
         ("DQN", "dqn-synthetic"),
+        ("DQN_NYC", "dqn-nyc"),
     ] {
         let weights = assets.join(format!("{stem}.safetensors"));
         let sidecar = assets.join(format!("{stem}.json"));

@@ -192,18 +192,22 @@ fn lambda_and_feature_scale_belong_to_the_network() {
     let mut c = short_day(60);
     // The shipped network records λ = 10 and predates recorded feature scales.
     c.dispatch.lambda = 10.0;
-    let (_, warnings) = dqn::network::load_checked(&c).unwrap();
+    let (_, warnings) = dqn::network::load_checked(&c, None).unwrap();
     assert_eq!(warnings.len(), 1, "{warnings:?}");
     assert!(
         warnings[0].contains("dqn-synthetic") && warnings[0].contains("mean normalisation"),
         "{warnings:?}"
     );
     c.dispatch.lambda = 20.0;
-    let e = dqn::network::load_checked(&c).unwrap_err().to_string();
+    let e = dqn::network::load_checked(&c, None)
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("λ = 10") && e.contains("λ = 20"), "{e}");
     // Without an explicit λ a run takes the network's.
     let mut adopted = c.clone();
-    let (l, _) = dqn::network::adopt_lambda(&mut adopted).unwrap().unwrap();
+    let (l, _) = dqn::network::adopt_lambda(&mut adopted, None)
+        .unwrap()
+        .unwrap();
     assert_eq!((l, adopted.dispatch.lambda), (10.0, 10.0));
     // A network trained with fixed scales refuses the mean ones, naming both.
     let mut m = QModel::new(&Config::default(), 1, "test").unwrap();
@@ -212,9 +216,11 @@ fn lambda_and_feature_scale_belong_to_the_network() {
     let path = dir.join("fixed.safetensors");
     m.save(&path).unwrap();
     c.models.dqn = dir.join("fixed.safetensors").display().to_string();
-    assert!(dqn::network::load_checked(&c).unwrap().1.is_empty());
+    assert!(dqn::network::load_checked(&c, None).unwrap().1.is_empty());
     c.dqn.feature_scale = movi_engine::config::FeatureScale::Mean;
-    let e = dqn::network::load_checked(&c).unwrap_err().to_string();
+    let e = dqn::network::load_checked(&c, None)
+        .unwrap_err()
+        .to_string();
     assert!(
         e.contains("`fixed` (counts ÷ 100)") && e.contains("`mean`"),
         "{e}"
@@ -225,7 +231,7 @@ fn lambda_and_feature_scale_belong_to_the_network() {
     let old_path = dir.join("old.safetensors");
     old.save(&old_path).unwrap();
     c.models.dqn = old_path.display().to_string();
-    let (_, w) = dqn::network::load_checked(&c).unwrap();
+    let (_, w) = dqn::network::load_checked(&c, None).unwrap();
     assert!(
         w.iter()
             .any(|w| w.contains("old.safetensors") && w.contains("no training λ")),
@@ -247,7 +253,7 @@ fn the_shipped_dqn_rejects_fewer_requests_than_no_dispatch() {
             sim.run(|_| {}).unwrap();
             sim.finish().unwrap().summary
         };
-        let model = dqn::load_model(&c).unwrap();
+        let model = dqn::load_model(&c, &s).unwrap();
         let (d, _) = run_with(&c, &s, model);
         lines.push(format!(
             "seed {seed}: none {:?}, dqn {:?}",

@@ -9,6 +9,8 @@ use movi_engine::config::{MovementModel, SimConfig};
 use movi_engine::ingest::clean::CleaningRules;
 use movi_engine::movement::Router;
 use movi_engine::prepared::{self, CellSpec, DateWindow, PAPER_CELL_DEG, PrepareSpec};
+use movi_systems::learned::ScenarioStamp;
+use movi_systems::policies::dqn::network;
 use movi_systems::{BuildInfo, SimulationBuilder, run_to_dir};
 use std::path::{Path, PathBuf};
 
@@ -123,6 +125,21 @@ fn without_a_network_the_scenario_is_the_whole_box_on_the_papers_grid() {
     c.fleet.size = 50;
     let road_scenario = prepared::load(&road, &c).unwrap();
     assert!(matches!(road_scenario.router(&c).unwrap(), Router::Road(_)));
+    // `models.dqn = "auto"` runs the network shipped for the whole-NYC grid here (a scenario
+    // prepared under another name and from other months, same grid and area), and falls
+    // back with a warning on the Manhattan road scenario, which no shipped network learned.
+    let here = ScenarioStamp::of(&scenario);
+    let ((stem, _, _), note) = network::auto_choice(Some(&here)).unwrap();
+    assert_eq!((stem, note), ("dqn-nyc", None));
+    let ((stem, _, _), note) =
+        network::auto_choice(Some(&ScenarioStamp::of(&road_scenario))).unwrap();
+    let note = note.expect("a warning naming the fallback");
+    assert_eq!(stem, "dqn-synthetic");
+    assert!(
+        note.contains("no shipped Q-network was trained on this scenario")
+            && note.contains("dqn-nyc"),
+        "{note}"
+    );
     c.movement.model = MovementModel::Straight;
     let out = dir.join("run-road-straight");
     let report = run_to_dir(&c, &road_scenario, &out, &BuildInfo::default(), |_| {}).unwrap();

@@ -112,11 +112,40 @@ fn list_point_resume_and_slurm() {
     assert!(s.starts_with("#!/bin/bash\n"));
     assert!(s.contains("#SBATCH --array=0-7"), "{s}");
     assert!(
-        s.contains("movi sweep --set lambda=10,20")
+        s.contains("\"$MOVI\" sweep --set lambda=10,20")
             && s.contains("--point \"$SLURM_ARRAY_TASK_ID\""),
         "{s}"
     );
+    assert!(
+        s.contains(&format!("MOVI=${{MOVI:-{}}}", env!("CARGO_BIN_EXE_movi"))),
+        "{s}"
+    );
+    assert!(
+        s.contains("#SBATCH --requeue") && s.contains("#SBATCH --mem="),
+        "{s}"
+    );
     assert!(!s.contains("--emit-slurm"), "{s}");
+    // The collection job, and the log directory Slurm will not create itself.
+    let collect = std::fs::read_to_string(dir.join("array.sh.collect")).unwrap();
+    assert!(collect.contains("compare"), "{collect}");
+    assert!(out.join("slurm-logs").is_dir());
+    // A file movi did not write is not overwritten.
+    let mine = dir.join("notes.sh");
+    std::fs::write(&mine, "#!/bin/bash\necho my own\n").unwrap();
+    let o = Command::new(env!("CARGO_BIN_EXE_movi"))
+        .current_dir(&dir)
+        .args(["sweep", "--out"])
+        .arg(&out)
+        .args(["--set", "lambda=10,20", "--emit-slurm"])
+        .arg(&mine)
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("not overwriting"));
+    assert_eq!(
+        std::fs::read_to_string(&mine).unwrap(),
+        "#!/bin/bash\necho my own\n"
+    );
     let syntax = Command::new("bash")
         .arg("-n")
         .arg(&script)

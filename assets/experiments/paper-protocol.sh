@@ -28,8 +28,10 @@
 #   SWEEP, FIGS   sweep and figure directories (default out/paper-protocol/{sweep,figures})
 #   SEEDS         seeds 1..=N per point (default 3; a seed fixes the resampled demand)
 #   JOBS          points run at once
-#   DQN_MODEL     a trained Q-network to use instead of training one here
-#   DQN_STEPS     training steps (default 20000, the paper's)
+#   DQN_MODEL     a trained Q-network to use (default: the shipped assets/models/dqn-nyc,
+#                 which `models.dqn = "auto"` picks on this scenario's grid)
+#   DQN_TRAIN     set: train the Q-network here instead (about 30 min of CPU at 20000 steps)
+#   DQN_STEPS     training steps when DQN_TRAIN is set (default 20000, the paper's)
 #   DQN_EXACT     evaluate the DQN with the exact sequential update (slow) instead of one
 #                 whole-map pass per tick
 #   DQN_ARGS      extra sweep arguments for the DQN points
@@ -85,11 +87,12 @@ movi sweep "${COMMON[@]}" --policy none,rhc --set lambda=20 --set day="$DAYS" \
   --seeds "$SEEDS" --out "$SWEEP"
 
 echo "== DQN: the Q-network trained on the scenario's training days (May), λ = 10"
-# Trained at the protocol's own scale (8000 vehicles, demand.scale) unless DQN_MODEL names
-# one; the training log feeds the training-curve figure.
+# The shipped network (assets/models/dqn-nyc.*, trained by the command below at 20000
+# steps) unless DQN_MODEL names one or DQN_TRAIN=1 trains one at the protocol's own scale
+# (8000 vehicles, demand.scale); its training log feeds the training-curve figure.
 OUTDIR=$(dirname "$SWEEP")
 mkdir -p "$OUTDIR"
-if [[ -z "${DQN_MODEL:-}" ]]; then
+if [[ -n "${DQN_TRAIN:-}" && -z "${DQN_MODEL:-}" ]]; then
   DQN_MODEL=$OUTDIR/dqn-paper-june.safetensors
   steps=${DQN_STEPS:-20000}
   [[ -n "${SMOKE:-}" ]] && steps=${DQN_STEPS:-120}
@@ -99,11 +102,14 @@ if [[ -z "${DQN_MODEL:-}" ]]; then
     --set dqn.refresh_after_moves=1000000 --checkpoint-every 1000 \
     --quiet --out "$DQN_MODEL"
   TRAIN_LOGS+=("${DQN_MODEL%.safetensors}.training.parquet")
+elif [[ -z "${DQN_MODEL:-}" ]]; then
+  TRAIN_LOGS+=(assets/models/dqn-nyc.training.parquet)
 fi
-# The DQN points read the network from their config (a path is no sweep axis).
+# The DQN points read the network from their config (a path is no sweep axis); without
+# one, `auto` runs the shipped network trained on this grid (and warns if none was).
 DQN_CONFIG=$OUTDIR/paper-protocol-dqn.toml
 cp "$CONFIG" "$DQN_CONFIG"
-printf '\n[models]\ndqn = "%s"\n' "$(realpath "$DQN_MODEL")" >> "$DQN_CONFIG"
+[[ -n "${DQN_MODEL:-}" ]] && printf '\n[models]\ndqn = "%s"\n' "$(realpath "$DQN_MODEL")" >> "$DQN_CONFIG"
 # Evaluation with one whole-map pass per tick unless DQN_EXACT=1 (the exact sequential
 # update of Algorithm 2 took 12x a whole-map pass per tick on the paper-scale synthetic
 # day; README, DQN speed).

@@ -80,8 +80,12 @@ pub struct DemandPool {
 }
 
 impl Scenario {
-    /// The built-in synthetic city for `config` (its `synthetic` section, clock and seed).
-    pub fn synthetic(config: &SimConfig) -> Result<Self> {
+    /// The synthetic city's streets and service grid for `config`: what
+    /// [`Scenario::synthetic`] builds before it generates demand (cheap: no trips), and all
+    /// that identifies the city to a model trained on it.
+    pub fn synthetic_layout(
+        config: &SimConfig,
+    ) -> Result<(SyntheticCity, RoadNetwork, NetworkReport, ServiceGrid)> {
         let city = SyntheticCity::new(&config.synthetic);
         let (network, network_report) = city.road_network()?;
         let (lo, hi) = network.bounds();
@@ -90,6 +94,12 @@ impl Scenario {
             hi + Vec2::splat(CELL_M / 2.0),
             CELL_M,
         );
+        Ok((city, network, network_report, grid))
+    }
+
+    /// The built-in synthetic city for `config` (its `synthetic` section, clock and seed).
+    pub fn synthetic(config: &SimConfig) -> Result<Self> {
+        let (city, network, network_report, grid) = Self::synthetic_layout(config)?;
         let start = config.start_time()?;
         let end: SimSeconds = config.sim.duration_min as SimSeconds * 60;
         let root = SimRng::new(config.seed);

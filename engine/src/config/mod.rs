@@ -99,7 +99,8 @@ pub struct DqnConfig {
     pub action_cycle_min: u32,
     /// Moves whose region-to-region driving time (at the hour's congestion) exceeds this
     /// many minutes are masked as not sensible (default: unset, `dispatch.cycle_min`, the
-    /// RHC cycle — the paper's "constraint on vehicle travel times in the RHC").
+    /// RHC cycle — the paper's "constraint on vehicle travel times in the RHC" — in
+    /// training, and the limit a trained network records when it runs).
     pub max_move_min: Option<f32>,
     /// How the DQN's region maps are scaled before the network reads them (default
     /// `fixed`: counts per region divided by `feature_constant`, as the authors' simulator

@@ -40,16 +40,61 @@ pub struct ScenarioStamp {
     pub network_sha256: String,
     /// Its service grid, rows × columns.
     pub grid: [usize; 2],
+    /// The grid's south-west and north-east corners, `[lon, lat, lon, lat]` (recorded since
+    /// movi 0.1 session 4; older stamps lack it and match on grid and network alone).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub area: Option<[f64; 4]>,
 }
 
 impl ScenarioStamp {
     /// The stamp of `scenario`.
     pub fn of(scenario: &Scenario) -> Self {
+        Self::from_parts(
+            &scenario.name,
+            scenario.network_checksum(),
+            &scenario.grid,
+            &scenario.projection,
+        )
+    }
+
+    /// The stamp of the synthetic city `config` describes, without generating its demand.
+    pub fn of_synthetic(config: &SimConfig) -> Result<Self, SystemsError> {
+        let (city, network, _, grid) = Scenario::synthetic_layout(config)?;
+        Ok(Self::from_parts(
+            "synthetic",
+            network.checksum(),
+            &grid,
+            &city.projection,
+        ))
+    }
+
+    fn from_parts(
+        name: &str,
+        network_sha256: String,
+        grid: &movi_engine::grid::ServiceGrid,
+        projection: &movi_engine::geo::Projection,
+    ) -> Self {
+        let (sw, ne) = (
+            projection.to_lonlat(grid.min),
+            projection.to_lonlat(grid.max()),
+        );
         ScenarioStamp {
-            name: scenario.name.clone(),
-            network_sha256: scenario.network_checksum(),
-            grid: [scenario.grid.rows as usize, scenario.grid.cols as usize],
+            name: name.to_string(),
+            network_sha256,
+            grid: [grid.rows as usize, grid.cols as usize],
+            area: Some([sw.0, sw.1, ne.0, ne.1]),
         }
+    }
+
+    /// Whether a model stamped `self` was trained on `here`'s city: the same road network
+    /// (or the straight model) and grid, and, when both record it, the same area (to a
+    /// metre or so). The name is a label: the same city prepared under another name matches.
+    pub fn matches(&self, here: &ScenarioStamp) -> bool {
+        let area = match (self.area, here.area) {
+            (Some(a), Some(b)) => a.iter().zip(b).all(|(x, y)| (x - y).abs() < 1e-5),
+            _ => true,
+        };
+        self.network_sha256 == here.network_sha256 && self.grid == here.grid && area
     }
 
     /// The stamp recorded in a sidecar, if any.
@@ -153,7 +198,7 @@ fn builtin_applies(
     };
     let loaded = load_builtin(entry)?;
     let here = ScenarioStamp::of(scenario);
-    if ScenarioStamp::recorded(&loaded).as_ref() != Some(&here) {
+    if !ScenarioStamp::recorded(&loaded).is_some_and(|r| r.matches(&here)) {
         return Ok((None, None));
     }
     check_normalisation(&loaded)?;
@@ -284,7 +329,15 @@ pub fn model_inputs(
     )?;
     if policy.starts_with("dqn") {
         let path = crate::policies::dqn::network::model_path(config);
-        add("model.dqn", &path, builtin::DQN, true)?;
+        let shipped = if path == "auto" {
+            let here = ScenarioStamp::of(scenario);
+            let (entry, _) = crate::policies::dqn::network::auto_choice(Some(&here))
+                .map_err(|e| SystemsError::Scenario(e.to_string()))?;
+            Some(entry)
+        } else {
+            None
+        };
+        add("model.dqn", &path, shipped, true)?;
     }
     Ok(out)
 }

@@ -55,7 +55,7 @@ pub fn build(
         "none" => Ok(Box::new(NoDispatch)),
         "rhc" => Ok(Box::new(Rhc::new(config, scenario)?)),
         "dqn" | "dqn-star" => {
-            let model = dqn::load_model(config)?;
+            let model = dqn::load_model(config, scenario)?;
             Ok(Box::new(dqn::Dqn::new(
                 config,
                 scenario,

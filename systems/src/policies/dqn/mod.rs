@@ -162,17 +162,21 @@ pub fn layout(config: &SimConfig, scenario: &Scenario) -> RegionLayout {
 /// The Q-network `models.dqn` names for this run, checked against its λ and feature
 /// scale (see [`network`]; its warnings about legacy checkpoints are dropped here:
 /// [`network::load_checked`] returns them).
-pub fn load_model(config: &SimConfig) -> Result<QModel, PolicyBuildError> {
-    network::load_checked(config).map(|(m, _)| m)
+pub fn load_model(config: &SimConfig, scenario: &Scenario) -> Result<QModel, PolicyBuildError> {
+    let here = crate::learned::ScenarioStamp::of(scenario);
+    network::load_checked(config, Some(&here)).map(|(m, _)| m)
 }
 
 impl Dqn {
     /// `dqn` (or `dqn-star` when `star`) acting greedily with `model`, scaling its inputs
-    /// as it was trained ([`network::scaling_for`]).
+    /// and limiting its moves as it was trained ([`network::scaling_for`],
+    /// [`network::max_move_for`]).
     pub fn new(config: &SimConfig, scenario: &Scenario, model: QModel, star: bool) -> Self {
         let scaling = network::scaling_for(&model, config);
+        let max_move_s = network::max_move_for(&model, config) * 60.0;
         let mut d = Self::with_brain(config, scenario, Brain::Fixed(Box::new(model)), star);
         d.scaling = scaling;
+        d.max_move_s = max_move_s;
         d
     }
 

@@ -10,6 +10,7 @@
 //! feature scale was trained with the mean normalisation, so it runs with it.
 
 use super::features::Scaling;
+use crate::learned::{ScenarioStamp, builtin, load_builtin};
 use crate::policies::PolicyBuildError;
 use movi_engine::config::SimConfig;
 use movi_models::qnet::QModel;
@@ -70,6 +71,20 @@ pub fn max_move_min(config: &SimConfig) -> f32 {
         .dqn
         .max_move_min
         .unwrap_or(config.dispatch.cycle_min as f32)
+}
+
+/// The move limit `model` runs with, minutes: `dqn.max_move_min` when the run sets it, else
+/// the limit the network was trained with (its record's `max_move_min`, or its training
+/// config's `dqn.max_move_min` for checkpoints from before that), else the RHC cycle.
+pub fn max_move_for(model: &QModel, config: &SimConfig) -> f32 {
+    if let Some(m) = config.dqn.max_move_min {
+        return m;
+    }
+    let t = &model.sidecar.training;
+    t.get("max_move_min")
+        .or_else(|| t.get("dqn").and_then(|d| d.get("max_move_min")))
+        .and_then(|v| v.as_f64())
+        .map_or_else(|| max_move_min(config), |m| m as f32)
 }
 
 /// The scaling `model` runs with: the recorded one, the mean for a legacy network, the
@@ -157,16 +172,70 @@ fn fail(message: String) -> PolicyBuildError {
     }
 }
 
-/// Loads the network `models.dqn` names for `config`, without checking it against the run;
-/// returns it with its source's name.
-pub fn load_unchecked(config: &SimConfig) -> Result<(QModel, String), PolicyBuildError> {
+/// A shipped network: its `assets/models` stem, weights and sidecar.
+pub type Shipped = (&'static str, &'static [u8], &'static str);
+
+/// The shipped network `models.dqn = "auto"` runs on a scenario stamped `here`: the one
+/// trained on that city ([`ScenarioStamp::matches`]: same grid, road network or straight
+/// model, and area) — `dqn-nyc` on the paper's whole-NYC grid, `dqn-synthetic` on the
+/// synthetic city — else `dqn-synthetic` with a warning that it learned another city.
+/// `here = None` (no scenario at hand) takes `dqn-synthetic` without a word.
+pub fn auto_choice(
+    here: Option<&ScenarioStamp>,
+) -> Result<(Shipped, Option<String>), PolicyBuildError> {
+    let shipped: Vec<Shipped> = [builtin::DQN, builtin::DQN_NYC]
+        .into_iter()
+        .flatten()
+        .collect();
+    let fallback = builtin::DQN.or(builtin::DQN_NYC).ok_or_else(|| {
+        fail("no Q-network was shipped in assets/models/ at build time; train one with `movi train dqn` and set models.dqn = PATH".into())
+    })?;
+    let Some(here) = here else {
+        return Ok((fallback, None));
+    };
+    let mut trained_on = Vec::new();
+    for entry in shipped {
+        let loaded = load_builtin(entry).map_err(|e| fail(e.to_string()))?;
+        match ScenarioStamp::recorded(&loaded) {
+            Some(r) if r.matches(here) => return Ok((entry, None)),
+            Some(r) => trained_on.push(format!(
+                "{} ({}, grid {} × {})",
+                entry.0, r.name, r.grid[0], r.grid[1]
+            )),
+            None => trained_on.push(format!("{} (no scenario recorded)", entry.0)),
+        }
+    }
+    let note = format!(
+        "no shipped Q-network was trained on this scenario ({}, grid {} × {}, network {}): \
+         running assets/models/{}.safetensors, which learned another city; the shipped ones: \
+         {}. For results about this city train one on it (`movi train dqn --scenario DIR \
+         --out FILE`) and set models.dqn = FILE",
+        here.name,
+        here.grid[0],
+        here.grid[1],
+        short(&here.network_sha256),
+        fallback.0,
+        trained_on.join(", ")
+    );
+    Ok((fallback, Some(note)))
+}
+
+fn short(sha: &str) -> &str {
+    &sha[..sha.len().min(12)]
+}
+
+/// Loads the network `models.dqn` names for `config` (for `auto`, the shipped one trained on
+/// the scenario stamped `here`, see [`auto_choice`]), without checking it against the run;
+/// returns it with its source's name and a note when `auto` fell back to another city's.
+pub fn load_unchecked(
+    config: &SimConfig,
+    here: Option<&ScenarioStamp>,
+) -> Result<(QModel, String, Option<String>), PolicyBuildError> {
     let path = model_path(config);
-    let loaded = match path.as_str() {
+    let (loaded, note) = match path.as_str() {
         "auto" => {
-            let entry = crate::learned::builtin::DQN.ok_or_else(|| {
-                fail("no Q-network was shipped in assets/models/ at build time; train one with `movi train dqn` and set models.dqn = PATH".into())
-            })?;
-            crate::learned::load_builtin(entry).map_err(|e| fail(e.to_string()))?
+            let (entry, note) = auto_choice(here)?;
+            (load_builtin(entry).map_err(|e| fail(e.to_string()))?, note)
         }
         p => {
             let file = std::path::Path::new(p);
@@ -178,18 +247,25 @@ pub fn load_unchecked(config: &SimConfig) -> Result<(QModel, String), PolicyBuil
                     config.models.dqn
                 )));
             }
-            movi_models::checkpoint::load_file(file).map_err(|e| fail(e.to_string()))?
+            let loaded =
+                movi_models::checkpoint::load_file(file).map_err(|e| fail(e.to_string()))?;
+            (loaded, None)
         }
     };
     let source = loaded.source.display().to_string();
     let model = QModel::from_loaded(loaded).map_err(|e| fail(e.to_string()))?;
-    Ok((model, source))
+    Ok((model, source, note))
 }
 
-/// Loads and checks the network for `config`; returns it with the check's warnings.
-pub fn load_checked(config: &SimConfig) -> Result<(QModel, Vec<String>), PolicyBuildError> {
-    let (model, source) = load_unchecked(config)?;
-    let warnings = check(&model, &source, config).map_err(fail)?;
+/// Loads and checks the network for `config` on the scenario stamped `here`; returns it with
+/// the check's warnings (and `auto`'s, when it fell back to another city's network).
+pub fn load_checked(
+    config: &SimConfig,
+    here: Option<&ScenarioStamp>,
+) -> Result<(QModel, Vec<String>), PolicyBuildError> {
+    let (model, source, note) = load_unchecked(config, here)?;
+    let mut warnings: Vec<String> = note.into_iter().collect();
+    warnings.extend(check(&model, &source, config).map_err(fail)?);
     Ok((model, warnings))
 }
 
@@ -197,11 +273,14 @@ pub fn load_checked(config: &SimConfig) -> Result<(QModel, Vec<String>), PolicyB
 /// this for `dqn` and `dqn-star` when neither `--lambda`, `--set dispatch.lambda` nor the
 /// config file set it). Returns the adopted λ and the network's name; nothing when the
 /// network records none or `models.dqn` is a per-λ template (then λ picks the network).
-pub fn adopt_lambda(config: &mut SimConfig) -> Result<Option<(f32, String)>, PolicyBuildError> {
+pub fn adopt_lambda(
+    config: &mut SimConfig,
+    here: Option<&ScenarioStamp>,
+) -> Result<Option<(f32, String)>, PolicyBuildError> {
     if per_lambda(config) {
         return Ok(None);
     }
-    let (model, source) = load_unchecked(config)?;
+    let (model, source, _) = load_unchecked(config, here)?;
     Ok(recorded(&model).lambda.map(|l| {
         config.dispatch.lambda = l;
         (l, source)
@@ -242,6 +321,20 @@ mod tests {
     }
 
     #[test]
+    fn a_network_runs_with_the_move_limit_it_learned_unless_the_run_sets_one() {
+        let mut c = SimConfig::default();
+        let cycle = c.dispatch.cycle_min as f32;
+        assert_eq!(max_move_for(&model(serde_json::Value::Null), &c), cycle);
+        let legacy = model(serde_json::json!({"dqn": {"max_move_min": 20.0}}));
+        assert_eq!(max_move_for(&legacy, &c), 20.0);
+        let recorded =
+            model(serde_json::json!({"max_move_min": 12.0, "dqn": {"max_move_min": null}}));
+        assert_eq!(max_move_for(&recorded, &c), 12.0);
+        c.dqn.max_move_min = Some(7.0);
+        assert_eq!(max_move_for(&recorded, &c), 7.0);
+    }
+
+    #[test]
     fn a_legacy_network_runs_as_trained_with_warnings_naming_the_file() {
         let c = SimConfig::default();
         // Trained before λ and scales were recorded.
@@ -257,16 +350,49 @@ mod tests {
     }
 
     #[test]
+    fn auto_runs_the_shipped_network_trained_on_the_city_and_warns_elsewhere() {
+        // The synthetic city's layout is what dqn-synthetic learned.
+        let here = ScenarioStamp::of_synthetic(&SimConfig::default()).unwrap();
+        let ((stem, _, _), note) = auto_choice(Some(&here)).unwrap();
+        assert_eq!((stem, note), ("dqn-synthetic", None));
+        // Without a scenario at hand: dqn-synthetic, silently (as before stamps were used).
+        assert_eq!(auto_choice(None).unwrap().0.0, "dqn-synthetic");
+        // Another grid, or the same grid somewhere else: the fallback, with a warning.
+        let mut other = here.clone();
+        other.grid = [10, 10];
+        let ((stem, _, _), note) = auto_choice(Some(&other)).unwrap();
+        assert_eq!(stem, "dqn-synthetic");
+        assert!(note.unwrap().contains("grid 10 × 10"));
+        let mut moved = here.clone();
+        moved.area = moved.area.map(|[a, b, c, d]| [a, b + 1.0, c, d + 1.0]);
+        assert!(
+            !ScenarioStamp {
+                area: None,
+                ..here.clone()
+            }
+            .matches(&other)
+        );
+        assert!(
+            !here.matches(&moved)
+                && ScenarioStamp {
+                    area: None,
+                    ..here.clone()
+                }
+                .matches(&moved)
+        );
+    }
+
+    #[test]
     fn a_per_lambda_path_names_the_network_to_train() {
         let mut c = SimConfig::default();
         c.models.dqn = "/nonexistent/dqn-l{lambda}.safetensors".into();
         c.dispatch.lambda = 12.5;
         assert_eq!(model_path(&c), "/nonexistent/dqn-l12.5.safetensors");
-        let e = load_checked(&c).unwrap_err().to_string();
+        let e = load_checked(&c, None).unwrap_err().to_string();
         assert!(
             e.contains("movi train dqn --lambda 12.5 --out /nonexistent/dqn-l12.5.safetensors"),
             "{e}"
         );
-        assert_eq!(adopt_lambda(&mut c).unwrap(), None);
+        assert_eq!(adopt_lambda(&mut c, None).unwrap(), None);
     }
 }

@@ -1,0 +1,134 @@
+#!/usr/bin/env bash
+# `movi sweep --emit-slurm` against a real Slurm: a single-node cluster on this machine
+# (controller and compute daemon on localhost, as many CPUs as it has), the emitted job
+# array and its collection job submitted to it, and every point's outputs checked equal to
+# the same sweep run locally. Needs the Debian packages slurm-wlm and munge (.ci/run
+# installs them) and root, or sudo, for the daemons. Every wait has a timeout; whatever
+# happens, the daemons are stopped at the end and their logs printed on failure.
+#
+#   .ci/slurm.sh [MOVI]       (MOVI: the movi binary, default target/debug/movi)
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+MOVI=$(realpath "${1:-target/debug/movi}")
+W=$(realpath -m target/ci-slurm)
+SUDO=""
+if [[ $EUID -ne 0 ]]; then
+  command -v sudo >/dev/null || { echo "slurm: needs root or sudo for the daemons" >&2; exit 1; }
+  SUDO="sudo"
+fi
+for tool in slurmctld slurmd sbatch squeue munged; do
+  command -v "$tool" >/dev/null || { echo "slurm: $tool not found (apt-get install slurm-wlm munge)" >&2; exit 1; }
+done
+
+rm -rf "$W"
+mkdir -p "$W"/{state,spool,log,run}
+host=$(hostname -s)
+cpus=$(nproc)
+mem_mb=$(( $(awk '/MemTotal/ {print $2}' /proc/meminfo) / 1024 - 1024 ))
+cat > "$W/slurm.conf" <<CONF
+# A one-node cluster for CI (written by .ci/slurm.sh).
+ClusterName=movi-ci
+SlurmctldHost=$host
+SlurmUser=root
+SlurmdUser=root
+AuthType=auth/munge
+StateSaveLocation=$W/state
+SlurmdSpoolDir=$W/spool
+SlurmctldPidFile=$W/run/slurmctld.pid
+SlurmdPidFile=$W/run/slurmd.pid
+SlurmctldLogFile=$W/log/slurmctld.log
+SlurmdLogFile=$W/log/slurmd.log
+# No cgroups in a container: track processes by their parent, no task binding.
+ProctrackType=proctrack/linuxproc
+TaskPlugin=task/none
+SelectType=select/cons_tres
+SelectTypeParameters=CR_Core_Memory
+SchedulerType=sched/backfill
+JobAcctGatherType=jobacct_gather/none
+AccountingStorageType=accounting_storage/none
+MpiDefault=none
+ReturnToService=2
+# Keep finished jobs visible long enough for the dependency and the checks below.
+MinJobAge=600
+NodeName=$host NodeAddr=127.0.0.1 CPUs=$cpus RealMemory=$mem_mb State=UNKNOWN
+PartitionName=ci Nodes=$host Default=YES MaxTime=INFINITE State=UP
+CONF
+export SLURM_CONF=$W/slurm.conf
+
+started_munge=""
+teardown() {
+  local rc=$?
+  set +e
+  scancel --user="$(id -un)" >/dev/null 2>&1
+  for d in slurmd slurmctld; do
+    [[ -f "$W/run/$d.pid" ]] && $SUDO kill "$(cat "$W/run/$d.pid")" 2>/dev/null
+  done
+  [[ -n "$started_munge" ]] && $SUDO pkill -x munged
+  if [[ $rc -ne 0 ]]; then
+    echo "== slurm failed (exit $rc): daemon and task logs" >&2
+    tail -n 40 "$W"/log/*.log "$W"/cluster/slurm-logs/*.log 2>/dev/null >&2
+  fi
+  exit $rc
+}
+trap teardown EXIT
+
+echo "== slurm: start munge, slurmctld, slurmd ($cpus CPUs, $mem_mb MiB)"
+if ! pgrep -x munged >/dev/null; then
+  $SUDO mkdir -p /run/munge
+  $SUDO chown munge:munge /run/munge 2>/dev/null || true
+  [[ -f /etc/munge/munge.key ]] || $SUDO mungekey --create --keyfile /etc/munge/munge.key
+  $SUDO munged --force
+  started_munge=1
+fi
+$SUDO env SLURM_CONF="$SLURM_CONF" slurmctld -f "$SLURM_CONF"
+$SUDO env SLURM_CONF="$SLURM_CONF" slurmd -f "$SLURM_CONF"
+up=""
+for _ in $(seq 60); do
+  if sinfo -h -o %T 2>/dev/null | grep -qx idle; then up=1; break; fi
+  sleep 1
+done
+[[ -n "$up" ]] || { echo "slurm: the node did not come up within 60 s" >&2; sinfo >&2 || true; exit 1; }
+sinfo
+
+# A small sweep: none and rhc, two seeds, two simulated hours of the default city.
+SWEEP_ARGS=(sweep --quiet --policy none,rhc --seeds 2 --set sim.duration_min=120)
+echo "== slurm: emit, submit and wait for the job array and its collection job"
+"$MOVI" "${SWEEP_ARGS[@]}" --out "$W/cluster" --emit-slurm "$W/sweep.sbatch"
+jid=$(sbatch --parsable "$W/sweep.sbatch")
+# The collection job runs after every task succeeded; a failed task cancels it
+# (--kill-on-invalid-dep) instead of leaving it pending for ever.
+timeout 900 sbatch --wait --kill-on-invalid-dep=yes --dependency="afterok:$jid" \
+  "$W/sweep.sbatch.collect"
+squeue -h -j "$jid" | grep -q . && { echo "slurm: array $jid still queued" >&2; exit 1; }
+
+echo "== slurm: the same sweep locally, then every point compared"
+"$MOVI" "${SWEEP_ARGS[@]}" --out "$W/local"
+python3 - "$W/local" "$W/cluster" <<'EOF'
+"""Every point the local sweep wrote exists on the cluster with the same outputs: Parquet
+files byte-identical (no output holds a wall-clock time: those live in manifest.json),
+manifests equal but for their timings and timestamps."""
+import json, sys
+from pathlib import Path
+
+local, cluster = Path(sys.argv[1]), Path(sys.argv[2])
+points = sorted(p.parent for p in local.rglob("manifest.json"))
+assert len(points) == 8, f"expected 8 points, found {len(points)}"
+volatile = {"created", "finished", "wall_seconds", "timings", "started", "elapsed_s", "host"}
+for p in points:
+    rel = p.relative_to(local)
+    q = cluster / rel
+    for f in sorted(p.glob("*.parquet")):
+        g = q / f.name
+        assert g.exists(), f"{rel}/{f.name} missing on the cluster"
+        assert f.read_bytes() == g.read_bytes(), f"{rel}/{f.name} differs"
+    a, b = (json.loads((d / "manifest.json").read_text()) for d in (p, q))
+    strip = lambda m: {k: v for k, v in m.items() if k not in volatile}
+    assert strip(a).keys() == strip(b).keys(), f"{rel}: manifest keys differ"
+    assert a["complete"] and b["complete"], rel
+    assert a["outputs"] == b["outputs"], f"{rel}: manifest outputs differ"
+print(f"{len(points)} points: outputs byte-identical on the cluster and locally")
+EOF
+"$MOVI" compare "$W/local" > "$W/local-compare.txt"
+diff "$W/local-compare.txt" "$W/cluster/compare.txt"
+echo "== slurm: passed (array $jid)"
