@@ -12,8 +12,11 @@
 //! of AXIS values is flagged, never silently averaged.
 //!
 //! Only complete points count (manifest complete, every listed file there at its recorded
-//! size); incomplete points and groups whose points ran with configurations differing in
-//! more than the seed are flagged `!` and explained below the table.
+//! size and SHA-256). A sweep with incomplete points, groups whose seeds cover different
+//! numbers of runs, or points that ran with configurations differing in more than the seed
+//! from their siblings is refused, the error naming each point and the differing fields: a
+//! table over such groups is not the comparison it claims to be. `--allow-mixed` prints it
+//! anyway, those groups marked `!` and explained below the table.
 
 use anyhow::{Context, Result, bail};
 use arrow_array::Array;
@@ -54,25 +57,46 @@ fn point_dirs(dir: &Path, out: &mut Vec<PathBuf>) -> Result<()> {
     Ok(())
 }
 
-/// The first dotted key at which two JSON values differ.
-fn first_difference(a: &serde_json::Value, b: &serde_json::Value, at: &str) -> Option<String> {
+/// Every dotted key at which two JSON values differ, with both values (at most `max`).
+fn differences(
+    a: &serde_json::Value,
+    b: &serde_json::Value,
+    at: &str,
+    out: &mut Vec<String>,
+    max: usize,
+) {
     use serde_json::Value;
+    if out.len() >= max {
+        return;
+    }
+    let show = |v: Option<&Value>| {
+        let t = v.map_or("(absent)".to_string(), Value::to_string);
+        if t.chars().count() > 40 {
+            format!("{}...", t.chars().take(37).collect::<String>())
+        } else {
+            t
+        }
+    };
     match (a, b) {
         (Value::Object(x), Value::Object(y)) => {
             let keys: std::collections::BTreeSet<&String> = x.keys().chain(y.keys()).collect();
-            keys.into_iter().find_map(|k| {
+            for k in keys {
                 let sub = if at.is_empty() {
                     k.clone()
                 } else {
                     format!("{at}.{k}")
                 };
                 match (x.get(k), y.get(k)) {
-                    (Some(p), Some(q)) => first_difference(p, q, &sub),
-                    _ => Some(sub),
+                    (Some(p), Some(q)) => differences(p, q, &sub, out, max),
+                    (p, q) if out.len() < max => {
+                        out.push(format!("{sub} = {} vs {}", show(p), show(q)))
+                    }
+                    _ => {}
                 }
-            })
+            }
         }
-        _ => (a != b).then(|| at.to_string()),
+        _ if a != b => out.push(format!("{at} = {} vs {}", show(Some(a)), show(Some(b)))),
+        _ => {}
     }
 }
 
@@ -102,12 +126,13 @@ pub fn mean_ci(v: &[f64]) -> (f64, f64) {
 }
 
 /// Builds the comparison table as text, averaging each seed over the `average_over` axes.
-/// Only complete points count: a point whose manifest is missing, not complete, or whose
-/// listed files are missing or of another size is left out and its group flagged; so is
-/// a group whose points (at the same values of the averaged axes) ran with
-/// configurations that differ in more than the seed. Flagged groups are marked `!` and
-/// explained in a warning below the table.
-pub fn compare(dir: &Path, average_over: &[String]) -> Result<String> {
+/// Only complete points count. A point whose manifest is missing, not complete, or whose
+/// listed files are missing or changed; a group whose seeds cover different numbers of
+/// runs; points (at the same values of the averaged axes) run with configurations that
+/// differ in more than the seed: each is an error naming the points (and the fields that
+/// differ), unless `allow_mixed`, which leaves incomplete points out, marks those groups
+/// `!` and explains them in a warning below the table.
+pub fn compare(dir: &Path, average_over: &[String], allow_mixed: bool) -> Result<String> {
     let mut dirs = Vec::new();
     point_dirs(dir, &mut dirs)?;
     if dirs.is_empty() {
@@ -210,9 +235,11 @@ pub fn compare(dir: &Path, average_over: &[String]) -> Result<String> {
     for (key, seen) in configs.values() {
         if let Some(((first, p0), rest)) = seen.split_first() {
             for (other, p) in rest {
-                let at = first_difference(first, other, "config").unwrap_or_default();
+                let mut diff = Vec::new();
+                differences(first, other, "config", &mut diff, 8);
                 problems.entry(key.clone()).or_default().push(format!(
-                    "{p0} and {p} were run with different configurations (first difference: {at})"
+                    "{p0} and {p} were run with different configurations ({})",
+                    diff.join(", ")
                 ));
             }
         }
@@ -227,7 +254,14 @@ pub fn compare(dir: &Path, average_over: &[String]) -> Result<String> {
             .map(|m| m.get("reject_rate").map_or(0, Vec::len))
             .collect();
         if counts.len() > 1 {
-            uneven.push(format!("{key} ({counts:?} runs per seed)"));
+            let per: Vec<String> = seeds
+                .iter()
+                .map(|(seed, m)| {
+                    let n = m.get("reject_rate").map_or(0, Vec::len);
+                    format!("{seed}: {n} run{}", if n == 1 { "" } else { "s" })
+                })
+                .collect();
+            uneven.push((key.clone(), per.join(", ")));
         }
         for m in seeds.values() {
             for (col, v) in m {
@@ -250,6 +284,32 @@ pub fn compare(dir: &Path, average_over: &[String]) -> Result<String> {
             }
         }
     }
+    if !allow_mixed && (!problems.is_empty() || !uneven.is_empty()) {
+        let mut msg = format!(
+            "{}: {} group(s) cannot be compared as they stand:\n",
+            dir.display(),
+            problems.len()
+                + uneven
+                    .iter()
+                    .filter(|u| !problems.contains_key(u.0.as_str()))
+                    .count()
+        );
+        for (key, list) in &problems {
+            for p in list {
+                msg.push_str(&format!("  {key}: {p}\n"));
+            }
+        }
+        for (key, counts) in &uneven {
+            msg.push_str(&format!(
+                "  {key}: seeds cover different numbers of runs ({counts})\n"
+            ));
+        }
+        bail!(
+            "{msg}Re-run `movi sweep` with the same --out to redo incomplete points (or run \
+             the odd points again with their siblings' configuration); or pass --allow-mixed \
+             to print the table anyway, these groups marked !"
+        );
+    }
     let baseline = |key: &str, policy: &str| -> Option<String> {
         let parts: Vec<String> = key
             .split('/')
@@ -271,9 +331,10 @@ pub fn compare(dir: &Path, average_over: &[String]) -> Result<String> {
             average_over.join(", ")
         ));
     }
-    for u in &uneven {
+    for (key, counts) in &uneven {
         out.push_str(&format!(
-            "WARNING: group {u}: seeds cover different numbers of runs (incomplete sweep?)\n"
+            "WARNING: group {key} ({counts}): seeds cover different numbers of runs \
+             (incomplete sweep?)\n"
         ));
     }
     let width = groups.keys().map(|k| k.len() + 1).max().unwrap_or(5).max(5);

@@ -61,7 +61,7 @@ enum Command {
     ///
     /// Example (the paper's test week, trained on May):
     /// movi prepare --trips yellow_tripdata_2016-05.csv yellow_tripdata_2016-06.csv
-    ///   --network manhattan.nodes.csv --zones taxi_zones.geojson
+    ///   --network manhattan.nodes.csv --zones taxi_zones.zip
     ///   --from 2016-06-06 --to 2016-06-12 --train-from 2016-05-01 --train-to 2016-05-31
     ///   --out scenarios/june
     Prepare(PrepareArgs),
@@ -78,6 +78,10 @@ enum Command {
     /// Print the paper-style comparison of a sweep directory: reject rate, wait, idle
     /// cruising, mean and minimum utilisation per group as mean ± 95 % CI over seeds, and
     /// the reject rate's change against `none` and `rhc` in the same setting.
+    ///
+    /// A sweep with incomplete points, or points run with another configuration than their
+    /// siblings (apart from the seed), is refused, naming the points and the differing
+    /// fields; `--allow-mixed` prints the table anyway with those groups marked `!`.
     Compare {
         /// The sweep directory (`movi sweep --out DIR`).
         dir: PathBuf,
@@ -86,6 +90,13 @@ enum Command {
         /// of a week, averaged over the days.
         #[arg(long, value_name = "AXIS")]
         average_over: Vec<String>,
+        /// Print the table even when some groups are incomplete (a point unfinished or its
+        /// files changed, seeds covering different numbers of runs) or mix configurations
+        /// (a point run with other settings than its siblings, apart from the seed): those
+        /// groups are marked `!` and explained below the table. Without it such a sweep is
+        /// an error naming the points and the differing fields.
+        #[arg(long)]
+        allow_mixed: bool,
     },
     /// Print the default configuration, every field documented, as TOML.
     Config {
@@ -140,7 +151,11 @@ struct PrepareArgs {
     /// grid: 212 x 219 cells on the default area) or a side in metres (e.g. `150`).
     #[arg(long, default_value = "paper")]
     cells: String,
-    /// TLC taxi-zone GeoJSON.
+    /// TLC taxi zones: the GeoJSON (lon/lat), or as the TLC distributes them, the
+    /// shapefile `taxi_zones.shp` (its `.shx`, `.dbf` and `.prj` beside it) or the
+    /// `taxi_zones.zip` holding it. A shapefile's `.prj` must be EPSG:2263 (NY Long Island
+    /// State Plane, US feet; the TLC's), that zone in metres, or lon/lat on WGS84/NAD83;
+    /// it is reprojected to lon/lat.
     #[arg(long)]
     zones: PathBuf,
     /// Output scenario directory (missing, empty, or an earlier scenario, whose files are
@@ -266,8 +281,12 @@ fn main() -> Result<()> {
         Command::Run(args) => run(args),
         Command::Prepare(args) => prepare(args),
         Command::Sweep(args) => sweep(args),
-        Command::Compare { dir, average_over } => {
-            let table = compare::compare(&dir, &average_over)?;
+        Command::Compare {
+            dir,
+            average_over,
+            allow_mixed,
+        } => {
+            let table = compare::compare(&dir, &average_over, allow_mixed)?;
             print!("{table}");
             if table.contains("WARNING:") {
                 eprintln!(

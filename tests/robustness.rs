@@ -171,7 +171,7 @@ fn sweep(out: &Path, extra: &[&str]) -> Output {
 }
 
 #[test]
-fn sweep_resume_checks_every_file_and_compare_flags_bad_groups() {
+fn sweep_resume_checks_every_file_and_compare_refuses_bad_groups() {
     let dir = temp_dir("robust_sweep");
     let out = dir.join("sw");
     assert_ok(&sweep(&out, &[]));
@@ -212,9 +212,19 @@ fn sweep_resume_checks_every_file_and_compare_flags_bad_groups() {
     let o = movi().arg("compare").arg(&out).output().unwrap();
     assert_ok(&o);
     assert!(!stdout(&o).contains("WARNING"), "{}", stdout(&o));
-    // An incomplete point (killed: no manifest) is left out and its group flagged.
+    // An incomplete point (killed: no manifest) makes compare refuse, naming it; with
+    // --allow-mixed it is left out and its group flagged.
     std::fs::remove_file(p1.join("manifest.json")).unwrap();
     let o = movi().arg("compare").arg(&out).output().unwrap();
+    assert_refused(&o, "policy=none/sim_duration_min=60/seed=1 incomplete");
+    assert!(stderr(&o).contains("--allow-mixed"), "{}", stderr(&o));
+    assert!(stdout(&o).is_empty(), "no table: {}", stdout(&o));
+    let o = movi()
+        .arg("compare")
+        .arg(&out)
+        .arg("--allow-mixed")
+        .output()
+        .unwrap();
     assert_ok(&o);
     let t = stdout(&o);
     assert!(
@@ -224,11 +234,29 @@ fn sweep_resume_checks_every_file_and_compare_flags_bad_groups() {
         "{t}"
     );
     assert!(stderr(&o).contains("WARNING"), "{}", stderr(&o));
-    // A point re-run by hand with another fleet is flagged as a different configuration.
+    // A point re-run by hand with another fleet: refused, naming both points and the
+    // field with both values; flagged under --allow-mixed.
     assert_ok(&synthetic_run(&p1, &["--seed", "1", "--vehicles", "500"]));
-    let t = stdout(&movi().arg("compare").arg(&out).output().unwrap());
+    let o = movi().arg("compare").arg(&out).output().unwrap();
+    assert_refused(&o, "different configurations");
+    let e = stderr(&o);
     assert!(
-        t.contains("different configurations") && t.contains("config.fleet.size"),
+        e.contains("policy=none/sim_duration_min=60/seed=1")
+            && e.contains("policy=none/sim_duration_min=60/seed=2")
+            && e.contains("config.fleet.size = ")
+            && e.contains("500"),
+        "{e}"
+    );
+    let o = movi()
+        .arg("compare")
+        .arg(&out)
+        .arg("--allow-mixed")
+        .output()
+        .unwrap();
+    assert_ok(&o);
+    let t = stdout(&o);
+    assert!(
+        t.contains("!policy=none") && t.contains("config.fleet.size"),
         "{t}"
     );
 }

@@ -222,6 +222,28 @@ fn days_are_separate_simulations_and_compare_averages_each_seed_over_them() {
             && rows[0].contains("   2 "),
         "{averaged}"
     );
+    // A seed missing one day's run entirely (its directory gone) would average another
+    // set of days: refused, naming the group; printed, flagged, with --allow-mixed.
+    std::fs::remove_dir_all(
+        out.join("policy=none/day=2016-06-11T04:00:00/sim_duration_min=60/sim_warmup_min=5/seed=2"),
+    )
+    .unwrap();
+    let o = movi()
+        .args(["compare", "--average-over", "day"])
+        .arg(&out)
+        .output()
+        .unwrap();
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(1), "{e}");
+    assert!(
+        e.contains("policy=none/sim_duration_min=60/sim_warmup_min=5")
+            && e.contains("different numbers of runs")
+            && e.contains("seed=1: 2 runs, seed=2: 1 run")
+            && e.contains("--allow-mixed"),
+        "{e}"
+    );
+    let flagged = table(&["--average-over", "day", "--allow-mixed"]);
+    assert!(flagged.contains("WARNING"), "{flagged}");
     // A date that is not one is an error naming it.
     let o = movi()
         .args(["sweep", "--list", "--set", "day=2016-06-31", "--out"])

@@ -1,4 +1,4 @@
-//! TLC taxi zones: polygons from the official GeoJSON, point-in-polygon, cell → zone
+//! TLC taxi zones: polygons from the official GeoJSON (or shapefile: [`super::zones_shp`]), point-in-polygon, cell → zone
 //! assignment, zone adjacency, and uniform points inside a zone.
 //!
 //! The official file has 263 polygons but 260 distinct `LocationID`s: the polygon of zone
@@ -42,6 +42,21 @@ pub struct Relabel {
     pub labelled: u32,
 }
 
+/// One feature as a reader found it, before relabelling.
+#[derive(Debug, Clone)]
+pub(crate) struct RawZone {
+    /// The `LocationID` the file gives.
+    pub location_id: u32,
+    /// The `OBJECTID`, when the file has one.
+    pub object_id: Option<u32>,
+    /// `zone`.
+    pub name: String,
+    /// `borough`.
+    pub borough: String,
+    /// Polygons, each a list of rings (the first the outer boundary), lon/lat.
+    pub polygons: Vec<Vec<Vec<(f64, f64)>>>,
+}
+
 /// All zones of a file.
 #[derive(Debug, Clone)]
 pub struct TaxiZones {
@@ -51,7 +66,8 @@ pub struct TaxiZones {
     pub relabelled: Vec<Relabel>,
 }
 
-fn ring_contains(ring: &[(f64, f64)], x: f64, y: f64) -> bool {
+/// Whether (x, y) lies inside a closed ring (even-odd rule).
+pub(crate) fn ring_contains(ring: &[(f64, f64)], x: f64, y: f64) -> bool {
     let mut inside = false;
     let n = ring.len();
     let mut j = n.wrapping_sub(1);
@@ -96,6 +112,18 @@ fn parse_polygon(v: &Value) -> Option<Vec<Vec<(f64, f64)>>> {
 }
 
 impl TaxiZones {
+    /// Reads a zones file, told apart by content: the TLC's shapefile (the `.shp`, its
+    /// `.shx`, `.dbf` and `.prj` beside it; reprojected from NY State Plane feet), that
+    /// shapefile's `.zip`, or GeoJSON in lon/lat.
+    pub fn read(path: &Path) -> Result<Self> {
+        use super::zones_shp::{ZoneFormat, format_of, read_shapefile, read_zip};
+        match format_of(path)? {
+            ZoneFormat::Shapefile => read_shapefile(path),
+            ZoneFormat::Zip => read_zip(path),
+            ZoneFormat::GeoJson => Self::from_geojson(path),
+        }
+    }
+
     /// Reads the TLC taxi-zone GeoJSON (WGS84 lon/lat).
     pub fn from_geojson(path: &Path) -> Result<Self> {
         let err = |m: String| EngineError::Input {
@@ -130,13 +158,41 @@ impl TaxiZones {
                 other => return Err(err(format!("feature {i} (zone {loc}): geometry type {other:?}, expected Polygon or MultiPolygon"))),
             }
             .ok_or_else(|| err(format!("feature {i} (zone {loc}): malformed coordinates")))?;
+            let name = props["zone"].as_str().unwrap_or_default().to_string();
+            let borough = props["borough"].as_str().unwrap_or_default().to_string();
+            raw.push(RawZone {
+                location_id: loc,
+                object_id: obj,
+                name,
+                borough,
+                polygons,
+            });
+        }
+        Self::from_raw(path, raw)
+    }
+
+    /// The zones of a reader's features: relabels the mislabelled ones (module docs),
+    /// sorts by id. `path` names the file in errors.
+    pub(crate) fn from_raw(path: &Path, raw: Vec<RawZone>) -> Result<Self> {
+        if raw.is_empty() {
+            return Err(EngineError::Input {
+                path: path.to_path_buf(),
+                message: "no zones in the file".into(),
+            });
+        }
+        let labels: BTreeSet<u32> = raw.iter().map(|r| r.location_id).collect();
+        let mut seen = BTreeSet::new();
+        let mut relabelled = Vec::new();
+        let mut zones = Vec::new();
+        for r in raw {
+            let (loc, obj) = (r.location_id, r.object_id);
             let mut bbox = [
                 f64::INFINITY,
                 f64::INFINITY,
                 f64::NEG_INFINITY,
                 f64::NEG_INFINITY,
             ];
-            for &(x, y) in polygons.iter().flatten().flatten() {
+            for &(x, y) in r.polygons.iter().flatten().flatten() {
                 bbox = [
                     bbox[0].min(x),
                     bbox[1].min(y),
@@ -144,28 +200,13 @@ impl TaxiZones {
                     bbox[3].max(y),
                 ];
             }
-            let name = props["zone"].as_str().unwrap_or_default().to_string();
-            let borough = props["borough"].as_str().unwrap_or_default().to_string();
-            raw.push((
-                loc,
-                obj,
-                Zone {
-                    id: loc,
-                    name,
-                    borough,
-                    polygons,
-                    bbox,
-                },
-            ));
-        }
-        if raw.is_empty() {
-            return Err(err("no zones in the file".into()));
-        }
-        let labels: BTreeSet<u32> = raw.iter().map(|r| r.0).collect();
-        let mut seen = BTreeSet::new();
-        let mut relabelled = Vec::new();
-        let mut zones = Vec::new();
-        for (loc, obj, mut z) in raw {
+            let mut z = Zone {
+                id: loc,
+                name: r.name,
+                borough: r.borough,
+                polygons: r.polygons,
+                bbox,
+            };
             if !seen.insert(loc)
                 && let Some(obj) = obj
                 && obj != loc
@@ -224,7 +265,8 @@ impl TaxiZones {
         let cause =
             if b[0].abs() > 180.0 || b[2].abs() > 180.0 || b[1].abs() > 90.0 || b[3].abs() > 90.0 {
                 "its coordinates are not degrees: the file looks projected (feet or metres, e.g. \
-             the TLC's NY State Plane, EPSG:2263); convert it to WGS84 lon/lat (EPSG:4326)"
+             the TLC's NY State Plane, EPSG:2263); convert it to WGS84 lon/lat (EPSG:4326), or \
+             give the TLC's shapefile (.shp with its .prj, or the .zip), which movi reprojects"
                     .to_string()
             } else if overlaps(b[1], b[0], b[3], b[2]) {
                 "its axes look swapped (lat, lon instead of GeoJSON's lon, lat)".to_string()

@@ -440,7 +440,7 @@ fn prepare_into(spec: &PrepareSpec, dir: &Path) -> Result<PrepareReport> {
     }
     let (projection, grid) = grid_of(&area, spec.cells);
     let regions = RegionGrid::new(grid, spec.region_cells);
-    let zones = TaxiZones::from_geojson(&spec.zones)?;
+    let zones = TaxiZones::read(&spec.zones)?;
     let zone_grid = ZoneGrid::assign(&zones, &grid, &projection);
     // An error naming the likely cause (projected coordinates, swapped axes).
     zones.check_in_area(&spec.zones, &area, zone_grid.zones_in_area.len())?;
@@ -492,7 +492,8 @@ fn prepare_into(spec: &PrepareSpec, dir: &Path) -> Result<PrepareReport> {
             cleaning: rep,
         });
     }
-    for p in spec.network.iter().chain([&spec.zones]) {
+    let zone_files = crate::ingest::zones_shp::zone_files(&spec.zones);
+    for p in spec.network.iter().chain(&zone_files) {
         inputs.push(InputChecksum {
             name: p.display().to_string(),
             sha256: file_sha256(p)?,
