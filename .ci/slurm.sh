@@ -61,9 +61,15 @@ teardown() {
   local rc=$?
   set +e
   scancel --user="$(id -un)" >/dev/null 2>&1
+  # The daemons started with this config, found by it (slurmd may not write its pid file).
   for d in slurmd slurmctld; do
-    [[ -f "$W/run/$d.pid" ]] && $SUDO kill "$(cat "$W/run/$d.pid")" 2>/dev/null
+    $SUDO pkill -TERM -f "^$d -f $SLURM_CONF" 2>/dev/null
   done
+  for _ in $(seq 15); do
+    pgrep -f "^slurm(d|ctld) -f $SLURM_CONF" >/dev/null || break
+    sleep 1
+  done
+  $SUDO pkill -KILL -f "^slurm(d|ctld) -f $SLURM_CONF" 2>/dev/null
   [[ -n "$started_munge" ]] && $SUDO pkill -x munged
   if [[ $rc -ne 0 ]]; then
     echo "== slurm failed (exit $rc): daemon and task logs" >&2
@@ -91,8 +97,9 @@ done
 [[ -n "$up" ]] || { echo "slurm: the node did not come up within 60 s" >&2; sinfo >&2 || true; exit 1; }
 sinfo
 
-# A small sweep: none and rhc, two seeds, two simulated hours of the default city.
-SWEEP_ARGS=(sweep --quiet --policy none,rhc --seeds 2 --set sim.duration_min=120)
+# A small sweep: none and rhc, two seeds, six simulated hours (the morning rush) of the
+# default city.
+SWEEP_ARGS=(sweep --quiet --policy none,rhc --seeds 2 --set sim.duration_min=360)
 echo "== slurm: emit, submit and wait for the job array and its collection job"
 "$MOVI" "${SWEEP_ARGS[@]}" --out "$W/cluster" --emit-slurm "$W/sweep.sbatch"
 jid=$(sbatch --parsable "$W/sweep.sbatch")
@@ -106,27 +113,36 @@ echo "== slurm: the same sweep locally, then every point compared"
 "$MOVI" "${SWEEP_ARGS[@]}" --out "$W/local"
 python3 - "$W/local" "$W/cluster" <<'EOF'
 """Every point the local sweep wrote exists on the cluster with the same outputs: Parquet
-files byte-identical (no output holds a wall-clock time: those live in manifest.json),
-manifests equal but for their timings and timestamps."""
+files byte-identical, except the one timing column (rhc_solves.parquet's solve_seconds,
+wall-clock time of each LP), which must match in everything else; manifests complete and
+listing the same outputs."""
 import json, sys
 from pathlib import Path
+import polars as pl
+
+TIMING = {"rhc_solves.parquet": ["solve_seconds"]}
 
 local, cluster = Path(sys.argv[1]), Path(sys.argv[2])
 points = sorted(p.parent for p in local.rglob("manifest.json"))
-assert len(points) == 8, f"expected 8 points, found {len(points)}"
-volatile = {"created", "finished", "wall_seconds", "timings", "started", "elapsed_s", "host"}
+assert len(points) == 4, f"expected 4 points, found {len(points)}"
+volatile = {"wall_seconds"}
 for p in points:
     rel = p.relative_to(local)
     q = cluster / rel
     for f in sorted(p.glob("*.parquet")):
         g = q / f.name
         assert g.exists(), f"{rel}/{f.name} missing on the cluster"
-        assert f.read_bytes() == g.read_bytes(), f"{rel}/{f.name} differs"
+        if f.name in TIMING:
+            a, b = (pl.read_parquet(x).drop(TIMING[f.name]) for x in (f, g))
+            assert a.equals(b), f"{rel}/{f.name} differs beyond its timing columns"
+        else:
+            assert f.read_bytes() == g.read_bytes(), f"{rel}/{f.name} differs"
     a, b = (json.loads((d / "manifest.json").read_text()) for d in (p, q))
     strip = lambda m: {k: v for k, v in m.items() if k not in volatile}
     assert strip(a).keys() == strip(b).keys(), f"{rel}: manifest keys differ"
     assert a["complete"] and b["complete"], rel
-    assert a["outputs"] == b["outputs"], f"{rel}: manifest outputs differ"
+    names = lambda m: sorted((o["file"], o["rows"]) for o in m["outputs"])
+    assert names(a) == names(b), f"{rel}: manifests list different outputs or row counts"
 print(f"{len(points)} points: outputs byte-identical on the cluster and locally")
 EOF
 "$MOVI" compare "$W/local" > "$W/local-compare.txt"

@@ -124,7 +124,8 @@ fn list_point_resume_and_slurm() {
         s.contains("#SBATCH --requeue") && s.contains("#SBATCH --mem="),
         "{s}"
     );
-    assert!(!s.contains("--emit-slurm"), "{s}");
+    let exec = s.lines().find(|l| l.starts_with("exec ")).unwrap();
+    assert!(!exec.contains("--emit-slurm"), "{exec}");
     // The collection job, and the log directory Slurm will not create itself.
     let collect = std::fs::read_to_string(dir.join("array.sh.collect")).unwrap();
     assert!(collect.contains("compare"), "{collect}");

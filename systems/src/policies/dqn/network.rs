@@ -249,7 +249,24 @@ pub fn load_unchecked(
             }
             let loaded =
                 movi_models::checkpoint::load_file(file).map_err(|e| fail(e.to_string()))?;
-            (loaded, None)
+            // A network named by path runs where it is asked to, but not silently on a city
+            // it did not learn.
+            let note = match (here, ScenarioStamp::recorded(&loaded)) {
+                (Some(here), Some(r)) if !r.matches(here) => Some(format!(
+                    "the Q-network {p} was trained on scenario {} (grid {} × {}, network {}), \
+                     this run's is {} (grid {} × {}, network {}): its values describe another city",
+                    r.name,
+                    r.grid[0],
+                    r.grid[1],
+                    short(&r.network_sha256),
+                    here.name,
+                    here.grid[0],
+                    here.grid[1],
+                    short(&here.network_sha256)
+                )),
+                _ => None,
+            };
+            (loaded, note)
         }
     };
     let source = loaded.source.display().to_string();
@@ -380,6 +397,39 @@ mod tests {
                 }
                 .matches(&moved)
         );
+    }
+
+    #[test]
+    fn a_network_named_by_path_warns_on_a_city_it_did_not_learn() {
+        let c = SimConfig::default();
+        let here = ScenarioStamp::of_synthetic(&c).unwrap();
+        let mut elsewhere = here.clone();
+        elsewhere.name = "elsewhere".into();
+        elsewhere.grid = [10, 10];
+        let mut training = record(&c);
+        training.insert("scenario".into(), serde_json::to_value(&elsewhere).unwrap());
+        let m = model(serde_json::Value::Object(training.clone()));
+        let dir = std::env::temp_dir().join(format!("movi-network-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("elsewhere.safetensors");
+        m.save(&path).unwrap();
+        let mut run = c.clone();
+        run.models.dqn = path.display().to_string();
+        let (_, w) = load_checked(&run, Some(&here)).unwrap();
+        assert!(
+            w.len() == 1 && w[0].contains("trained on scenario elsewhere (grid 10 × 10"),
+            "{w:?}"
+        );
+        // Trained here: nothing to say.
+        training.insert("scenario".into(), serde_json::to_value(&here).unwrap());
+        model(serde_json::Value::Object(training))
+            .save(&path)
+            .unwrap();
+        assert_eq!(
+            load_checked(&run, Some(&here)).unwrap().1,
+            Vec::<String>::new()
+        );
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 
     #[test]
