@@ -46,6 +46,8 @@ pub const RUN_FILES: &[&str] = &[
     "timeseries.parquet",
     "requests.parquet",
     "vehicles.parquet",
+    "positions.parquet",
+    "dispatches.parquet",
     "rhc_solves.parquet",
 ];
 

@@ -5,6 +5,7 @@
 //! - `timeseries.parquet`: one row per time bin ([`TimeseriesRow`]);
 //! - `requests.parquet`: one row per request ([`RequestRow`]);
 //! - `vehicles.parquet`: one row per vehicle ([`VehicleRow`]);
+//! - optionally `positions.parquet` and `dispatches.parquet` (see [`trace`]);
 //! - `manifest.json` (see [`crate::manifest`]).
 //!
 //! Units are in the column names (`_s` seconds, `_m` metres); times of day are local
@@ -602,3 +603,6 @@ pub fn column<T: arrow_array::ArrowPrimitiveType>(
     }
     Ok(typed.clone())
 }
+
+pub mod trace;
+pub use trace::{DispatchRow, PositionRow};

@@ -15,12 +15,14 @@
 //! - utilisation = a vehicle's occupied time in the window / the window's length
 //!   (mean and minimum over vehicles).
 
-use crate::resources::{RunFault, Space};
+mod trace;
+
+use crate::resources::{RunFault, Space, VehicleEntities};
 use bevy_ecs::prelude::*;
 use movi_engine::Result;
 use movi_engine::clock::SimClock;
-use movi_engine::components::{RequestId, VehicleStatus};
-use movi_engine::config::VehicleStateKind;
+use movi_engine::components::{Position, RequestId, VehicleStatus};
+use movi_engine::config::{OutputConfig, VehicleStateKind};
 use movi_engine::events::{
     DispatchCommandsDropped, PassengerDroppedOff, PassengerPickedUp, RejectReason, RequestArrived,
     RequestAssigned, RequestRejected, VehicleDispatched, VehicleStateChanged,
@@ -28,23 +30,32 @@ use movi_engine::events::{
 use movi_engine::output::{RequestRow, SummaryRow, Table, TableWriter, TimeseriesRow, VehicleRow};
 use std::collections::BTreeMap;
 use std::path::Path;
+pub use trace::TraceWriters;
 
 /// The open output files.
 pub struct Writers {
     timeseries: TableWriter<TimeseriesRow>,
     requests: Option<TableWriter<RequestRow>>,
+    trace: TraceWriters,
 }
 
 impl Writers {
-    /// Opens the streaming tables in `dir`.
-    pub fn create(dir: &Path, requests: bool) -> Result<Self> {
+    /// Opens the streaming tables `output` asks for in `dir`; `cell_zone` (taxi zone per
+    /// grid cell) and `policy` label the dispatch rows.
+    pub fn create(
+        dir: &Path,
+        output: &OutputConfig,
+        cell_zone: Option<Vec<u32>>,
+        policy: &str,
+    ) -> Result<Self> {
         Ok(Writers {
             timeseries: TableWriter::create(dir)?,
-            requests: if requests {
+            requests: if output.requests {
                 Some(TableWriter::create(dir)?)
             } else {
                 None
             },
+            trace: TraceWriters::create(dir, output, cell_zone, policy)?,
         })
     }
 }
@@ -274,7 +285,8 @@ pub fn record(
     mut recorder: ResMut<Recorder>,
     mut fault: ResMut<RunFault>,
     mut readers: EventReaders,
-    vehicles: Query<&VehicleStatus>,
+    ids: Res<VehicleEntities>,
+    vehicles: Query<(&Position, &VehicleStatus)>,
 ) {
     let events = readers.drain();
     let rec = &mut *recorder;
@@ -393,9 +405,24 @@ pub fn record(
         fault.raise(e);
         return;
     }
+    let start_ms = rec.start_ms;
+    if let Some(w) = rec.writers_mut() {
+        let mut written = w
+            .trace
+            .write_dispatches(&events.dispatched, start_ms, &space);
+        if written.is_ok() && w.trace.positions_due(t_end) {
+            written = w
+                .trace
+                .write_positions(t_end, start_ms, &space, &ids, &vehicles);
+        }
+        if let Err(e) = written {
+            fault.raise(e);
+            return;
+        }
+    }
     if (t_end - rec.bin.start_s) >= rec.bin_s || t_end >= clock.end {
         let mut counts = [0u32; 4];
-        for s in vehicles.iter() {
+        for (_, s) in vehicles.iter() {
             counts[s.state.index()] += 1;
         }
         if let Err(e) = rec.emit_bin(t_end, counts) {
@@ -511,6 +538,7 @@ impl Recorder {
                 r.finish()?;
                 tables.push((RequestRow::FILE, self.requests_written));
             }
+            tables.extend(w.trace.finish()?);
         }
         if let Some(dir) = out_dir {
             movi_engine::output::write_table(dir, vec![summary.clone()])?;

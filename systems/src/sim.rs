@@ -191,7 +191,12 @@ impl<'a> SimulationBuilder<'a> {
         }
 
         let writers = match &self.out_dir {
-            Some(dir) => Some(Writers::create(dir, config.output.requests)?),
+            Some(dir) => Some(Writers::create(
+                dir,
+                &config.output,
+                scenario.zones.as_ref().map(|z| z.cell_zone.clone()),
+                policy.name(),
+            )?),
             None => None,
         };
         // Unless the caller plugged models in, `models.demand` / `models.eta` choose them.

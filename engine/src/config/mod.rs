@@ -401,6 +401,13 @@ pub struct OutputConfig {
     pub requests: bool,
     /// Write `vehicles.parquet`, one row per vehicle (default true).
     pub vehicles: bool,
+    /// Write `positions.parquet`: every vehicle's position and state every this many
+    /// seconds, a whole number of `sim.step_s` (default 0: off).
+    pub positions_every_s: u32,
+    /// Vehicles whose positions are written (default `[]`: all).
+    pub positions_vehicles: Vec<u32>,
+    /// Write `dispatches.parquet`, one row per dispatch order carried out (default false).
+    pub dispatches: bool,
 }
 
 impl Default for SimConfig {
@@ -519,6 +526,9 @@ impl Default for OutputConfig {
             timeseries_bin_min: 1,
             requests: true,
             vehicles: true,
+            positions_every_s: 0,
+            positions_vehicles: Vec::new(),
+            dispatches: false,
         }
     }
 }

@@ -282,6 +282,26 @@ impl SimConfig {
                 "a positive whole number of steps",
             );
         }
+        let o = &self.output;
+        if !(o.positions_every_s as u64).is_multiple_of(s.step_s as u64) {
+            return bad(
+                "output.positions_every_s",
+                o.positions_every_s,
+                "0 (off) or a whole number of sim.step_s",
+            );
+        }
+        if let Some(&id) = o.positions_vehicles.iter().find(|&&v| v >= self.fleet.size) {
+            return bad(
+                "output.positions_vehicles",
+                id,
+                &format!("vehicle ids below fleet.size ({})", self.fleet.size),
+            );
+        }
+        let mut ids = o.positions_vehicles.clone();
+        ids.sort_unstable();
+        if let Some(w) = ids.windows(2).find(|w| w[0] == w[1]) {
+            return bad("output.positions_vehicles", w[0], "each vehicle id once");
+        }
         crate::budget::check_synthetic(self)
     }
 }
