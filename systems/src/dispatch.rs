@@ -19,7 +19,8 @@ use movi_engine::components::{Motion, Position, Trajectory, Vehicle, VehicleStat
 use movi_engine::config::VehicleStateKind;
 use movi_engine::demand::DemandMaps;
 use movi_engine::events::{DispatchCommandsDropped, VehicleDispatched, VehicleStateChanged};
-use movi_engine::policy::{FleetObservation, Policy, VehicleView};
+use movi_engine::grid::ServiceGrid;
+use movi_engine::policy::{DispatchPolicy, FleetObservation, Policy, VehicleView};
 use movi_engine::rng::DispatchRng;
 use movi_engine::road::Route;
 use movi_engine::travel_time::{LegQuery, TravelTimes};
@@ -27,6 +28,59 @@ use rayon::prelude::*;
 
 /// A dispatch target closer than this to the vehicle is not worth a trip, metres.
 const MIN_DISPATCH_M: f32 = 1.0;
+
+/// Whether the Dispatch stage of the current tick asks `policy`: after the warm-up, before
+/// the end, when the policy says it is due.
+pub fn decision_due(clock: &SimClock, policy: &dyn DispatchPolicy) -> bool {
+    let now = clock.tick_end();
+    now >= clock.warmup_end && now < clock.end && policy.is_due(clock)
+}
+
+/// Every vehicle as a policy sees it, sorted by id.
+pub fn vehicle_views<'a>(
+    grid: &ServiceGrid,
+    vehicles: impl Iterator<Item = (&'a Vehicle, &'a Position, &'a VehicleStatus)>,
+) -> Vec<VehicleView> {
+    let mut views: Vec<VehicleView> = vehicles
+        .map(|(v, pos, s)| VehicleView {
+            id: v.id,
+            pos: pos.0,
+            cell: grid.cell_of_clamped(pos.0),
+            state: s.state,
+            free_at_s: s.free_at_s,
+            free_at: s.free_at,
+            last_dispatch_s: s.last_dispatch_s,
+        })
+        .collect();
+    views.sort_by_key(|v| v.id);
+    views
+}
+
+/// The observation at the end of the current tick (the decision instant).
+pub fn observation<'a>(
+    clock: &'a SimClock,
+    space: &'a Space,
+    routing: &'a Routing,
+    maps: &'a DemandMaps,
+    views: &'a [VehicleView],
+) -> FleetObservation<'a> {
+    let now = clock.tick_end();
+    FleetObservation {
+        clock,
+        now_s: now,
+        calendar: clock.calendar(now),
+        grid: &space.grid,
+        regions: &space.regions,
+        router: &routing.0,
+        vehicles: views,
+        idle_per_cell: &maps.idle,
+        recent_requests_per_cell: &maps.recent,
+        forecast_per_cell: &maps.forecast,
+        forecast_horizon_s: maps.horizon_s,
+        forecast_slots: &maps.slots,
+        forecast_slot_s: maps.slot_s,
+    }
+}
 
 /// Asks the policy and applies its orders.
 #[allow(clippy::too_many_arguments)]
@@ -46,38 +100,15 @@ pub fn dispatch(
     mut changed: MessageWriter<VehicleStateChanged>,
     mut dropped: MessageWriter<DispatchCommandsDropped>,
 ) {
-    let now = clock.tick_end();
-    if now < clock.warmup_end || now >= clock.end || !policy.0.is_due(&clock) {
+    if !decision_due(&clock, policy.0.as_ref()) {
         return;
     }
-    let mut views: Vec<VehicleView> = vehicles
-        .iter()
-        .map(|(v, pos, s, _)| VehicleView {
-            id: v.id,
-            pos: pos.0,
-            cell: space.grid.cell_of_clamped(pos.0),
-            state: s.state,
-            free_at_s: s.free_at_s,
-            free_at: s.free_at,
-            last_dispatch_s: s.last_dispatch_s,
-        })
-        .collect();
-    views.sort_by_key(|v| v.id);
-    let obs = FleetObservation {
-        clock: &clock,
-        now_s: now,
-        calendar: clock.calendar(now),
-        grid: &space.grid,
-        regions: &space.regions,
-        router: &routing.0,
-        vehicles: &views,
-        idle_per_cell: &maps.idle,
-        recent_requests_per_cell: &maps.recent,
-        forecast_per_cell: &maps.forecast,
-        forecast_horizon_s: maps.horizon_s,
-        forecast_slots: &maps.slots,
-        forecast_slot_s: maps.slot_s,
-    };
+    let now = clock.tick_end();
+    let views = vehicle_views(
+        &space.grid,
+        vehicles.iter().map(|(v, pos, s, _)| (v, pos, &*s)),
+    );
+    let obs = observation(&clock, &space, &routing, &maps, &views);
     let orders = match policy.0.decide(&obs, &mut rng.0) {
         Ok(o) => o,
         Err(e) => {

@@ -19,7 +19,9 @@
 //! simulation (A/B Street's events). Policies (`none`, `rhc`) live in [`policies`] behind
 //! [`DispatchPolicy`](movi_engine::policy::DispatchPolicy); [`placement`] holds the η
 //! placement they share. [`sim`] assembles a world and drives it; [`run`] adds the output
-//! directory and manifest.
+//! directory and manifest; [`stepping`] lets an agent outside the loop stop at each decision
+//! point, and [`env`] is what the Python environments step (region flows, per-vehicle
+//! agents).
 //!
 //! ## Determinism
 //! The schedule runs single-threaded with ambiguity detection at error level. Requests are
@@ -28,6 +30,7 @@
 //! a seed and a configuration fix every output byte.
 
 pub mod dispatch;
+pub mod env;
 pub mod error;
 pub mod infer_demand;
 pub mod learned;
@@ -40,7 +43,9 @@ pub mod record;
 pub mod resources;
 pub mod run;
 pub mod sim;
+pub mod stepping;
 
 pub use error::SystemsError;
-pub use run::{BuildInfo, RunReport, run_to_dir};
+pub use run::{BuildInfo, RunReport, run_to_dir, run_to_dir_with};
 pub use sim::{Simulation, SimulationBuilder};
+pub use stepping::Pause;

@@ -8,6 +8,7 @@ use movi_engine::EngineError;
 use movi_engine::clock::SimClock;
 use movi_engine::config::SimConfig;
 use movi_engine::manifest::{Manifest, OutputFile, file_sha256};
+use movi_engine::policy::DispatchPolicy;
 use movi_engine::scenario::Scenario;
 use std::path::Path;
 use std::time::Instant;
@@ -39,6 +40,19 @@ pub fn run_to_dir(
     build: &BuildInfo,
     on_tick: impl FnMut(&SimClock),
 ) -> Result<RunReport, SystemsError> {
+    run_to_dir_with(config, scenario, out_dir, build, None, on_tick)
+}
+
+/// [`run_to_dir`] with `policy` instead of the one `config.dispatch.policy` names (a Python
+/// policy); the manifest and summary record the policy's own name.
+pub fn run_to_dir_with(
+    config: &SimConfig,
+    scenario: &Scenario,
+    out_dir: &Path,
+    build: &BuildInfo,
+    policy: Option<Box<dyn DispatchPolicy>>,
+    on_tick: impl FnMut(&SimClock),
+) -> Result<RunReport, SystemsError> {
     // Never into a scenario (whatever the path's spelling); and nothing of an earlier run
     // survives beside this one's manifest (see movi_engine::outdir).
     movi_engine::outdir::guard_run_out(out_dir, scenario.source_dir.as_deref())?;
@@ -48,9 +62,11 @@ pub fn run_to_dir(
     })?;
     movi_engine::outdir::clear_previous_run(out_dir)?;
     let started = Instant::now();
-    let mut sim = SimulationBuilder::new(config, scenario)
-        .output_dir(out_dir)
-        .build()?;
+    let mut builder = SimulationBuilder::new(config, scenario).output_dir(out_dir);
+    if let Some(p) = policy {
+        builder = builder.policy(p);
+    }
+    let mut sim = builder.build()?;
     let demand_model = sim.demand_model_name().to_string();
     let travel_times = sim.travel_times_name().to_string();
     let policy = sim.labels().policy.clone();

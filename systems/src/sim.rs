@@ -4,7 +4,9 @@
 //! builds the [`Tick`] schedule: the [`Stage`] sets chained once, every system in its set,
 //! ambiguity detection at error level (so a missing ordering constraint fails the build
 //! instead of surfacing as a rare nondeterminism). [`Simulation::run`] is the plain loop
-//! of the bevy_ecs examples: run the schedule, advance the clock, repeat.
+//! of the bevy_ecs examples: run the schedule, advance the clock, repeat. The tick is two
+//! schedules back to back (mechanics, then Dispatch and Record), so a caller outside the
+//! loop can stop at the decision point in between ([`crate::stepping`]).
 
 use crate::dispatch::dispatch;
 use crate::error::SystemsError;
@@ -63,6 +65,16 @@ fn random_positions(
     (0..n)
         .map(|_| places[rng.random_range(0..places.len())])
         .collect()
+}
+
+/// An empty tick schedule with ambiguity detection at error level.
+fn tick_schedule() -> Schedule {
+    let mut schedule = Schedule::new(Tick);
+    schedule.set_build_settings(ScheduleBuildSettings {
+        ambiguity_detection: LogLevel::Error,
+        ..Default::default()
+    });
+    schedule
 }
 
 /// Assembles a [`Simulation`].
@@ -265,39 +277,45 @@ impl<'a> SimulationBuilder<'a> {
         MessageRegistry::register_message::<VehicleStateChanged>(&mut world);
         MessageRegistry::register_message::<DispatchCommandsDropped>(&mut world);
 
-        let mut schedule = Schedule::new(Tick);
-        schedule.set_build_settings(ScheduleBuildSettings {
-            ambiguity_detection: LogLevel::Error,
-            ..Default::default()
-        });
-        schedule.configure_sets(
+        // Two schedules, run back to back every tick: the mechanics up to the demand maps,
+        // then Dispatch and Record. The seam between them is the decision point where a
+        // stepped simulation pauses ([`crate::stepping`]); the order of the stages is the
+        // same whether or not it pauses.
+        let mut pre = tick_schedule();
+        pre.configure_sets(
             (
                 Stage::LoadRequests,
                 Stage::Match,
                 Stage::Move,
                 Stage::InferDemand,
-                Stage::Dispatch,
-                Stage::Record,
             )
                 .chain(),
         );
-        schedule.add_systems((
+        pre.add_systems((
             (message_update_system, load_requests)
                 .chain()
                 .in_set(Stage::LoadRequests),
             match_requests.in_set(Stage::Match),
             move_vehicles.in_set(Stage::Move),
             infer_demand.in_set(Stage::InferDemand),
+        ));
+        let mut post = tick_schedule();
+        post.configure_sets((Stage::Dispatch, Stage::Record).chain());
+        post.add_systems((
             dispatch.in_set(Stage::Dispatch),
             record.in_set(Stage::Record),
         ));
-        schedule
-            .initialize(&mut world)
-            .map_err(|e| SystemsError::Schedule(e.to_string(schedule.graph(), &world)))?;
+        for schedule in [&mut pre, &mut post] {
+            schedule
+                .initialize(&mut world)
+                .map_err(|e| SystemsError::Schedule(e.to_string(schedule.graph(), &world)))?;
+        }
 
         Ok(Simulation {
             world,
-            schedule,
+            pre,
+            post,
+            paused: false,
             labels,
             out_dir: self.out_dir,
             write_vehicles: config.output.vehicles,
@@ -310,8 +328,13 @@ impl<'a> SimulationBuilder<'a> {
 
 /// A world and its schedule, ready to run.
 pub struct Simulation {
-    world: World,
-    schedule: Schedule,
+    pub(crate) world: World,
+    /// LoadRequests → InferDemand.
+    pub(crate) pre: Schedule,
+    /// Dispatch → Record.
+    pub(crate) post: Schedule,
+    /// The current tick has run `pre` and waits at its decision point.
+    pub(crate) paused: bool,
     labels: RunLabels,
     out_dir: Option<PathBuf>,
     write_vehicles: bool,
@@ -383,14 +406,25 @@ impl Simulation {
         self.clock().finished()
     }
 
-    /// Runs one tick and advances the clock.
+    /// Runs one tick (or the rest of a tick paused at its decision point) and advances
+    /// the clock.
     pub fn step(&mut self) -> Result<(), SystemsError> {
-        self.schedule.run(&mut self.world);
-        if let Some(e) = self.world.resource_mut::<RunFault>().0.take() {
-            return Err(e.into());
+        if !self.paused {
+            self.pre.run(&mut self.world);
         }
+        self.paused = false;
+        self.post.run(&mut self.world);
+        self.take_fault()?;
         self.world.resource_mut::<SimClock>().advance();
         Ok(())
+    }
+
+    /// The fault a system raised during the last schedule run, if any.
+    pub(crate) fn take_fault(&mut self) -> Result<(), SystemsError> {
+        match self.world.resource_mut::<RunFault>().0.take() {
+            Some(e) => Err(e.into()),
+            None => Ok(()),
+        }
     }
 
     /// Runs to the end, calling `on_tick` after every tick.
@@ -402,8 +436,12 @@ impl Simulation {
         Ok(())
     }
 
-    /// Closes the books: writes the remaining rows and tables, returns the summary.
+    /// Closes the books: writes the remaining rows and tables, returns the summary. A tick
+    /// paused at its decision point is completed first.
     pub fn finish(mut self) -> Result<RecordOutcome, SystemsError> {
+        if self.paused {
+            self.step()?;
+        }
         let recorder = self
             .world
             .remove_resource::<Recorder>()

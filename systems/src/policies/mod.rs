@@ -5,9 +5,11 @@
 //! trait object and never asks which one it runs.
 
 pub mod dqn;
+pub mod external;
 mod none;
 pub mod rhc;
 
+pub use external::{External, Mailbox};
 pub use none::NoDispatch;
 pub use rhc::Rhc;
 

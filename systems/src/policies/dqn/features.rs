@@ -13,7 +13,9 @@
 //! differently from "a fifth of a request per idle car" — or, as an option, each map by its
 //! own mean over reachable regions (relative supply and demand whatever the fleet size).
 
+use movi_engine::config::VehicleStateKind;
 use movi_engine::grid::RegionGrid;
+use movi_engine::policy::FleetObservation;
 use movi_engine::tables::TravelTable;
 use movi_models::qnet::{ACTION_SIDE, ACTIONS, AUX_PLANES, MAIN_PLANES, MAIN_SIDE};
 
@@ -110,6 +112,32 @@ impl RegionLayout {
         out[ACTIONS / 2] = true;
         out
     }
+}
+
+/// The five main features' raw counts per region of `regions`: forecast requests, vehicles
+/// available now, in 15 and in 30 minutes (by where they will be free), and idle vehicles.
+pub fn raw_maps(regions: &RegionGrid, obs: &FleetObservation<'_>) -> [Vec<f32>; MAIN_FEATURES] {
+    let n = regions.len();
+    let mut raw: [Vec<f32>; MAIN_FEATURES] = std::array::from_fn(|_| vec![0f32; n]);
+    for (cell, f) in obs.forecast_per_cell.iter().enumerate() {
+        raw[DEMAND][regions.region_of_cell(cell as u32) as usize] += *f;
+    }
+    let now = obs.now_s as f64;
+    for v in obs.vehicles {
+        let r = regions.region_of(v.free_at) as usize;
+        for (k, feature) in [(0.0, SUPPLY_0), (900.0, SUPPLY_15), (1800.0, SUPPLY_30)] {
+            if v.free_at_s <= now + k {
+                raw[feature][r] += 1.0;
+            }
+        }
+    }
+    // The paper's idle map: every idle vehicle, deciding now or not.
+    for v in obs.vehicles {
+        if v.state == VehicleStateKind::Idle {
+            raw[IDLE][regions.region_of(v.pos) as usize] += 1.0;
+        }
+    }
+    raw
 }
 
 /// The five region maps a tick's decisions read and update.

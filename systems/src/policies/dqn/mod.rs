@@ -35,8 +35,8 @@ pub mod train;
 use crate::placement::MismatchMap;
 use crate::policies::PolicyBuildError;
 use features::{
-    Canvas, DEMAND, IDLE, MAIN_FEATURES, RegionLayout, RegionMaps, SUPPLY_0, SUPPLY_15, SUPPLY_30,
-    Scaling, aux_planes,
+    Canvas, IDLE, MAIN_FEATURES, RegionLayout, RegionMaps, SUPPLY_0, SUPPLY_15, SUPPLY_30, Scaling,
+    aux_planes,
 };
 use movi_engine::components::VehicleId;
 use movi_engine::config::{SimConfig, VehicleStateKind};
@@ -240,28 +240,7 @@ impl Dqn {
     }
 
     fn raw_maps(&self, obs: &FleetObservation<'_>) -> [Vec<f32>; MAIN_FEATURES] {
-        let n = self.layout.regions.len();
-        let mut raw: [Vec<f32>; MAIN_FEATURES] = std::array::from_fn(|_| vec![0f32; n]);
-        let regions = &self.layout.regions;
-        for (cell, f) in obs.forecast_per_cell.iter().enumerate() {
-            raw[DEMAND][regions.region_of_cell(cell as u32) as usize] += *f;
-        }
-        let now = obs.now_s as f64;
-        for v in obs.vehicles {
-            let r = regions.region_of(v.free_at) as usize;
-            for (k, feature) in [(0.0, SUPPLY_0), (900.0, SUPPLY_15), (1800.0, SUPPLY_30)] {
-                if v.free_at_s <= now + k {
-                    raw[feature][r] += 1.0;
-                }
-            }
-        }
-        // The paper's idle map: every idle vehicle, deciding now or not.
-        for v in obs.vehicles {
-            if v.state == VehicleStateKind::Idle {
-                raw[IDLE][regions.region_of(v.pos) as usize] += 1.0;
-            }
-        }
-        raw
+        features::raw_maps(&self.layout.regions, obs)
     }
 }
 

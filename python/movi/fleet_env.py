@@ -1,0 +1,110 @@
+"""``movi.FleetEnv``: a Gymnasium environment over the Rust simulator (``movi_systems::env``).
+
+One step is one dispatch decision point (every ``dispatch.cycle_min`` minutes after the
+warm-up); the ticks in between run in Rust.
+
+Observation (a ``Dict`` of float32 arrays; maps are ``(rows, cols)`` of dispatch regions,
+``dispatch.region_cells`` service cells a side, row 0 in the south):
+
+- ``idle``: idle vehicles per region;
+- ``recent_demand``: requests made in the last ``demand.horizon_min`` minutes;
+- ``forecast_demand``: forecast requests over the next ``demand.horizon_min`` minutes;
+- ``available_now`` / ``available_15`` / ``available_30``: vehicles free now, within 15,
+  within 30 minutes, by the region where they will be free;
+- ``time_of_day``: hour / 24, shape (1,);
+- ``calendar``: sin, cos of the weekday and of the hour, shape (4,).
+
+Action: a ``(R, R)`` matrix, R = rows × cols (region id = row × cols + col), of
+non-negative vehicle counts (integers; floats are floored): entry (i, j) sends that many
+idle vehicles of region i (lowest ids first) to region j (its lowest-η cell). The diagonal
+is ignored. Counts beyond the idle vehicles of i, targets the roads do not reach and orders
+the simulator drops are counted in ``info["invalid_commands"]``.
+
+Reward: ``dispatch.lambda`` × requests matched during the step − the planned minutes of
+the moves the step ordered. ``terminated`` at the end of the simulated window
+(``sim.duration_min``); ``truncated`` is never set. ``info`` carries the step's counts and
+the running metrics (requests, accepted, rejected, dispatches, mean_wait_s).
+"""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from . import _movi
+from ._run import config_args
+
+MAPS = (
+    "idle",
+    "recent_demand",
+    "forecast_demand",
+    "available_now",
+    "available_15",
+    "available_30",
+)
+
+
+class FleetEnv(gym.Env):
+    """Centralised fleet dispatch as a Gymnasium environment (see the module docs)."""
+
+    metadata = {"render_modes": []}
+
+    def __init__(self, config=None, scenario=None):
+        kind, text = config_args(config)
+        self._core = _movi.FleetCore(kind, text, scenario=None if scenario is None else str(scenario))
+        rows, cols = self._core.shape()
+        self.rows, self.cols = rows, cols
+        self.n_regions = rows * cols
+        fleet = self._core.fleet()
+        inf = np.float32(np.inf)
+        obs = {m: spaces.Box(0.0, inf, (rows, cols), np.float32) for m in MAPS}
+        obs["time_of_day"] = spaces.Box(0.0, 1.0, (1,), np.float32)
+        obs["calendar"] = spaces.Box(-1.0, 1.0, (4,), np.float32)
+        self.observation_space = spaces.Dict(obs)
+        self.action_space = spaces.Box(
+            0, fleet, (self.n_regions, self.n_regions), np.int64
+        )
+        self._seeded = False
+        self._done = True
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        if seed is None and self._seeded:
+            # A fresh episode from the environment's own generator (seeded by the last
+            # explicit seed), so reset() sequences are reproducible too.
+            seed = int(self.np_random.integers(0, 2**63 - 1))
+        elif seed is not None:
+            self._seeded = True
+        # seed None on a never-seeded environment: the config's seed.
+        obs = self._core.reset(seed)
+        self._done = self._core.terminated()
+        return obs, {"now_s": 0}
+
+    def step(self, action):
+        if self._done:
+            raise gym.error.ResetNeeded(
+                "step() after the episode ended (or before reset()): call reset()"
+            )
+        a = np.asarray(action)
+        if a.dtype.kind not in "iuf":
+            raise ValueError(
+                f"action: expected a numeric array of vehicle counts, got dtype {a.dtype}"
+            )
+        if a.shape != (self.n_regions, self.n_regions):
+            raise ValueError(
+                f"action: expected shape ({self.n_regions}, {self.n_regions}) "
+                f"(regions × regions), got {a.shape}"
+            )
+        a = np.ascontiguousarray(a, dtype=np.float64)
+        if not np.isfinite(a).all():
+            raise ValueError("action: NaN or infinite vehicle counts")
+        if (a < 0).any():
+            raise ValueError("action: negative vehicle counts")
+        obs, reward, terminated, info = self._core.step(a)
+        self._done = terminated
+        return obs, float(reward), terminated, False, info
+
+    def noop(self):
+        """The action that moves nobody."""
+        return np.zeros((self.n_regions, self.n_regions), np.int64)

@@ -1,0 +1,207 @@
+//! # movi from Python: the `movi._movi` extension module
+//!
+//! Thin PyO3 bindings over the Rust crates, which stay the source of truth: configs are
+//! parsed by `SimConfig` (the CLI's errors, naming the field), runs go through
+//! `movi_systems::run_to_dir_with` (the CLI's code path), and the environments are
+//! `movi_systems::env`'s. This crate only converts between Python objects and Rust values;
+//! the `movi` Python package (python/movi/) wraps it in Gymnasium and PettingZoo classes.
+//!
+//! Panics never cross into Python: every entry point runs under `catch_unwind` and turns a
+//! panic into `movi.MoviError` (PyO3 would raise its `PanicException`, a `BaseException`).
+//! The simulation runs with the GIL released; a Python policy re-acquires it to decide.
+
+mod agents;
+mod convert;
+mod fleet;
+mod policy;
+
+use movi_engine::config::SimConfig;
+use movi_engine::scenario::Scenario;
+use movi_systems::BuildInfo;
+use pyo3::create_exception;
+use pyo3::exceptions::{PyRuntimeError, PyValueError};
+use pyo3::prelude::*;
+use std::panic::{AssertUnwindSafe, catch_unwind};
+use std::path::PathBuf;
+
+create_exception!(
+    _movi,
+    ConfigError,
+    PyValueError,
+    "A configuration that SimConfig rejects: an unknown key, a value out of range (the message names the field, as the CLI's)."
+);
+create_exception!(
+    _movi,
+    MoviError,
+    PyRuntimeError,
+    "A simulation that could not be built or run (scenario, model, output errors; an internal panic)."
+);
+
+/// A Rust error as the Python exception that fits it.
+pub(crate) fn engine_err(e: movi_engine::EngineError) -> PyErr {
+    use movi_engine::EngineError as E;
+    match e {
+        E::ConfigParse { .. } | E::ConfigValue { .. } | E::ConfigRead { .. } => {
+            ConfigError::new_err(e.to_string())
+        }
+        other => MoviError::new_err(other.to_string()),
+    }
+}
+
+/// A systems error as a Python exception (config errors as `ConfigError`).
+pub(crate) fn systems_err(e: movi_systems::SystemsError) -> PyErr {
+    match e {
+        movi_systems::SystemsError::Engine(e) => engine_err(e),
+        other => MoviError::new_err(other.to_string()),
+    }
+}
+
+/// Runs `f`, turning a panic into `MoviError`.
+pub(crate) fn guarded<T>(f: impl FnOnce() -> PyResult<T>) -> PyResult<T> {
+    match catch_unwind(AssertUnwindSafe(f)) {
+        Ok(r) => r,
+        Err(payload) => {
+            let msg = payload
+                .downcast_ref::<String>()
+                .map(String::as_str)
+                .or_else(|| payload.downcast_ref::<&str>().copied())
+                .unwrap_or("unknown panic");
+            Err(MoviError::new_err(format!("internal error (a panic in movi): {msg}")))
+        }
+    }
+}
+
+/// Parses a configuration given as `kind` = "default" (ignores `text`), "json" (a dict,
+/// dumped by the Python side), "toml" (a document) or "path" (a TOML file).
+pub(crate) fn parse_config(kind: &str, text: &str) -> PyResult<SimConfig> {
+    let parsed = match kind {
+        "default" => Ok(SimConfig::default()),
+        "toml" => SimConfig::from_toml_str(text, "config string"),
+        "path" => SimConfig::from_file(std::path::Path::new(text)),
+        "json" => {
+            let value: serde_json::Value = serde_json::from_str(text)
+                .map_err(|e| ConfigError::new_err(format!("config dict: {e}")))?;
+            let doc = toml::Value::try_from(value)
+                .map_err(|e| ConfigError::new_err(format!("config dict: {e}")))?;
+            let text = toml::to_string(&doc)
+                .map_err(|e| ConfigError::new_err(format!("config dict: {e}")))?;
+            SimConfig::from_toml_str(&text, "config dict")
+        }
+        other => return Err(PyValueError::new_err(format!("unknown config kind {other}"))),
+    };
+    parsed.map_err(engine_err)
+}
+
+/// The scenario of a run: a prepared directory, or the synthetic city of `config`, with
+/// `demand.scale` applied as the CLI does.
+pub(crate) fn load_scenario(config: &SimConfig, dir: Option<&PathBuf>) -> PyResult<Scenario> {
+    let mut scenario = match dir {
+        Some(d) => movi_engine::prepared::load(d, config),
+        None => Scenario::synthetic(config),
+    }
+    .map_err(engine_err)?;
+    if let Some(k) = config.demand.scale {
+        scenario
+            .apply_demand_scale(k, config)
+            .map_err(engine_err)?;
+    }
+    Ok(scenario)
+}
+
+/// The documented default configuration as TOML (what `movi config` prints).
+#[pyfunction]
+fn default_config_toml() -> String {
+    SimConfig::default().to_toml_string()
+}
+
+/// The default configuration as JSON (a dict on the Python side).
+#[pyfunction]
+fn default_config_json() -> PyResult<String> {
+    let doc = toml::Value::try_from(SimConfig::default())
+        .map_err(|e| MoviError::new_err(e.to_string()))?;
+    serde_json::to_string(&doc).map_err(|e| MoviError::new_err(e.to_string()))
+}
+
+/// Parses and validates a configuration, returning its resolved TOML.
+#[pyfunction]
+fn resolve_config(kind: &str, text: &str, seed: Option<u64>) -> PyResult<String> {
+    guarded(|| {
+        let mut c = parse_config(kind, text)?;
+        if let Some(s) = seed {
+            c.seed = s;
+        }
+        Ok(c.to_toml_string())
+    })
+}
+
+/// Runs a simulation into `out` (every table and the manifest, as `movi run --out`).
+/// `policy`, if given, is a Python object with `decide(observation) -> commands`, named
+/// `policy_name` in the outputs. Returns the output directory.
+#[pyfunction]
+#[pyo3(signature = (kind, text, out, scenario=None, seed=None, policy=None, policy_name=None, cycle_min=None))]
+#[allow(clippy::too_many_arguments)]
+fn run(
+    py: Python<'_>,
+    kind: &str,
+    text: &str,
+    out: PathBuf,
+    scenario: Option<PathBuf>,
+    seed: Option<u64>,
+    policy: Option<Py<PyAny>>,
+    policy_name: Option<String>,
+    cycle_min: Option<u32>,
+) -> PyResult<String> {
+    let mut config = guarded(|| parse_config(kind, text))?;
+    if let Some(s) = seed {
+        config.seed = s;
+    }
+    let build = BuildInfo {
+        version: env!("CARGO_PKG_VERSION").to_string(),
+        git_commit: None,
+    };
+    let (boxed, error) = match policy {
+        Some(obj) => {
+            let name = policy_name.unwrap_or_else(|| "python:policy".into());
+            let cycle = cycle_min.unwrap_or(config.dispatch.cycle_min) as i64 * 60;
+            let (p, err) = policy::PyPolicy::new(obj, name, cycle);
+            (Some(Box::new(p) as Box<dyn movi_engine::policy::DispatchPolicy>), Some(err))
+        }
+        None => {
+            if !movi_systems::policies::POLICY_NAMES.contains(&config.dispatch.policy.as_str()) {
+                return Err(ConfigError::new_err(format!(
+                    "unknown policy `{}`; known policies: {}",
+                    config.dispatch.policy,
+                    movi_systems::policies::POLICY_NAMES.join(", ")
+                )));
+            }
+            (None, None)
+        }
+    };
+    let result = py.detach(|| {
+        guarded(|| {
+            let scenario = load_scenario(&config, scenario.as_ref())?;
+            movi_systems::run_to_dir_with(&config, &scenario, &out, &build, boxed, |_| {})
+                .map_err(systems_err)
+        })
+    });
+    // A Python policy's own exception is the one to raise, not the run's report of it.
+    if let Some(err) = error.and_then(|e| e.lock().ok().and_then(|mut g| g.take())) {
+        return Err(err);
+    }
+    result?;
+    Ok(out.display().to_string())
+}
+
+/// The extension module.
+#[pymodule]
+fn _movi(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add("ConfigError", m.py().get_type::<ConfigError>())?;
+    m.add("MoviError", m.py().get_type::<MoviError>())?;
+    m.add_function(wrap_pyfunction!(default_config_toml, m)?)?;
+    m.add_function(wrap_pyfunction!(default_config_json, m)?)?;
+    m.add_function(wrap_pyfunction!(resolve_config, m)?)?;
+    m.add_function(wrap_pyfunction!(run, m)?)?;
+    m.add_class::<fleet::FleetCore>()?;
+    m.add_class::<agents::AgentsCore>()?;
+    Ok(())
+}

@@ -1,0 +1,305 @@
+//! The paper's per-vehicle agents: at every tick after the warm-up, the idle vehicles that
+//! have not decided for `dqn.action_cycle_min` minutes are due; each observes the DQN's
+//! feature planes around its region and picks one of the 15 × 15 moves.
+//!
+//! Everything a Python agent sees is built by the code the `dqn` policy uses
+//! ([`crate::policies::dqn::features`]): the five region maps ([`features::raw_maps`],
+//! scaled by `dqn.feature_scale`), the padded canvas of 15 main planes and its 23 × 23
+//! crops, the 11 auxiliary planes and the sensible-move mask (the action mask). A move goes
+//! to the cell of the target region with the lowest η, as DQN's. A masked move counts as
+//! an invalid command and the vehicle stays. Rewards are training's ([`reward::Ledger`]):
+//! λ per pickup − dispatch minutes between a vehicle's decisions, given when the vehicle
+//! next decides (or at the end of the day).
+//!
+//! All due vehicles observe the maps as they were at the start of the tick (the parallel
+//! view); the sequential update of Algorithm 2 (each move changing the maps the next
+//! vehicle reads) is not offered here: the Rust `dqn` policy does it.
+
+use super::{EnvError, Episode};
+use crate::placement::MismatchMap;
+use crate::policies::dqn::features::{self, Canvas, RegionLayout, RegionMaps, Scaling, aux_planes};
+use crate::policies::dqn::{network, reward};
+use crate::stepping::Pause;
+use movi_engine::components::VehicleId;
+use movi_engine::config::{SimConfig, VehicleStateKind};
+use movi_engine::policy::DispatchCommand;
+use movi_engine::scenario::Scenario;
+use movi_engine::travel_time::CongestedRoadTimes;
+use movi_models::qnet::{ACTIONS, AUX_PLANES, MAIN_PLANES, MAIN_SIDE, STAY};
+
+/// Floats of a vehicle's main planes (15 × 23 × 23).
+pub const MAIN_LEN: usize = MAIN_PLANES.len() * MAIN_SIDE * MAIN_SIDE;
+/// Floats of a vehicle's auxiliary planes (11 × 15 × 15).
+pub const AUX_LEN: usize = AUX_PLANES.len() * ACTIONS;
+
+/// A vehicle due to decide.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Agent {
+    /// The vehicle.
+    pub vehicle: VehicleId,
+    /// Its region.
+    pub region: usize,
+    /// Its cell.
+    pub cell: u32,
+    /// Its reward since its previous decision (0 at its first).
+    pub reward: f32,
+}
+
+/// The state of a decision point: the due vehicles and the features they read.
+struct Decision {
+    now_s: f64,
+    agents: Vec<Agent>,
+    canvas: Canvas,
+    calendar: [f32; 4],
+    factor: f32,
+    mismatch: MismatchMap,
+}
+
+/// The outcome of one agents step.
+#[derive(Debug, Clone, PartialEq)]
+pub struct AgentsStep {
+    /// Moves issued.
+    pub moves: u64,
+    /// Masked moves (the vehicle stays) and orders the Dispatch stage dropped.
+    pub invalid_commands: u64,
+    /// The day is over; `final_rewards` holds what the last deciders earned since.
+    pub terminated: bool,
+    /// At the end of the day: (vehicle, reward since its last decision) of the vehicles
+    /// that decided at the last decision point.
+    pub final_rewards: Vec<(VehicleId, f32)>,
+}
+
+/// The per-vehicle environment (see the module docs).
+pub struct VehicleAgents {
+    episode: Episode,
+    layout: Option<RegionLayout>,
+    reachable: Vec<bool>,
+    scaling: Scaling,
+    congestion: Option<CongestedRoadTimes>,
+    lambda: f32,
+    action_cycle_s: f64,
+    max_move_s: f32,
+    last_decision: Vec<f64>,
+    ledger: reward::Ledger<()>,
+    decision: Option<Decision>,
+    last_deciders: Vec<VehicleId>,
+}
+
+impl VehicleAgents {
+    /// Agents for `config` on `scenario` (the synthetic city of each episode's seed if
+    /// None). Call [`VehicleAgents::reset`] first.
+    pub fn new(config: SimConfig, scenario: Option<Scenario>) -> Result<Self, EnvError> {
+        let scaling = Scaling::of(config.dqn.feature_scale, config.dqn.feature_constant);
+        Ok(VehicleAgents {
+            lambda: config.dispatch.lambda,
+            action_cycle_s: config.dqn.action_cycle_min as f64 * 60.0,
+            max_move_s: network::max_move_min(&config) * 60.0,
+            episode: Episode::new(config, scenario)?,
+            layout: None,
+            reachable: Vec::new(),
+            scaling,
+            congestion: None,
+            last_decision: Vec::new(),
+            ledger: reward::Ledger::default(),
+            decision: None,
+            last_deciders: Vec::new(),
+        })
+    }
+
+    /// The fleet size (agents are vehicles `0..fleet`).
+    pub fn fleet(&self) -> usize {
+        self.episode.config.fleet.size as usize
+    }
+
+    /// Starts an episode and runs it to the first tick with a vehicle due.
+    pub fn reset(&mut self, seed: Option<u64>) -> Result<(), EnvError> {
+        self.episode.reset(seed, None)?;
+        let config = &self.episode.config;
+        let scenario = self.episode.scenario.as_ref().expect("just reset");
+        let layout = crate::policies::dqn::layout(config, scenario);
+        self.reachable = layout.table_index.iter().map(|i| i.is_some()).collect();
+        self.layout = Some(layout);
+        self.congestion = Some(match scenario.router(config) {
+            Ok(router) => scenario.leg_profile(&router, config),
+            Err(_) => scenario.travel_times.clone(),
+        });
+        self.last_decision = vec![f64::NEG_INFINITY; self.fleet()];
+        self.ledger = reward::Ledger::default();
+        self.decision = None;
+        self.last_deciders.clear();
+        self.advance()
+    }
+
+    /// Runs to the next tick at which a vehicle is due (every tick after the warm-up is a
+    /// decision point for the ledger), or to the end.
+    fn advance(&mut self) -> Result<(), EnvError> {
+        self.decision = None;
+        loop {
+            if self.episode.advance()? == Pause::Finished {
+                return Ok(());
+            }
+            let layout = self.layout.as_ref().expect("reset builds the layout");
+            let congestion = self.congestion.as_ref().expect("reset builds it");
+            let (reachable, scaling) = (&self.reachable, self.scaling);
+            let (ledger, last) = (&mut self.ledger, &self.last_decision);
+            let (lambda, cycle) = (self.lambda, self.action_cycle_s);
+            let sim = self.episode.sim.as_mut().expect("an episode is under way");
+            let decision = sim.observe(|obs| {
+                let now = obs.now_s as f64;
+                ledger.observe(now, obs.vehicles);
+                let agents: Vec<Agent> = obs
+                    .vehicles
+                    .iter()
+                    .filter(|v| {
+                        v.state == VehicleStateKind::Idle
+                            && now - last.get(v.id as usize).copied().unwrap_or(f64::NEG_INFINITY)
+                                >= cycle
+                    })
+                    .map(|v| Agent {
+                        vehicle: v.id,
+                        region: layout.regions.region_of(v.pos) as usize,
+                        cell: v.cell,
+                        reward: open_reward(ledger, v.id as usize, lambda),
+                    })
+                    .collect();
+                if agents.is_empty() {
+                    return None;
+                }
+                let maps = RegionMaps::new(features::raw_maps(&layout.regions, obs), reachable, scaling);
+                Some(Decision {
+                    now_s: now,
+                    agents,
+                    canvas: Canvas::build(&maps, layout.rows, layout.cols),
+                    calendar: obs.calendar.cyclic(),
+                    factor: congestion.factor(obs.calendar.hour),
+                    mismatch: MismatchMap::new(obs.idle_per_cell, obs.forecast_per_cell),
+                })
+            });
+            if decision.is_some() {
+                self.decision = decision;
+                return Ok(());
+            }
+        }
+    }
+
+    /// The vehicles due now, in id order (empty once the day is over).
+    pub fn agents(&self) -> &[Agent] {
+        self.decision.as_ref().map_or(&[], |d| &d.agents)
+    }
+
+    /// Whether the episode has ended.
+    pub fn terminated(&self) -> bool {
+        self.episode.done
+    }
+
+    /// Writes the observation of the `k`-th due vehicle: its main planes (`MAIN_LEN`
+    /// floats, plane-major 15 × 23 × 23), auxiliary planes (`AUX_LEN`, 11 × 15 × 15) and
+    /// the sensible moves (225).
+    pub fn observe(&self, k: usize, main: &mut Vec<f32>, aux: &mut Vec<f32>, mask: &mut [bool]) {
+        let d = self.decision.as_ref().expect("observe only at a decision point");
+        let layout = self.layout.as_ref().expect("reset builds the layout");
+        let a = d.agents[k];
+        let (row, col) = layout.row_col(a.region);
+        d.canvas.crop(row, col, main);
+        let sensible = layout.sensible(a.region, d.factor, self.max_move_s);
+        aux_planes(layout, a.region, d.calendar, &sensible, aux);
+        mask.copy_from_slice(&sensible);
+    }
+
+    /// Carries out one action per due vehicle (`actions[k]` for the `k`-th agent; a
+    /// vehicle without one stays) and runs to the next tick with a vehicle due.
+    pub fn step(&mut self, actions: &[Option<usize>]) -> Result<AgentsStep, EnvError> {
+        let mut d = self.decision.take().ok_or(EnvError::ResetNeeded)?;
+        if actions.len() != d.agents.len() {
+            self.decision = Some(d);
+            return Err(EnvError::Shape {
+                expected: self.agents().len(),
+                what: "one per agent due".into(),
+                got: actions.len(),
+            });
+        }
+        if let Some(a) = actions.iter().flatten().find(|a| **a >= ACTIONS) {
+            self.decision = Some(d);
+            return Err(EnvError::Value(format!(
+                "move {a}: expected an index in 0..{ACTIONS}"
+            )));
+        }
+        let layout = self.layout.as_ref().expect("reset builds the layout");
+        let mut commands = Vec::new();
+        let mut invalid = 0u64;
+        for (agent, action) in d.agents.iter().zip(actions) {
+            let vid = agent.vehicle as usize;
+            let action = action.unwrap_or(STAY);
+            self.last_decision[vid] = d.now_s;
+            let sensible = layout.sensible(agent.region, d.factor, self.max_move_s);
+            let action = if sensible[action] {
+                action
+            } else {
+                invalid += 1;
+                STAY
+            };
+            self.ledger.decide(vid, d.now_s, (), action);
+            if action == STAY {
+                continue;
+            }
+            let target = layout
+                .target(agent.region, action)
+                .expect("sensible moves stay on the map");
+            let Some(dst) = d.mismatch.target_cell(&layout.regions.cells_of(target as u32)) else {
+                continue;
+            };
+            d.mismatch.move_vehicle(agent.cell, dst);
+            commands.push(DispatchCommand {
+                vehicle: agent.vehicle,
+                target: self
+                    .episode
+                    .scenario
+                    .as_ref()
+                    .expect("an episode is under way")
+                    .grid
+                    .center(dst),
+            });
+            self.ledger.dispatched(vid, d.now_s);
+        }
+        let moves = commands.len() as u64;
+        self.episode.mailbox.post(commands);
+        let before = self.episode.sim()?.totals().invalid_commands;
+        self.last_deciders = d.agents.iter().map(|a| a.vehicle).collect();
+        self.advance()?;
+        let sim = self.episode.sim.as_ref().expect("an episode is under way");
+        invalid += sim.totals().invalid_commands - before;
+        let terminated = self.episode.done;
+        let final_rewards = if terminated {
+            self.last_deciders
+                .iter()
+                .map(|&v| (v, open_reward(&self.ledger, v as usize, self.lambda)))
+                .collect()
+        } else {
+            Vec::new()
+        };
+        Ok(AgentsStep {
+            moves,
+            invalid_commands: invalid,
+            terminated,
+            final_rewards,
+        })
+    }
+}
+
+/// What `vehicle` has earned since its open decision (0 without one): training's reward.
+fn open_reward(ledger: &reward::Ledger<()>, vehicle: usize, lambda: f32) -> f32 {
+    ledger
+        .open
+        .get(vehicle)
+        .and_then(|o| o.as_ref())
+        .map_or(0.0, |o| {
+            reward::Closed {
+                state: (),
+                action: o.action,
+                pickups: o.pickups,
+                dispatch_s: o.dispatch_s,
+                minutes: 0.0,
+            }
+            .reward(lambda)
+        })
+}

@@ -1,0 +1,134 @@
+"""movi.FleetEnv (Gymnasium) and movi.VehicleAgentsEnv (PettingZoo)."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+from pettingzoo.test import parallel_api_test
+
+import movi
+from conftest import small_config
+
+
+def short():
+    return small_config(sim={"duration_min": 90, "warmup_min": 30})
+
+
+def episode(env, seed, policy):
+    obs, _ = env.reset(seed=seed)
+    out = [obs]
+    done = False
+    while not done:
+        obs, r, done, trunc, info = env.step(policy(obs))
+        out.append((obs, r, info))
+    return out
+
+
+def same(a, b):
+    if isinstance(a, dict):
+        return a.keys() == b.keys() and all(same(a[k], b[k]) for k in a)
+    if isinstance(a, (tuple, list)):
+        return len(a) == len(b) and all(same(x, y) for x, y in zip(a, b))
+    if isinstance(a, np.ndarray):
+        return a.dtype == b.dtype and a.shape == b.shape and a.tobytes() == b.tobytes()
+    return a == b
+
+
+def test_fleet_env_passes_check_env():
+    env = movi.FleetEnv(short())
+    check_env(env, skip_render_check=True)
+
+
+def test_same_seed_same_episode_bitwise():
+    env = movi.FleetEnv(short())
+    n = env.n_regions
+
+    def spread(obs):
+        # Moves one vehicle from each of the three idlest-heavy regions to the next region.
+        flow = np.zeros((n, n), np.int64)
+        idle = obs["idle"].ravel()
+        for i in np.argsort(-idle)[:3]:
+            flow[i, (i + 1) % n] = 1
+        return flow
+
+    a = episode(env, 5, spread)
+    b = episode(env, 5, spread)
+    assert same(a, b)
+    c = episode(env, 6, spread)
+    assert not same(a, c)
+    assert sum(i["moves"] for _, _, i in a[1:]) > 0
+
+
+def test_fleet_env_counts_what_cannot_be_carried_out():
+    env = movi.FleetEnv(short())
+    obs, _ = env.reset(seed=1)
+    n = env.n_regions
+    idle = obs["idle"].ravel()
+    i = int(np.argmax(idle))
+    flow = np.zeros((n, n))
+    flow[i, (i + 1) % n] = idle[i] + 5  # five more than region i has idle
+    _, reward, _, _, info = env.step(flow)
+    assert info["invalid_commands"] >= 5
+    assert info["moves"] <= idle[i]
+    assert isinstance(reward, float)
+
+
+def test_fleet_env_bad_actions_raise_value_error():
+    env = movi.FleetEnv(short())
+    env.reset(seed=1)
+    n = env.n_regions
+    with pytest.raises(ValueError, match="shape"):
+        env.step(np.zeros((n, n + 1)))
+    bad = np.zeros((n, n))
+    bad[0, 1] = np.nan
+    with pytest.raises(ValueError, match="NaN"):
+        env.step(bad)
+    with pytest.raises(ValueError, match="negative"):
+        env.step(-np.ones((n, n)))
+    with pytest.raises(ValueError, match="dtype"):
+        env.step(np.full((n, n), "a"))
+
+
+def test_step_after_termination_needs_reset():
+    env = movi.FleetEnv(short())
+    with pytest.raises(gym.error.ResetNeeded):
+        env.step(env.noop())
+    episode(env, 2, lambda o: env.noop())
+    with pytest.raises(gym.error.ResetNeeded):
+        env.step(env.noop())
+
+
+def test_noop_fleet_episode_matches_the_run_without_dispatch():
+    config = short()
+    env = movi.FleetEnv(config)
+    steps = episode(env, config["seed"], lambda o: env.noop())
+    last = steps[-1][2]
+    s = movi.run(config).summary.row(0, named=True)
+    assert last["requests"] == s["requests"]
+    assert last["accepted"] == s["accepted"]
+    # No moves: the return is λ × every request matched in the window.
+    assert sum(i["moves"] for _, _, i in steps[1:]) == 0
+    assert sum(r for _, r, _ in steps[1:]) == pytest.approx(20.0 * s["accepted"])
+
+
+def test_vehicle_agents_pass_parallel_api_test():
+    env = movi.VehicleAgentsEnv(small_config(sim={"duration_min": 60, "warmup_min": 30}))
+    parallel_api_test(env, num_cycles=1000)
+
+
+def test_vehicle_agents_observe_the_dqn_planes():
+    env = movi.VehicleAgentsEnv(small_config(sim={"duration_min": 60, "warmup_min": 30}))
+    obs, infos = env.reset(seed=3)
+    due = [a for a in env.agents if infos[a]["due"]]
+    assert due
+    o = obs[due[0]]
+    assert o["main"].shape == (15, 23, 23) and o["main"].dtype == np.float32
+    assert o["aux"].shape == (11, 15, 15)
+    assert o["action_mask"][112] == 1
+    # Auxiliary plane 4 marks the stay move, plane 10 is the sensible mask itself.
+    assert o["aux"][4].ravel()[112] == 1.0
+    assert (o["aux"][10].ravel() == o["action_mask"]).all()
+    # A masked move is counted and the vehicle stays.
+    masked = int(np.flatnonzero(o["action_mask"] == 0)[0])
+    _, _, _, _, infos = env.step({due[0]: masked})
+    assert next(iter(infos.values()))["invalid_commands"] >= 1
