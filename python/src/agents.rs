@@ -53,18 +53,30 @@ impl AgentsCore {
     }
 
     /// The vehicles due (ids) and each one's reward since its previous decision.
-    fn agents<'py>(&self, py: Python<'py>) -> (Bound<'py, PyArray1<u32>>, Bound<'py, PyArray1<f32>>) {
+    fn agents<'py>(
+        &self,
+        py: Python<'py>,
+    ) -> (Bound<'py, PyArray1<u32>>, Bound<'py, PyArray1<f32>>) {
         let a = self.env.agents();
         (
-            a.iter().map(|a| a.vehicle).collect::<Vec<_>>().into_pyarray(py),
-            a.iter().map(|a| a.reward).collect::<Vec<_>>().into_pyarray(py),
+            a.iter()
+                .map(|a| a.vehicle)
+                .collect::<Vec<_>>()
+                .into_pyarray(py),
+            a.iter()
+                .map(|a| a.reward)
+                .collect::<Vec<_>>()
+                .into_pyarray(py),
         )
     }
 
     /// The due vehicles' feature planes and action masks, in agent order.
     fn observe<'py>(&self, py: Python<'py>) -> PyResult<Planes<'py>> {
         let n = self.env.agents().len();
-        let (mut main, mut aux) = (Vec::with_capacity(n * MAIN_LEN), Vec::with_capacity(n * AUX_LEN));
+        let (mut main, mut aux) = (
+            Vec::with_capacity(n * MAIN_LEN),
+            Vec::with_capacity(n * AUX_LEN),
+        );
         let mut mask = Vec::with_capacity(n * 225);
         let (mut m, mut x, mut k) = (Vec::new(), Vec::new(), vec![false; 225]);
         guarded(|| {
@@ -78,15 +90,24 @@ impl AgentsCore {
         })?;
         let shape_err = |e: numpy::ndarray::ShapeError| PyValueError::new_err(e.to_string());
         Ok((
-            Array4::from_shape_vec((n, 15, 23, 23), main).map_err(shape_err)?.into_pyarray(py),
-            Array4::from_shape_vec((n, 11, 15, 15), aux).map_err(shape_err)?.into_pyarray(py),
-            Array2::from_shape_vec((n, 225), mask).map_err(shape_err)?.into_pyarray(py),
+            Array4::from_shape_vec((n, 15, 23, 23), main)
+                .map_err(shape_err)?
+                .into_pyarray(py),
+            Array4::from_shape_vec((n, 11, 15, 15), aux)
+                .map_err(shape_err)?
+                .into_pyarray(py),
+            Array2::from_shape_vec((n, 225), mask)
+                .map_err(shape_err)?
+                .into_pyarray(py),
         ))
     }
 
     /// One move per due vehicle (-1: none, the vehicle stays); returns (moves, invalid
     /// commands, terminated, final rewards as (vehicle, reward) pairs).
-    fn step(&mut self, actions: PyReadonlyArray1<'_, i64>) -> PyResult<(u64, u64, bool, Vec<(u32, f32)>)> {
+    fn step(
+        &mut self,
+        actions: PyReadonlyArray1<'_, i64>,
+    ) -> PyResult<(u64, u64, bool, Vec<(u32, f32)>)> {
         let n = self.env.agents().len();
         if actions.len() != n {
             return Err(PyValueError::new_err(format!(

@@ -41,20 +41,38 @@ pub fn region_obs<'py>(
 /// per service cell: `idle_per_cell`, `recent_per_cell`, `forecast_per_cell`, `cell_x`,
 /// `cell_y` (centres, local metres); per region (`regions`): the maps of `FleetEnv`;
 /// `now_s`, `hour`, `weekday`.
-pub fn policy_obs<'py>(py: Python<'py>, obs: &FleetObservation<'_>) -> PyResult<Bound<'py, PyDict>> {
+pub fn policy_obs<'py>(
+    py: Python<'py>,
+    obs: &FleetObservation<'_>,
+) -> PyResult<Bound<'py, PyDict>> {
     let d = PyDict::new(py);
     let vs = obs.vehicles;
     let f = |g: &dyn Fn(&movi_engine::policy::VehicleView) -> f64| -> Bound<'py, PyArray1<f64>> {
         vs.iter().map(g).collect::<Vec<f64>>().into_pyarray(py)
     };
     let v = PyDict::new(py);
-    v.set_item("id", vs.iter().map(|v| v.id).collect::<Vec<u32>>().into_pyarray(py))?;
+    v.set_item(
+        "id",
+        vs.iter()
+            .map(|v| v.id)
+            .collect::<Vec<u32>>()
+            .into_pyarray(py),
+    )?;
     v.set_item("x", f(&|v| v.pos.x as f64))?;
     v.set_item("y", f(&|v| v.pos.y as f64))?;
-    v.set_item("cell", vs.iter().map(|v| v.cell).collect::<Vec<u32>>().into_pyarray(py))?;
+    v.set_item(
+        "cell",
+        vs.iter()
+            .map(|v| v.cell)
+            .collect::<Vec<u32>>()
+            .into_pyarray(py),
+    )?;
     v.set_item(
         "state",
-        vs.iter().map(|v| v.state.index() as u8).collect::<Vec<u8>>().into_pyarray(py),
+        vs.iter()
+            .map(|v| v.state.index() as u8)
+            .collect::<Vec<u8>>()
+            .into_pyarray(py),
     )?;
     v.set_item("free_at_s", f(&|v| v.free_at_s))?;
     v.set_item("free_x", f(&|v| v.free_at.x as f64))?;
@@ -62,13 +80,38 @@ pub fn policy_obs<'py>(py: Python<'py>, obs: &FleetObservation<'_>) -> PyResult<
     v.set_item("last_dispatch_s", f(&|v| v.last_dispatch_s))?;
     d.set_item("vehicles", v)?;
     d.set_item("idle_per_cell", obs.idle_per_cell.to_vec().into_pyarray(py))?;
-    d.set_item("recent_per_cell", obs.recent_requests_per_cell.to_vec().into_pyarray(py))?;
-    d.set_item("forecast_per_cell", obs.forecast_per_cell.to_vec().into_pyarray(py))?;
-    let centres: Vec<Vec2> = (0..obs.grid.len() as u32).map(|c| obs.grid.center(c)).collect();
-    d.set_item("cell_x", centres.iter().map(|c| c.x).collect::<Vec<f32>>().into_pyarray(py))?;
-    d.set_item("cell_y", centres.iter().map(|c| c.y).collect::<Vec<f32>>().into_pyarray(py))?;
+    d.set_item(
+        "recent_per_cell",
+        obs.recent_requests_per_cell.to_vec().into_pyarray(py),
+    )?;
+    d.set_item(
+        "forecast_per_cell",
+        obs.forecast_per_cell.to_vec().into_pyarray(py),
+    )?;
+    let centres: Vec<Vec2> = (0..obs.grid.len() as u32)
+        .map(|c| obs.grid.center(c))
+        .collect();
+    d.set_item(
+        "cell_x",
+        centres
+            .iter()
+            .map(|c| c.x)
+            .collect::<Vec<f32>>()
+            .into_pyarray(py),
+    )?;
+    d.set_item(
+        "cell_y",
+        centres
+            .iter()
+            .map(|c| c.y)
+            .collect::<Vec<f32>>()
+            .into_pyarray(py),
+    )?;
     let (rows, cols) = (obs.regions.rows as usize, obs.regions.cols as usize);
-    d.set_item("regions", region_obs(py, RegionObservation::of(obs), rows, cols)?)?;
+    d.set_item(
+        "regions",
+        region_obs(py, RegionObservation::of(obs), rows, cols)?,
+    )?;
     d.set_item("now_s", obs.now_s)?;
     d.set_item("hour", obs.calendar.hour)?;
     d.set_item("weekday", obs.calendar.weekday)?;

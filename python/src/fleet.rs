@@ -1,7 +1,7 @@
 //! `FleetCore`: the Rust side of `movi.FleetEnv` (see `movi_systems::env`).
 
 use crate::convert::region_obs;
-use crate::{guarded, parse_config, systems_err, MoviError};
+use crate::{MoviError, guarded, parse_config, systems_err};
 use movi_systems::env::{EnvError, FleetEnv};
 use numpy::{PyReadonlyArray2, PyUntypedArrayMethods};
 use pyo3::exceptions::PyValueError;
@@ -78,9 +78,10 @@ impl FleetCore {
                 flow.shape()
             )));
         }
-        let flow = flow.as_slice().map(|s| s.to_vec()).or_else(|_| {
-            Ok::<_, PyErr>(flow.as_array().iter().copied().collect::<Vec<f64>>())
-        })?;
+        let flow = flow
+            .as_slice()
+            .map(|s| s.to_vec())
+            .or_else(|_| Ok::<_, PyErr>(flow.as_array().iter().copied().collect::<Vec<f64>>()))?;
         let s = guarded(|| self.env.step(&flow).map_err(env_err))?;
         let info = PyDict::new(py);
         info.set_item("served", s.served)?;
@@ -96,7 +97,11 @@ impl FleetCore {
         info.set_item("total_invalid_commands", t.invalid_commands)?;
         info.set_item(
             "mean_wait_s",
-            if t.accepted > 0 { t.wait_sum_s / t.accepted as f64 } else { 0.0 },
+            if t.accepted > 0 {
+                t.wait_sum_s / t.accepted as f64
+            } else {
+                0.0
+            },
         )?;
         let obs = region_obs(py, s.obs, self.rows, self.cols)?;
         Ok((obs, s.reward, s.terminated, info))

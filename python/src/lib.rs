@@ -66,7 +66,9 @@ pub(crate) fn guarded<T>(f: impl FnOnce() -> PyResult<T>) -> PyResult<T> {
                 .map(String::as_str)
                 .or_else(|| payload.downcast_ref::<&str>().copied())
                 .unwrap_or("unknown panic");
-            Err(MoviError::new_err(format!("internal error (a panic in movi): {msg}")))
+            Err(MoviError::new_err(format!(
+                "internal error (a panic in movi): {msg}"
+            )))
         }
     }
 }
@@ -87,7 +89,11 @@ pub(crate) fn parse_config(kind: &str, text: &str) -> PyResult<SimConfig> {
                 .map_err(|e| ConfigError::new_err(format!("config dict: {e}")))?;
             SimConfig::from_toml_str(&text, "config dict")
         }
-        other => return Err(PyValueError::new_err(format!("unknown config kind {other}"))),
+        other => {
+            return Err(PyValueError::new_err(format!(
+                "unknown config kind {other}"
+            )));
+        }
     };
     parsed.map_err(engine_err)
 }
@@ -101,9 +107,7 @@ pub(crate) fn load_scenario(config: &SimConfig, dir: Option<&PathBuf>) -> PyResu
     }
     .map_err(engine_err)?;
     if let Some(k) = config.demand.scale {
-        scenario
-            .apply_demand_scale(k, config)
-            .map_err(engine_err)?;
+        scenario.apply_demand_scale(k, config).map_err(engine_err)?;
     }
     Ok(scenario)
 }
@@ -117,7 +121,8 @@ fn default_config_toml() -> String {
 /// The default configuration as JSON (a dict on the Python side).
 #[pyfunction]
 fn default_config_json() -> PyResult<String> {
-    let doc = toml::Value::try_from(SimConfig::default())
+    // Through the TOML text, so f32 fields read as written (1.4142135, not its f64 widening).
+    let doc: toml::Value = toml::from_str(&SimConfig::default().to_toml_string())
         .map_err(|e| MoviError::new_err(e.to_string()))?;
     serde_json::to_string(&doc).map_err(|e| MoviError::new_err(e.to_string()))
 }
@@ -164,7 +169,10 @@ fn run(
             let name = policy_name.unwrap_or_else(|| "python:policy".into());
             let cycle = cycle_min.unwrap_or(config.dispatch.cycle_min) as i64 * 60;
             let (p, err) = policy::PyPolicy::new(obj, name, cycle);
-            (Some(Box::new(p) as Box<dyn movi_engine::policy::DispatchPolicy>), Some(err))
+            (
+                Some(Box::new(p) as Box<dyn movi_engine::policy::DispatchPolicy>),
+                Some(err),
+            )
         }
         None => {
             if !movi_systems::policies::POLICY_NAMES.contains(&config.dispatch.policy.as_str()) {

@@ -59,9 +59,7 @@ impl Simulation {
     /// Calls `f` with the observation the policy sees at the current decision point (or,
     /// when not paused, with the state after the last completed tick).
     pub fn observe<R>(&mut self, f: impl FnOnce(&FleetObservation<'_>) -> R) -> R {
-        let mut query = self
-            .world
-            .query::<(&Vehicle, &Position, &VehicleStatus)>();
+        let mut query = self.world.query::<(&Vehicle, &Position, &VehicleStatus)>();
         let world = &self.world;
         let space = world.resource::<Space>();
         let views = vehicle_views(&space.grid, query.iter(world));

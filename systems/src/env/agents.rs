@@ -152,7 +152,11 @@ impl VehicleAgents {
                     .iter()
                     .filter(|v| {
                         v.state == VehicleStateKind::Idle
-                            && now - last.get(v.id as usize).copied().unwrap_or(f64::NEG_INFINITY)
+                            && now
+                                - last
+                                    .get(v.id as usize)
+                                    .copied()
+                                    .unwrap_or(f64::NEG_INFINITY)
                                 >= cycle
                     })
                     .map(|v| Agent {
@@ -165,7 +169,8 @@ impl VehicleAgents {
                 if agents.is_empty() {
                     return None;
                 }
-                let maps = RegionMaps::new(features::raw_maps(&layout.regions, obs), reachable, scaling);
+                let maps =
+                    RegionMaps::new(features::raw_maps(&layout.regions, obs), reachable, scaling);
                 Some(Decision {
                     now_s: now,
                     agents,
@@ -196,7 +201,10 @@ impl VehicleAgents {
     /// floats, plane-major 15 × 23 × 23), auxiliary planes (`AUX_LEN`, 11 × 15 × 15) and
     /// the sensible moves (225).
     pub fn observe(&self, k: usize, main: &mut Vec<f32>, aux: &mut Vec<f32>, mask: &mut [bool]) {
-        let d = self.decision.as_ref().expect("observe only at a decision point");
+        let d = self
+            .decision
+            .as_ref()
+            .expect("observe only at a decision point");
         let layout = self.layout.as_ref().expect("reset builds the layout");
         let a = d.agents[k];
         let (row, col) = layout.row_col(a.region);
@@ -245,7 +253,10 @@ impl VehicleAgents {
             let target = layout
                 .target(agent.region, action)
                 .expect("sensible moves stay on the map");
-            let Some(dst) = d.mismatch.target_cell(&layout.regions.cells_of(target as u32)) else {
+            let Some(dst) = d
+                .mismatch
+                .target_cell(&layout.regions.cells_of(target as u32))
+            else {
                 continue;
             };
             d.mismatch.move_vehicle(agent.cell, dst);
