@@ -3,7 +3,7 @@
 
 use crate::fleet::env_err;
 use crate::{guarded, parse_config};
-use movi_systems::env::agents::{AUX_LEN, MAIN_LEN, VehicleAgents};
+use movi_systems::env::agents::VehicleAgents;
 use numpy::ndarray::{Array2, Array4};
 use numpy::{IntoPyArray, PyArray1, PyArray2, PyArray4, PyReadonlyArray1, PyUntypedArrayMethods};
 use pyo3::exceptions::PyValueError;
@@ -73,19 +73,9 @@ impl AgentsCore {
     /// The due vehicles' feature planes and action masks, in agent order.
     fn observe<'py>(&self, py: Python<'py>) -> PyResult<Planes<'py>> {
         let n = self.env.agents().len();
-        let (mut main, mut aux) = (
-            Vec::with_capacity(n * MAIN_LEN),
-            Vec::with_capacity(n * AUX_LEN),
-        );
-        let mut mask = Vec::with_capacity(n * 225);
-        let (mut m, mut x, mut k) = (Vec::new(), Vec::new(), vec![false; 225]);
+        let (mut main, mut aux, mut mask) = (Vec::new(), Vec::new(), Vec::new());
         guarded(|| {
-            for i in 0..n {
-                self.env.observe(i, &mut m, &mut x, &mut k);
-                main.extend_from_slice(&m);
-                aux.extend_from_slice(&x);
-                mask.extend(k.iter().map(|&b| b as i8));
-            }
+            self.env.observe_all(&mut main, &mut aux, &mut mask);
             Ok(())
         })?;
         let shape_err = |e: numpy::ndarray::ShapeError| PyValueError::new_err(e.to_string());

@@ -17,7 +17,9 @@
 
 use super::{EnvError, Episode};
 use crate::placement::MismatchMap;
-use crate::policies::dqn::features::{self, Canvas, RegionLayout, RegionMaps, Scaling, aux_planes};
+use crate::policies::dqn::features::{
+    self, Canvas, RegionLayout, RegionMaps, Scaling, write_aux_planes,
+};
 use crate::policies::dqn::{network, reward};
 use crate::stepping::Pause;
 use movi_engine::components::VehicleId;
@@ -51,8 +53,9 @@ struct Decision {
     agents: Vec<Agent>,
     canvas: Canvas,
     calendar: [f32; 4],
-    factor: f32,
     mismatch: MismatchMap,
+    /// The sensible moves of each region holding a due vehicle.
+    sensible: Vec<Option<[bool; ACTIONS]>>,
 }
 
 /// The outcome of one agents step.
@@ -142,7 +145,7 @@ impl VehicleAgents {
             let congestion = self.congestion.as_ref().expect("reset builds it");
             let (reachable, scaling) = (&self.reachable, self.scaling);
             let (ledger, last) = (&mut self.ledger, &self.last_decision);
-            let (lambda, cycle) = (self.lambda, self.action_cycle_s);
+            let (lambda, cycle, max_move_s) = (self.lambda, self.action_cycle_s, self.max_move_s);
             let sim = self.episode.sim.as_mut().expect("an episode is under way");
             let decision = sim.observe(|obs| {
                 let now = obs.now_s as f64;
@@ -171,13 +174,20 @@ impl VehicleAgents {
                 }
                 let maps =
                     RegionMaps::new(features::raw_maps(&layout.regions, obs), reachable, scaling);
+                let factor = congestion.factor(obs.calendar.hour);
+                // Vehicles of a region share its moves: one sensibility pass per region.
+                let mut sensible = vec![None; layout.regions.len()];
+                for a in &agents {
+                    sensible[a.region]
+                        .get_or_insert_with(|| layout.sensible(a.region, factor, max_move_s));
+                }
                 Some(Decision {
                     now_s: now,
                     agents,
                     canvas: Canvas::build(&maps, layout.rows, layout.cols),
                     calendar: obs.calendar.cyclic(),
-                    factor: congestion.factor(obs.calendar.hour),
                     mismatch: MismatchMap::new(obs.idle_per_cell, obs.forecast_per_cell),
+                    sensible,
                 })
             });
             if decision.is_some() {
@@ -197,21 +207,29 @@ impl VehicleAgents {
         self.episode.done
     }
 
-    /// Writes the observation of the `k`-th due vehicle: its main planes (`MAIN_LEN`
-    /// floats, plane-major 15 × 23 × 23), auxiliary planes (`AUX_LEN`, 11 × 15 × 15) and
-    /// the sensible moves (225).
-    pub fn observe(&self, k: usize, main: &mut Vec<f32>, aux: &mut Vec<f32>, mask: &mut [bool]) {
-        let d = self
-            .decision
-            .as_ref()
-            .expect("observe only at a decision point");
-        let layout = self.layout.as_ref().expect("reset builds the layout");
-        let a = d.agents[k];
-        let (row, col) = layout.row_col(a.region);
-        d.canvas.crop(row, col, main);
-        let sensible = layout.sensible(a.region, d.factor, self.max_move_s);
-        aux_planes(layout, a.region, d.calendar, &sensible, aux);
-        mask.copy_from_slice(&sensible);
+    /// Appends the observation of every due vehicle, in agent order: its main planes
+    /// (`MAIN_LEN` floats, plane-major 15 × 23 × 23) to `main`, auxiliary planes
+    /// (`AUX_LEN`, 11 × 15 × 15) to `aux`, and its sensible moves (225, 1 = sensible) to
+    /// `mask`. Nothing is appended after the end of the day.
+    pub fn observe_all(&self, main: &mut Vec<f32>, aux: &mut Vec<f32>, mask: &mut Vec<i8>) {
+        let (Some(d), Some(layout)) = (self.decision.as_ref(), self.layout.as_ref()) else {
+            return;
+        };
+        let n = d.agents.len();
+        main.reserve(n * MAIN_LEN);
+        aux.reserve(n * AUX_LEN);
+        mask.reserve(n * ACTIONS);
+        for a in &d.agents {
+            let (row, col) = layout.row_col(a.region);
+            d.canvas.append_crop(row, col, main);
+            let sensible = d.sensible[a.region]
+                .as_ref()
+                .expect("filled for every agent");
+            let start = aux.len();
+            aux.resize(start + AUX_LEN, 0.0);
+            write_aux_planes(layout, a.region, d.calendar, sensible, &mut aux[start..]);
+            mask.extend(sensible.iter().map(|&s| s as i8));
+        }
     }
 
     /// Carries out one action per due vehicle (`actions[k]` for the `k`-th agent; a
@@ -239,7 +257,7 @@ impl VehicleAgents {
             let vid = agent.vehicle as usize;
             let action = action.unwrap_or(STAY);
             self.last_decision[vid] = d.now_s;
-            let sensible = layout.sensible(agent.region, d.factor, self.max_move_s);
+            let sensible = d.sensible[agent.region].expect("filled for every agent");
             let action = if sensible[action] {
                 action
             } else {

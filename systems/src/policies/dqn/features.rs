@@ -270,6 +270,11 @@ impl Canvas {
     /// The 23 × 23 window of every plane around region (row, col), plane-major.
     pub fn crop(&self, row: usize, col: usize, out: &mut Vec<f32>) {
         out.clear();
+        self.append_crop(row, col, out);
+    }
+
+    /// [`Canvas::crop`], appended to `out` (a batch of vehicles' planes, one copy).
+    pub fn append_crop(&self, row: usize, col: usize, out: &mut Vec<f32>) {
         let plane = self.h * self.w;
         for p in 0..MAIN_PLANES.len() {
             for y in row..row + MAIN_SIDE {
@@ -290,6 +295,17 @@ pub fn aux_planes(
 ) {
     out.clear();
     out.resize(AUX_PLANES.len() * ACTIONS, 0.0);
+    write_aux_planes(layout, region, calendar, sensible, out);
+}
+
+/// [`aux_planes`] into a slice of `AUX_PLANES.len() × ACTIONS` floats.
+pub fn write_aux_planes(
+    layout: &RegionLayout,
+    region: usize,
+    calendar: [f32; 4],
+    sensible: &[bool; ACTIONS],
+    out: &mut [f32],
+) {
     let (r, c) = layout.row_col(region);
     let norm_r = |v: f32| v / layout.rows.max(1) as f32;
     let norm_c = |v: f32| v / layout.cols.max(1) as f32;
