@@ -1,7 +1,8 @@
 //! The learned models' inference costs: the ETA perceptron per leg at a batch of 1000, the
 //! demand CNN over a whole city grid (Manhattan's 169 × 223 and the paper's 212 × 219),
 //! and the Q-network — one pass over a whole padded region map (the paper's 43 × 44) and
-//! one 23 × 23 window (a decision after a move), through candle and through `WindowNet`.
+//! one 23 × 23 window (a decision after a move), through candle and through `WindowNet`,
+//! and the exact DQN's patches of the whole-map output.
 
 use criterion::{BenchmarkId, Criterion, Throughput, criterion_group, criterion_main};
 use movi_models::demand_cnn::{DemandSeries, DemandTraining};
@@ -81,6 +82,20 @@ fn qnet(c: &mut Criterion) {
     let window = movi_models::qnet::WindowNet::new(&model.net).unwrap();
     g.bench_function("one_window_plain_loops", |b| {
         b.iter(|| window.main_q(black_box(&main)))
+    });
+    // The exact DQN's passes after a move (`systems::policies::dqn::exact`) on the
+    // synthetic city's 29 × 6 regions: every target region at once, and the 15 × 6 a
+    // decision reads, through the blocked loops; the first, with error bounds, once a tick.
+    let (sh, sw) = (29 + 22, 6 + 22);
+    let small: Vec<f32> = (0..15 * sh * sw).map(|i| (i % 13) as f32 * 0.1).collect();
+    g.bench_function("patch_29x6_targets", |b| {
+        b.iter(|| window.patch(black_box(&small), (sh, sw), (7, 36), (7, 13)))
+    });
+    g.bench_function("patch_15x6_targets", |b| {
+        b.iter(|| window.patch(black_box(&small), (sh, sw), (14, 29), (7, 13)))
+    });
+    g.bench_function("patch_29x6_targets_bounded", |b| {
+        b.iter(|| window.patch_bounded(black_box(&small), (sh, sw), (7, 36), (7, 13)))
     });
     g.finish();
 }

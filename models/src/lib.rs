@@ -33,6 +33,7 @@ pub mod eta;
 pub mod fit;
 pub mod init;
 pub mod qnet;
+pub mod qwindow;
 pub mod rmsprop;
 
 pub use error::{ModelError, Result};

@@ -24,6 +24,8 @@ use candle_nn::{Conv2d, Conv2dConfig, VarBuilder, VarMap, conv2d, conv2d_no_bias
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
+pub use crate::qwindow::WindowNet;
+
 /// The checkpoint kind.
 pub const KIND: &str = "q_network";
 /// Side of the main planes, regions.
@@ -118,8 +120,8 @@ impl Config {
 /// The network.
 #[derive(Debug, Clone)]
 pub struct QNetwork {
-    hidden: [Conv2d; 3],
-    out_main: Conv2d,
+    pub(crate) hidden: [Conv2d; 3],
+    pub(crate) out_main: Conv2d,
     out_aux: Conv2d,
 }
 
@@ -205,102 +207,6 @@ fn conv_as_matmul(x: &Tensor, conv: &Conv2d) -> candle_core::Result<Tensor> {
     match conv.bias() {
         Some(bias) => y.broadcast_add(&bias.reshape((1, o, 1, 1))?),
         None => Ok(y),
-    }
-}
-
-/// The main branch of a [`QNetwork`] as plain loops over copied weights, for one window at
-/// a time. A single 23 × 23 window is too small for candle's batched kernels to pay off
-/// (their per-call overhead is most of the cost), and after a move each decision needs
-/// exactly one. Same function as [`QNetwork::main_map`] on a window, to float rounding.
-#[derive(Debug, Clone)]
-pub struct WindowNet {
-    layers: Vec<DirectConv>,
-    out_w: Vec<f32>,
-    out_b: f32,
-}
-
-#[derive(Debug, Clone)]
-struct DirectConv {
-    w: Vec<f32>,
-    b: Vec<f32>,
-    out: usize,
-    inp: usize,
-    k: usize,
-}
-
-impl WindowNet {
-    /// Copies the weights of `net`.
-    pub fn new(net: &QNetwork) -> candle_core::Result<Self> {
-        let mut layers = Vec::new();
-        for conv in &net.hidden {
-            let (out, inp, k, _) = conv.weight().dims4()?;
-            layers.push(DirectConv {
-                w: conv.weight().flatten_all()?.to_vec1()?,
-                b: conv
-                    .bias()
-                    .map(|b| b.to_vec1())
-                    .transpose()?
-                    .unwrap_or_else(|| vec![0.0; out]),
-                out,
-                inp,
-                k,
-            });
-        }
-        let out_b = match net.out_main.bias() {
-            Some(b) => b.to_vec1::<f32>()?[0],
-            None => 0.0,
-        };
-        Ok(WindowNet {
-            layers,
-            out_w: net.out_main.weight().flatten_all()?.to_vec1()?,
-            out_b,
-        })
-    }
-
-    /// The main-branch Q-map (225 values) of one 23 × 23 window of the 15 main planes.
-    pub fn main_q(&self, window: &[f32]) -> Vec<f32> {
-        assert_eq!(
-            window.len(),
-            MAIN_PLANES.len() * MAIN_SIDE * MAIN_SIDE,
-            "window size"
-        );
-        let mut x = window.to_vec();
-        let mut side = MAIN_SIDE;
-        for l in &self.layers {
-            assert_eq!(x.len(), l.inp * side * side, "layer input size");
-            let so = side + 1 - l.k;
-            let mut y = vec![0f32; l.out * so * so];
-            for o in 0..l.out {
-                let yo = &mut y[o * so * so..(o + 1) * so * so];
-                yo.iter_mut().for_each(|v| *v = l.b[o]);
-                for c in 0..l.inp {
-                    let xc = &x[c * side * side..(c + 1) * side * side];
-                    for ky in 0..l.k {
-                        for kx in 0..l.k {
-                            let wv = l.w[((o * l.inp + c) * l.k + ky) * l.k + kx];
-                            for r in 0..so {
-                                let src = &xc[(r + ky) * side + kx..][..so];
-                                let dst = &mut yo[r * so..][..so];
-                                for (d, s) in dst.iter_mut().zip(src) {
-                                    *d += wv * s;
-                                }
-                            }
-                        }
-                    }
-                }
-                yo.iter_mut().for_each(|v| *v = v.max(0.0));
-            }
-            x = y;
-            side = so;
-        }
-        let plane = side * side;
-        let mut q = vec![self.out_b; plane];
-        for (c, w) in self.out_w.iter().enumerate() {
-            for (qa, h) in q.iter_mut().zip(&x[c * plane..(c + 1) * plane]) {
-                *qa += w * h;
-            }
-        }
-        q
     }
 }
 
@@ -543,21 +449,6 @@ mod tests {
         assert_eq!(x.len(), y.len());
         for (p, q) in x.iter().zip(&y) {
             assert!((p - q).abs() < 1e-4, "{p} vs {q}");
-        }
-    }
-
-    #[test]
-    fn the_window_net_equals_candle() {
-        let model = QModel::new(&Config::default(), 4, "test").unwrap();
-        let mut rng = ChaCha8Rng::seed_from_u64(8);
-        let main: Vec<f32> = (0..15 * 23 * 23)
-            .map(|_| rng.random_range(0.0..2.0))
-            .collect();
-        let zeros = vec![0f32; 11 * ACTIONS];
-        let a = model.q_values(&main, &zeros).unwrap();
-        let b = WindowNet::new(&model.net).unwrap().main_q(&main);
-        for (x, y) in a.iter().zip(&b) {
-            assert!((x - y).abs() < 1e-4, "{x} vs {y}");
         }
     }
 

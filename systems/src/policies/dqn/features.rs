@@ -170,13 +170,10 @@ pub struct Canvas {
     pub data: Vec<f32>,
 }
 
-/// Box sums over a map zero-padded by `pad`: `sat` is its summed-area table.
+/// Box sums over a map: its summed-area table.
 struct Sat {
     w: usize,
     sums: Vec<f64>,
-    pad: i64,
-    rows: i64,
-    cols: i64,
 }
 
 impl Sat {
@@ -190,25 +187,7 @@ impl Sat {
                 sums[(r + 1) * w + c + 1] = sums[r * w + c + 1] + run;
             }
         }
-        Sat {
-            w,
-            sums,
-            pad: 0,
-            rows: rows as i64,
-            cols: cols as i64,
-        }
-    }
-
-    /// Sum of map rows `r0..r1`, cols `c0..c1` (half-open, clipped to the map).
-    fn sum(&self, r0: i64, r1: i64, c0: i64, c1: i64) -> f64 {
-        let (r0, r1) = (r0.clamp(0, self.rows), r1.clamp(0, self.rows));
-        let (c0, c1) = (c0.clamp(0, self.cols), c1.clamp(0, self.cols));
-        if r0 >= r1 || c0 >= c1 {
-            return 0.0;
-        }
-        let at = |r: i64, c: i64| self.sums[r as usize * self.w + c as usize];
-        let _ = self.pad;
-        at(r1, c1) - at(r0, c1) - at(r1, c0) + at(r0, c0)
+        Sat { w, sums }
     }
 }
 
@@ -216,27 +195,63 @@ impl Canvas {
     /// Crops and averages of every map, on the padded canvas.
     pub fn build(maps: &RegionMaps, rows: usize, cols: usize) -> Self {
         let (h, w) = (rows + 2 * PAD, cols + 2 * PAD);
+        let mut canvas = Canvas {
+            h,
+            w,
+            data: vec![0f32; MAIN_PLANES.len() * h * w],
+        };
+        for f in 0..MAIN_FEATURES {
+            canvas.refill(maps, rows, cols, f);
+        }
+        canvas
+    }
+
+    /// Recomputes the three planes of feature `f` (after a move changed its map): the
+    /// same values [`Canvas::build`] gives, bit for bit.
+    pub fn refill(&mut self, maps: &RegionMaps, rows: usize, cols: usize, f: usize) {
+        let (h, w) = (self.h, self.w);
         let plane = h * w;
-        let mut data = vec![0f32; MAIN_PLANES.len() * plane];
-        for (f, m) in maps.maps.iter().enumerate() {
-            let sat = Sat::new(m, rows, cols);
-            for y in 0..h {
-                let r = y as i64 - PAD as i64;
-                for x in 0..w {
-                    let c = x as i64 - PAD as i64;
-                    let i = y * w + x;
-                    if r >= 0 && c >= 0 && (r as usize) < rows && (c as usize) < cols {
-                        data[f * plane + i] = m[r as usize * cols + c as usize];
-                    }
-                    // 15 × 15 centred; 30 × 30 from 15 before to 14 after.
-                    data[(MAIN_FEATURES + f) * plane + i] =
-                        (sat.sum(r - 7, r + 8, c - 7, c + 8) / 225.0) as f32;
-                    data[(2 * MAIN_FEATURES + f) * plane + i] =
-                        (sat.sum(r - 15, r + 15, c - 15, c + 15) / 900.0) as f32;
-                }
+        let m = &maps.maps[f];
+        let sat = Sat::new(m, rows, cols);
+        // A box's clamped bounds depend on its row alone and its column alone.
+        let span = |n: usize, len: usize, before: i64, after: i64| -> Vec<(usize, usize)> {
+            (0..n)
+                .map(|y| {
+                    let r = y as i64 - PAD as i64;
+                    let clamp = |v: i64| v.clamp(0, len as i64) as usize;
+                    (clamp(r - before), clamp(r + after))
+                })
+                .collect()
+        };
+        let (rows15, cols15) = (span(h, rows, 7, 8), span(w, cols, 7, 8));
+        let (rows30, cols30) = (span(h, rows, 15, 15), span(w, cols, 15, 15));
+        let at = |r: usize, c: usize| sat.sums[r * sat.w + c];
+        let boxed = |(r0, r1): (usize, usize), (c0, c1): (usize, usize)| -> f64 {
+            if r0 >= r1 || c0 >= c1 {
+                return 0.0;
+            }
+            at(r1, c1) - at(r0, c1) - at(r1, c0) + at(r0, c0)
+        };
+        let (crop, avg15, avg30) = {
+            let d = &mut self.data;
+            let (a, rest) = d.split_at_mut(MAIN_FEATURES * plane);
+            let (b, c) = rest.split_at_mut(MAIN_FEATURES * plane);
+            (
+                &mut a[f * plane..(f + 1) * plane],
+                &mut b[f * plane..(f + 1) * plane],
+                &mut c[f * plane..(f + 1) * plane],
+            )
+        };
+        for y in 0..h {
+            for x in 0..w {
+                let i = y * w + x;
+                avg15[i] = (boxed(rows15[y], cols15[x]) / 225.0) as f32;
+                avg30[i] = (boxed(rows30[y], cols30[x]) / 900.0) as f32;
             }
         }
-        Canvas { h, w, data }
+        for r in 0..rows {
+            crop[(r + PAD) * w + PAD..][..cols].copy_from_slice(&m[r * cols..(r + 1) * cols]);
+        }
     }
 
     /// The 23 × 23 window of every plane around region (row, col), plane-major.
@@ -314,6 +329,64 @@ mod tests {
         let mut f = fixed;
         f.add(SUPPLY_0, 2, 1.0);
         assert_eq!(f.maps[SUPPLY_0][2], 0.01);
+    }
+
+    /// The canvas as it was built before `refill`: per position, clipped box sums.
+    fn build_per_position(maps: &RegionMaps, rows: usize, cols: usize) -> Vec<f32> {
+        let (h, w) = (rows + 2 * PAD, cols + 2 * PAD);
+        let plane = h * w;
+        let mut data = vec![0f32; MAIN_PLANES.len() * plane];
+        for (f, m) in maps.maps.iter().enumerate() {
+            let sat = Sat::new(m, rows, cols);
+            let sum = |r0: i64, r1: i64, c0: i64, c1: i64| -> f64 {
+                let (r0, r1) = (r0.clamp(0, rows as i64), r1.clamp(0, rows as i64));
+                let (c0, c1) = (c0.clamp(0, cols as i64), c1.clamp(0, cols as i64));
+                if r0 >= r1 || c0 >= c1 {
+                    return 0.0;
+                }
+                let at = |r: i64, c: i64| sat.sums[r as usize * sat.w + c as usize];
+                at(r1, c1) - at(r0, c1) - at(r1, c0) + at(r0, c0)
+            };
+            for y in 0..h {
+                let r = y as i64 - PAD as i64;
+                for x in 0..w {
+                    let c = x as i64 - PAD as i64;
+                    let i = y * w + x;
+                    if r >= 0 && c >= 0 && (r as usize) < rows && (c as usize) < cols {
+                        data[f * plane + i] = m[r as usize * cols + c as usize];
+                    }
+                    data[(MAIN_FEATURES + f) * plane + i] =
+                        (sum(r - 7, r + 8, c - 7, c + 8) / 225.0) as f32;
+                    data[(2 * MAIN_FEATURES + f) * plane + i] =
+                        (sum(r - 15, r + 15, c - 15, c + 15) / 900.0) as f32;
+                }
+            }
+        }
+        data
+    }
+
+    #[test]
+    fn the_canvas_and_a_refill_equal_per_position_sums_bit_for_bit() {
+        let (rows, cols) = (29, 6);
+        let raw: [Vec<f32>; 5] = std::array::from_fn(|f| {
+            (0..rows * cols)
+                .map(|i| ((i * 7 + f * 3) % 11) as f32)
+                .collect()
+        });
+        let mut maps = RegionMaps::new(raw, &vec![true; rows * cols], Scaling::Mean);
+        let mut canvas = Canvas::build(&maps, rows, cols);
+        let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        assert_eq!(
+            bits(&canvas.data),
+            bits(&build_per_position(&maps, rows, cols))
+        );
+        maps.add(SUPPLY_15, 40, -1.0);
+        maps.add(SUPPLY_15, 47, 1.0);
+        canvas.refill(&maps, rows, cols, SUPPLY_15);
+        assert_eq!(
+            bits(&canvas.data),
+            bits(&build_per_position(&maps, rows, cols))
+        );
     }
 
     #[test]

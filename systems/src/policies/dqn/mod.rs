@@ -13,12 +13,16 @@
 //! ## Speed
 //! The network is convolutional, so at the start of a tick one pass over the whole padded
 //! region map gives every region's Q-map (see `movi_models::qnet`); each vehicle adds only
-//! its auxiliary term. After a move the supply maps differ, so the next vehicle's Q-map
-//! comes from a pass over its own 23 × 23 window of the updated canvas (plain loops over
-//! the weights, `movi_models::qnet::WindowNet`: a lone window is too small for candle's
-//! batched kernels), cached per region until the next move. Vehicles that stay change nothing, so their neighbours reuse the
-//! same pass.
-//!
+//! its auxiliary term. After a move the supply maps differ, and the exact mode's reference
+//! is a pass over the vehicle's own 23 × 23 window of the updated canvas. [`exact`] keeps
+//! the same decisions without most of those passes: it bounds how far a move can have
+//! moved each target region's value and decides from the bounds when they settle the best
+//! move, recomputing exactly (bit for bit the window pass) only the targets a decision
+//! reads when they do not; before a tick's first move it needs candle's whole-map pass
+//! only when its own bounded pass does not settle a decision. The window pass per region
+//! after every move is kept behind [`Dqn::with_reference_windows`], the reference the
+//! tests compare decisions against.
+
 //! ## Learning
 //! Under `movi train dqn` the same policy acts with exploration and the α schedule, turns
 //! each decision and the vehicle's next one into a transition (reward `λ·pickups −
@@ -26,6 +30,7 @@
 //! and takes one Double-DQN step per simulation step (see [`train`]). λ and the input
 //! scaling belong to the network ([`network`]).
 
+pub mod exact;
 pub mod features;
 pub mod network;
 pub mod resume;
@@ -86,6 +91,10 @@ pub struct Dqn {
     epsilon: f64,
     gamma_per_min: f64,
     refresh_after_moves: u32,
+    /// The exact mode's per-window passes (the reference the bounds of [`exact`] are
+    /// tested against), instead of the bounds.
+    reference_windows: bool,
+    certifier: Option<exact::Certifier>,
     congestion: CongestedRoadTimes,
     last_decision: Vec<f64>,
     ledger: reward::Ledger<State>,
@@ -222,6 +231,8 @@ impl Dqn {
             epsilon: config.dqn.epsilon,
             gamma_per_min: config.dqn.gamma_per_min,
             refresh_after_moves: config.dqn.refresh_after_moves.max(1),
+            reference_windows: false,
+            certifier: None,
             congestion: match scenario.router(config) {
                 Ok(router) => scenario.leg_profile(&router, config),
                 Err(_) => scenario.travel_times.clone(),
@@ -232,6 +243,15 @@ impl Dqn {
             per_tick: Vec::new(),
             replaying: None,
         }
+    }
+
+    /// Runs the exact mode (`dqn.refresh_after_moves = 1`) with one window pass per
+    /// region after every move, the way it was before the bounds of [`exact`]: the
+    /// reference their tests compare against (same decisions, much slower).
+    #[doc(hidden)]
+    pub fn with_reference_windows(mut self) -> Self {
+        self.reference_windows = true;
+        self
     }
 
     /// Decisions so far.
@@ -412,6 +432,28 @@ impl Dqn {
             _ => unreachable!("a learning brain holds its trainer"),
         };
         let aux_w = model.net.aux_weights().map_err(|e| fail(e.into()))?;
+        // The exact mode decides from bounds after a move (see `exact`); its tables are
+        // built once per network (every tick while learning: the network changes).
+        let bounded = self.refresh_after_moves == 1 && !self.reference_windows;
+        let certifier = match (bounded, &self.brain, self.certifier.take()) {
+            (false, _, _) => None,
+            (true, Brain::Fixed(_), Some(c)) => Some(c),
+            (true, _, _) => Some(exact::Certifier::new(&model.net).map_err(|e| fail(e.into()))?),
+        };
+        let mut tracker: Option<exact::Tracker> = None;
+        // Under the bounds the canvas is rebuilt only when something reads it.
+        let mut canvas_stale = false;
+        macro_rules! current_canvas {
+            () => {
+                if canvas_stale {
+                    // Moves change the supply and idle maps, never the forecast.
+                    for f in [SUPPLY_0, SUPPLY_15, SUPPLY_30, IDLE] {
+                        canvas.refill(&maps, layout.rows, layout.cols, f);
+                    }
+                    canvas_stale = false;
+                }
+            };
+        }
         let mut window_net: Option<WindowNet> = None;
         let mut cache = QCache {
             map: None,
@@ -441,6 +483,7 @@ impl Dqn {
             if !acts {
                 tick.sat_out += 1;
                 if guard.is_some() {
+                    current_canvas!();
                     canvas.crop(row, col, &mut crop);
                     let state = State::new(&crop, &aux);
                     if let Some(c) = self.ledger.decide(vid, now, state.clone(), STAY) {
@@ -449,53 +492,86 @@ impl Dqn {
                 }
                 continue;
             }
-            // The main-branch Q-map of this region, current with every earlier move.
-            if cache.windows[region].is_none() {
-                let q_main: Vec<f32> = if let Some((map, mw)) = &cache.map {
-                    (0..ACTIONS)
-                        .map(|a| map[(row + a / 15) * mw + col + a % 15])
-                        .collect()
-                } else if map_mode {
-                    let map = model
-                        .main_map(&canvas.data, canvas.h, canvas.w)
-                        .map_err(fail)?;
-                    tick.map_passes += 1;
-                    let mw = canvas.w - 8;
-                    let q = (0..ACTIONS)
-                        .map(|a| map[(row + a / 15) * mw + col + a % 15])
-                        .collect();
-                    cache.map = Some((map, mw));
-                    q
-                } else {
-                    canvas.crop(row, col, &mut crop);
-                    tick.window_passes += 1;
-                    if window_net.is_none() {
-                        window_net = Some(WindowNet::new(&model.net).map_err(|e| fail(e.into()))?);
-                    }
-                    window_net.as_ref().expect("just built").main_q(&crop)
-                };
-                cache.windows[region] = Some(q_main);
-            }
-            let q_main = cache.windows[region].as_ref().expect("just filled");
-            let q: Vec<f32> = (0..ACTIONS)
-                .map(|a| {
-                    q_main[a]
-                        + (0..AUX_PLANES.len())
-                            .map(|k| aux_w[k] * aux[k * ACTIONS + a])
-                            .sum::<f32>()
-                })
-                .collect();
             let legal: Vec<usize> = (0..ACTIONS).filter(|&a| sensible[a]).collect();
-            let action = if epsilon > 0.0 && rng.random::<f64>() < epsilon {
-                legal[rng.random_range(0..legal.len())]
+            // Under the bounds: the pick they settle, a random one when exploring, or the
+            // reference's after an exact pass; before the tick's first move the reference
+            // is candle's whole-map pass, computed only when the bounds do not settle it.
+            let mut pick = None;
+            let mut drew = false;
+            if let Some(cert) = certifier.as_ref() {
+                let tr =
+                    tracker.get_or_insert_with(|| exact::Tracker::start(cert, layout, &canvas));
+                let mut aux_q = [0f32; ACTIONS];
+                for &a in &legal {
+                    aux_q[a] = (0..AUX_PLANES.len())
+                        .map(|k| aux_w[k] * aux[k * ACTIONS + a])
+                        .sum::<f32>();
+                }
+                drew = true;
+                pick = if epsilon > 0.0 && rng.random::<f64>() < epsilon {
+                    Some(legal[rng.random_range(0..legal.len())])
+                } else if let Some(a) = tr.certify(cert, layout, region, &legal, &aux_q) {
+                    Some(a)
+                } else if tick.moves > 0 {
+                    current_canvas!();
+                    tr.refresh(cert, layout, &canvas, region, &legal);
+                    Some(tr.exact_best(layout, region, &legal, &aux_q))
+                } else {
+                    None
+                };
+            }
+            let action = if let Some(a) = pick {
+                a
             } else {
-                *legal
-                    .iter()
-                    .max_by(|&&a, &&b| q[a].total_cmp(&q[b]).then(b.cmp(&a)))
-                    .expect("staying is always sensible")
+                // The main-branch Q-map of this region, current with every earlier move.
+                if cache.windows[region].is_none() {
+                    let q_main: Vec<f32> = if let Some((map, mw)) = &cache.map {
+                        (0..ACTIONS)
+                            .map(|a| map[(row + a / 15) * mw + col + a % 15])
+                            .collect()
+                    } else if map_mode {
+                        let map = model
+                            .main_map(&canvas.data, canvas.h, canvas.w)
+                            .map_err(fail)?;
+                        tick.map_passes += 1;
+                        let mw = canvas.w - 8;
+                        let q = (0..ACTIONS)
+                            .map(|a| map[(row + a / 15) * mw + col + a % 15])
+                            .collect();
+                        cache.map = Some((map, mw));
+                        q
+                    } else {
+                        canvas.crop(row, col, &mut crop);
+                        tick.window_passes += 1;
+                        if window_net.is_none() {
+                            window_net =
+                                Some(WindowNet::new(&model.net).map_err(|e| fail(e.into()))?);
+                        }
+                        window_net.as_ref().expect("just built").main_q(&crop)
+                    };
+                    cache.windows[region] = Some(q_main);
+                }
+                let q_main = cache.windows[region].as_ref().expect("just filled");
+                let q: Vec<f32> = (0..ACTIONS)
+                    .map(|a| {
+                        q_main[a]
+                            + (0..AUX_PLANES.len())
+                                .map(|k| aux_w[k] * aux[k * ACTIONS + a])
+                                .sum::<f32>()
+                    })
+                    .collect();
+                if !drew && epsilon > 0.0 && rng.random::<f64>() < epsilon {
+                    legal[rng.random_range(0..legal.len())]
+                } else {
+                    *legal
+                        .iter()
+                        .max_by(|&&a, &&b| q[a].total_cmp(&q[b]).then(b.cmp(&a)))
+                        .expect("staying is always sensible")
+                }
             };
             tick.decisions += 1;
             if guard.is_some() {
+                current_canvas!();
                 canvas.crop(row, col, &mut crop);
                 let state = State::new(&crop, &aux);
                 if let Some(c) = self.ledger.decide(vid, now, state.clone(), action) {
@@ -526,15 +602,29 @@ impl Dqn {
             let travel_s = layout.table_index[region]
                 .zip(layout.table_index[target])
                 .map_or(f32::INFINITY, |(a, b)| layout.table.get(a, b) * factor);
-            maps.add(SUPPLY_0, region, -1.0);
-            maps.add(SUPPLY_15, region, -1.0);
-            maps.add(SUPPLY_30, region, -1.0);
-            maps.add(IDLE, region, -1.0);
+            if certifier.is_some() {
+                canvas_stale = true;
+            }
+            let mut add = |feature: usize, at: usize, count: f32| {
+                let before = maps.maps[feature][at];
+                maps.add(feature, at, count);
+                if let (Some(tr), Some(cert)) = (tracker.as_mut(), certifier.as_ref()) {
+                    let change = f64::from(maps.maps[feature][at]) - f64::from(before);
+                    tr.changed(cert, feature, at, change);
+                }
+            };
+            add(SUPPLY_0, region, -1.0);
+            add(SUPPLY_15, region, -1.0);
+            add(SUPPLY_30, region, -1.0);
+            add(IDLE, region, -1.0);
             if travel_s <= 900.0 {
-                maps.add(SUPPLY_15, target, 1.0);
+                add(SUPPLY_15, target, 1.0);
             }
             if travel_s <= 1800.0 {
-                maps.add(SUPPLY_30, target, 1.0);
+                add(SUPPLY_30, target, 1.0);
+            }
+            if certifier.is_some() {
+                continue;
             }
             moves_since_refresh += 1;
             if moves_since_refresh >= self.refresh_after_moves {
@@ -552,6 +642,12 @@ impl Dqn {
             if let Some(r) = own_rng {
                 g.act_rng = r;
             }
+        }
+        if let Some(tr) = &tracker {
+            tick.window_passes += tr.passes;
+        }
+        if matches!(self.brain, Brain::Fixed(_)) {
+            self.certifier = certifier;
         }
         self.counts.decisions += tick.decisions;
         self.counts.moves += tick.moves;

@@ -1,0 +1,417 @@
+//! The exact sequential update of Algorithm 2 without a window pass per decision.
+//!
+//! The reference is what the exact mode always computed: before a tick's first move,
+//! candle's whole-map pass; after a move, a pass over the deciding vehicle's 23 × 23
+//! window of the updated canvas (`WindowNet::main_q`). A decision only needs the best
+//! sensible move, and a move shifts the maps by one vehicle at two regions. So each
+//! target region keeps a value of moving into it (`base`: the tick's whole-map pass
+//! through [`WindowNet::patch_bounded`], or the last exact pass over it) and a bound on
+//! how far the reference can be from it:
+//!
+//! - the change since: the first layer is linear, so a unit change of one feature map
+//!   at one region moves its units by known amounts (signs kept); ReLU moves a unit by at
+//!   most its input's change, and the composed absolute weights of the layers above bound
+//!   the rest — one table per feature ([`response`]), added per move;
+//! - rounding: both evaluations are within the running error bound of the tick's first
+//!   pass (which grows with the change), and the canvas's own f32 rounding adds 2⁻²⁴ of
+//!   its values through the absolute network.
+//!
+//! When the best move's lower bound beats every other sensible move's upper bound, it is
+//! the move the reference picks; otherwise, after a move, the targets the decision reads
+//! are recomputed exactly (`WindowNet::patch`: bit for bit the window pass's values) and
+//! the decision is the reference's, ties and all; before any move, the caller falls back
+//! to candle's whole-map pass.
+//!
+//! Translation equivariance makes all of this per target region, not per deciding vehicle:
+//! the main-branch value of a move into region T is the same output element of the
+//! whole-map pass whichever region the move starts from.
+
+use super::features::{Canvas, MAIN_FEATURES, PAD, REACH, RegionLayout};
+use movi_models::qnet::{ACTIONS, MAIN_PLANES, QNetwork, WindowNet};
+use movi_models::qwindow::RECEPTIVE;
+
+/// How far (regions) one map change reaches an output: the receptive field's half-width
+/// plus the 30 × 30 average's reach.
+const REACH_OUT: i64 = (RECEPTIVE / 2) as i64 + 15;
+const RSIDE: usize = 2 * REACH_OUT as usize + 1;
+/// Canvas offset of a target region's output element (the whole-map output of region
+/// (r, c) is at (r + 7, c + 7): moves of up to 7 regions each way).
+const OFF: usize = REACH as usize;
+
+/// What one network gives the certificate: its plain-loop pass, the response of every
+/// output to a unit change of each feature map at a region, and the rounding terms.
+#[derive(Debug, Clone)]
+pub struct Certifier {
+    net: WindowNet,
+    kernel: Vec<f32>,
+    resp: [Vec<f64>; MAIN_FEATURES],
+    abs_bias: f64,
+    /// How the rounding of two evaluations grows with the input's change (per unit of
+    /// the change's bound).
+    rounding: f64,
+}
+
+/// The canvas's own rounding (f32 of exact sums): 2⁻²⁴ of each of two canvases' values,
+/// through the absolute weights (per unit of the absolute network's output).
+const CANVAS_ROUNDING: f64 = 1.0 / (1u64 << 22) as f64;
+/// The base's error bound covers this evaluation; the reference's (candle's before a
+/// move, the window pass's after) is of the same size to first order.
+const TWO_EVALUATIONS: f64 = 2.1;
+
+impl Certifier {
+    /// Tables for `net`.
+    pub fn new(net: &QNetwork) -> candle_core::Result<Self> {
+        let net = WindowNet::new(net)?;
+        let kernel = net.abs_kernel();
+        let resp = std::array::from_fn(|f| response(&net, f));
+        // Each evaluation's error can grow by `rounding` per unit of the input's change.
+        let rounding = 2.0 * f64::from(net.rounding()) * 1.01;
+        Ok(Certifier {
+            abs_bias: f64::from(net.abs_bias()),
+            net,
+            kernel,
+            resp,
+            rounding,
+        })
+    }
+}
+
+/// How far every output (by its offset from the region) can move per unit change of
+/// feature map `f` at one region. The first layer is linear, so its change is computed with
+/// its signs (a constant change over a 30 × 30 box moves a first-layer unit by the
+/// constant times the signed sum of its kernel); from there on, ReLU moves a unit by at
+/// most its input's change and the composed absolute weights bound the rest.
+fn response(net: &WindowNet, f: usize) -> Vec<f64> {
+    let (w1, out1, in1, k1) = net.first_layer();
+    let rest = net.abs_kernel_from(1);
+    let rs = (rest.len() / out1).isqrt();
+    let (h1, hr) = ((k1 / 2) as i64, (rs / 2) as i64);
+    // The change of the planes of `f` at offset `e` from the changed region.
+    let unit = |plane: usize, ey: i64, ex: i64| -> f64 {
+        match plane / MAIN_FEATURES {
+            0 => f64::from(u8::from(ey == 0 && ex == 0)),
+            1 => f64::from(u8::from(ey.abs() <= 7 && ex.abs() <= 7)) / 225.0,
+            _ => {
+                f64::from(u8::from(
+                    (-14..=15).contains(&ey) && (-14..=15).contains(&ex),
+                )) / 900.0
+            }
+        }
+    };
+    let planes: Vec<usize> = (0..MAIN_PLANES.len())
+        .filter(|p| p % MAIN_FEATURES == f)
+        .collect();
+    // First-layer change at offset d1 (units of the changed map), |·|.
+    let r1 = REACH_OUT - hr;
+    let s1 = 2 * r1 as usize + 1;
+    let mut first = vec![0f64; out1 * s1 * s1];
+    for o in 0..out1 {
+        for dy in -r1..=r1 {
+            for dx in -r1..=r1 {
+                let mut z = 0f64;
+                for &p in &planes {
+                    for ky in 0..k1 {
+                        for kx in 0..k1 {
+                            let u = unit(p, dy + ky as i64 - h1, dx + kx as i64 - h1);
+                            if u != 0.0 {
+                                z += f64::from(w1[((o * in1 + p) * k1 + ky) * k1 + kx]) * u;
+                            }
+                        }
+                    }
+                }
+                first[(o * s1 + (dy + r1) as usize) * s1 + (dx + r1) as usize] = z.abs();
+            }
+        }
+    }
+    let mut t = vec![0f64; RSIDE * RSIDE];
+    for dy in -REACH_OUT..=REACH_OUT {
+        for dx in -REACH_OUT..=REACH_OUT {
+            let mut s = 0f64;
+            for o in 0..out1 {
+                for jy in 0..rs {
+                    for jx in 0..rs {
+                        let (ey, ex) = (dy + jy as i64 - hr, dx + jx as i64 - hr);
+                        if ey.abs() <= r1 && ex.abs() <= r1 {
+                            let z = first[(o * s1 + (ey + r1) as usize) * s1 + (ex + r1) as usize];
+                            s += f64::from(rest[(o * rs + jy) * rs + jx]) * z;
+                        }
+                    }
+                }
+            }
+            // Slack for the f32 weights summed here and the canvas's divisions.
+            t[(dy + REACH_OUT) as usize * RSIDE + (dx + REACH_OUT) as usize] = s * (1.0 + 1e-5);
+        }
+    }
+    t
+}
+
+/// One tick's bounds, from its first move on.
+#[derive(Debug, Clone)]
+pub struct Tracker {
+    rows: usize,
+    cols: usize,
+    /// Per target region: the last main-branch value of a move into it.
+    base: Vec<f32>,
+    /// Whether `base` is the reference's value for the current maps, bit for bit.
+    exact: Vec<bool>,
+    /// Bound on how far the exact value has moved since `base` was computed.
+    bound: Vec<f64>,
+    /// The same since the tick started (for the absolute network's growth).
+    drift: Vec<f64>,
+    /// The absolute network's output at the tick's start.
+    abs0: Vec<f64>,
+    /// Bound on the rounding of the tick's first evaluation (`base` at the start).
+    err0: Vec<f64>,
+    /// Exact passes (each over the targets one decision reads).
+    pub passes: u64,
+}
+
+impl Tracker {
+    /// At a tick's first decision: the base is a whole-map pass over `canvas` with
+    /// error bounds (no target is exact: before a move the reference is candle's
+    /// whole-map pass, after one the window pass over the current maps).
+    pub fn start(cert: &Certifier, layout: &RegionLayout, canvas: &Canvas) -> Self {
+        let (rows, cols) = (layout.rows, layout.cols);
+        let n = rows * cols;
+        let (base, err) = cert.net.patch_bounded(
+            &canvas.data,
+            (canvas.h, canvas.w),
+            (OFF, rows + OFF),
+            (OFF, cols + OFF),
+        );
+        let err0 = err.iter().map(|&e| f64::from(e)).collect();
+        let mut abs0 = vec![0f64; n];
+        let plane = canvas.h * canvas.w;
+        let rf = RECEPTIVE * RECEPTIVE;
+        for r in 0..rows {
+            for c in 0..cols {
+                let t = r * cols + c;
+                let mut s = cert.abs_bias;
+                for p in 0..MAIN_PLANES.len() {
+                    for ky in 0..RECEPTIVE {
+                        let row = &canvas.data[p * plane + (r + OFF + ky) * canvas.w + c + OFF..]
+                            [..RECEPTIVE];
+                        let g = &cert.kernel[p * rf + ky * RECEPTIVE..][..RECEPTIVE];
+                        s += g
+                            .iter()
+                            .zip(row)
+                            .map(|(g, v)| f64::from(*g) * f64::from(v.abs()))
+                            .sum::<f64>();
+                    }
+                }
+                // Slack for the f32 kernel's own rounding.
+                abs0[t] = s * (1.0 + 1e-5);
+            }
+        }
+        Tracker {
+            rows,
+            cols,
+            base,
+            exact: vec![false; n],
+            bound: vec![0.0; n],
+            drift: vec![0.0; n],
+            abs0,
+            err0,
+            passes: 0,
+        }
+    }
+
+    /// A move changed feature map `feature` at `region` by `change` (scaled units, any
+    /// sign): every output it reaches may have moved, and none is exact any more.
+    pub fn changed(&mut self, cert: &Certifier, feature: usize, region: usize, change: f64) {
+        let change = change.abs();
+        let (zr, zc) = ((region / self.cols) as i64, (region % self.cols) as i64);
+        let resp = &cert.resp[feature];
+        let r0 = (zr - REACH_OUT).max(0) as usize;
+        let r1 = ((zr + REACH_OUT + 1) as usize).min(self.rows);
+        let c0 = (zc - REACH_OUT).max(0) as usize;
+        let c1 = ((zc + REACH_OUT + 1) as usize).min(self.cols);
+        for r in r0..r1 {
+            let dy = (r as i64 - zr + REACH_OUT) as usize;
+            for c in c0..c1 {
+                let dx = (c as i64 - zc + REACH_OUT) as usize;
+                let v = change * resp[dy * RSIDE + dx];
+                let t = r * self.cols + c;
+                self.bound[t] += v;
+                self.drift[t] += v;
+            }
+        }
+        self.exact.iter_mut().for_each(|e| *e = false);
+    }
+
+    /// The best of the `legal` moves from `region` if the bounds settle it (`aux` holds each
+    /// action's auxiliary term), else `None`.
+    pub fn certify(
+        &self,
+        cert: &Certifier,
+        layout: &RegionLayout,
+        region: usize,
+        legal: &[usize],
+        aux: &[f32; ACTIONS],
+    ) -> Option<usize> {
+        let mut lo = [0f64; ACTIONS];
+        let mut hi = [0f64; ACTIONS];
+        let mut best: Option<(usize, f64)> = None;
+        for &a in legal {
+            let t = layout
+                .target(region, a)
+                .expect("sensible moves stay on the map");
+            let (l, h, mid) = if self.exact[t] {
+                let q = f64::from(self.base[t] + aux[a]);
+                (q, q, q)
+            } else {
+                let r = (self.bound[t]
+                    + TWO_EVALUATIONS * self.err0[t]
+                    + cert.rounding * self.drift[t]
+                    + CANVAS_ROUNDING * (self.abs0[t] + self.drift[t]))
+                    * (1.0 + 1e-9);
+                let m = f64::from(self.base[t]) + f64::from(aux[a]);
+                // The reference adds in f32: allow its last rounding, and f64's here.
+                let slack = |v: f64| v.abs() * (f64::from(f32::EPSILON) + 1e-12) + 1e-38;
+                ((m - r) - slack(m - r), (m + r) + slack(m + r), m)
+            };
+            lo[a] = l;
+            hi[a] = h;
+            if best.is_none_or(|(_, v)| mid > v) {
+                best = Some((a, mid));
+            }
+        }
+        let (b, _) = best?;
+        legal.iter().all(|&a| a == b || hi[a] < lo[b]).then_some(b)
+    }
+
+    /// Recomputes exactly every non-exact target the `legal` moves from `region` read, on
+    /// the current `canvas`.
+    pub fn refresh(
+        &mut self,
+        cert: &Certifier,
+        layout: &RegionLayout,
+        canvas: &Canvas,
+        region: usize,
+        legal: &[usize],
+    ) {
+        let (mut r0, mut r1, mut c0, mut c1) = (usize::MAX, 0, usize::MAX, 0);
+        for &a in legal {
+            let t = layout
+                .target(region, a)
+                .expect("sensible moves stay on the map");
+            if !self.exact[t] {
+                let (r, c) = (t / self.cols, t % self.cols);
+                (r0, r1, c0, c1) = (r0.min(r), r1.max(r + 1), c0.min(c), c1.max(c + 1));
+            }
+        }
+        if r0 >= r1 {
+            return;
+        }
+        // On a small map the whole of it costs little more than the box, and spares the
+        // passes of the decisions until the next move.
+        let cost = |h: usize, w: usize| (h + RECEPTIVE - 3) * (w + RECEPTIVE - 3);
+        if 4 * cost(self.rows, self.cols) <= 5 * cost(r1 - r0, c1 - c0) {
+            (r0, r1, c0, c1) = (0, self.rows, 0, self.cols);
+        }
+        self.passes += 1;
+        let q = cert.net.patch(
+            &canvas.data,
+            (canvas.h, canvas.w),
+            (r0 + OFF, r1 + OFF),
+            (c0 + OFF, c1 + OFF),
+        );
+        let pw = c1 - c0;
+        for r in r0..r1 {
+            for c in c0..c1 {
+                let t = r * self.cols + c;
+                self.base[t] = q[(r - r0) * pw + c - c0];
+                self.exact[t] = true;
+                self.bound[t] = 0.0;
+            }
+        }
+    }
+
+    /// The reference's pick among `legal` once every target it reads is exact: the highest
+    /// Q-value, the lowest action on ties (as the window pass's decision).
+    pub fn exact_best(
+        &self,
+        layout: &RegionLayout,
+        region: usize,
+        legal: &[usize],
+        aux: &[f32; ACTIONS],
+    ) -> usize {
+        let q = |a: usize| {
+            let t = layout
+                .target(region, a)
+                .expect("sensible moves stay on the map");
+            debug_assert!(self.exact[t]);
+            self.base[t] + aux[a]
+        };
+        *legal
+            .iter()
+            .max_by(|&&a, &&b| q(a).total_cmp(&q(b)).then(b.cmp(&a)))
+            .expect("staying is always sensible")
+    }
+}
+
+const _: () = assert!(PAD == 11 && OFF == 7);
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::policies::dqn::features::{RegionMaps, SUPPLY_0, SUPPLY_30, Scaling};
+    use movi_models::qnet::{Config, QModel};
+
+    #[test]
+    fn a_moves_bound_covers_the_change_of_every_target() {
+        let (rows, cols) = (29usize, 6usize);
+        let model = QModel::new(&Config::default(), 3, "test").unwrap();
+        let cert = Certifier::new(&model.net).unwrap();
+        let raw: [Vec<f32>; MAIN_FEATURES] =
+            std::array::from_fn(|f| (0..rows * cols).map(|i| ((i * 5 + f) % 9) as f32).collect());
+        let mut maps = RegionMaps::new(raw, &vec![true; rows * cols], Scaling::Mean);
+        let mut canvas = Canvas::build(&maps, rows, cols);
+        let (h, w) = (canvas.h, canvas.w);
+        let before = cert
+            .net
+            .patch(&canvas.data, (h, w), (OFF, rows + OFF), (OFF, cols + OFF));
+        let mut t = Tracker {
+            rows,
+            cols,
+            base: before.clone(),
+            exact: vec![true; rows * cols],
+            bound: vec![0.0; rows * cols],
+            drift: vec![0.0; rows * cols],
+            abs0: vec![0.0; rows * cols],
+            err0: vec![0.0; rows * cols],
+            passes: 0,
+        };
+        for (f, region, n) in [
+            (SUPPLY_0, 40, -1.0),
+            (SUPPLY_30, 40, -1.0),
+            (SUPPLY_30, 52, 1.0),
+        ] {
+            let old = maps.maps[f][region];
+            maps.add(f, region, n);
+            t.changed(
+                &cert,
+                f,
+                region,
+                f64::from(maps.maps[f][region]) - f64::from(old),
+            );
+            canvas.refill(&maps, rows, cols, f);
+        }
+        assert!(t.exact.iter().all(|e| !e));
+        let after = cert
+            .net
+            .patch(&canvas.data, (h, w), (OFF, rows + OFF), (OFF, cols + OFF));
+        let mut moved = 0;
+        for i in 0..rows * cols {
+            let change = f64::from((after[i] - before[i]).abs());
+            // Rounding of the two evaluations: far below the bound here.
+            assert!(
+                change <= t.bound[i] + 1e-4,
+                "target {i}: {change} > {}",
+                t.bound[i]
+            );
+            moved += usize::from(change > 0.0);
+        }
+        assert!(moved > 0, "the change reached no target");
+    }
+}

@@ -1,0 +1,89 @@
+//! The DQN's exact sequential update decides from bounds after a move (see
+//! `movi_systems::policies::dqn::exact`); its decisions must be the ones of a window pass
+//! per region after every move, the way the exact mode ran before. Compared command by
+//! command on short synthetic days, with the shipped network and with an untrained one
+//! that moves often.
+
+use movi_engine::config::SimConfig;
+use movi_engine::policy::{DispatchCommand, DispatchPolicy, FleetObservation, PolicyError};
+use movi_engine::scenario::Scenario;
+use movi_models::qnet::{Config, QModel};
+use movi_systems::SimulationBuilder;
+use movi_systems::policies::dqn::{self, Dqn};
+use rand_chacha::ChaCha8Rng;
+use std::sync::{Arc, Mutex};
+
+type Log = Arc<Mutex<Vec<(i64, DispatchCommand)>>>;
+
+/// Forwards to a policy and records its commands.
+struct Recorder(Dqn, Log);
+
+impl DispatchPolicy for Recorder {
+    fn name(&self) -> &str {
+        self.0.name()
+    }
+    fn decide(
+        &mut self,
+        obs: &FleetObservation<'_>,
+        rng: &mut ChaCha8Rng,
+    ) -> Result<Vec<DispatchCommand>, PolicyError> {
+        let out = self.0.decide(obs, rng)?;
+        let mut log = self.1.lock().unwrap();
+        log.extend(out.iter().map(|c| (obs.now_s, *c)));
+        Ok(out)
+    }
+}
+
+fn run(c: &SimConfig, s: &Scenario, policy: Dqn) -> (Vec<(i64, DispatchCommand)>, String, u64) {
+    let log = Log::default();
+    let mut sim = SimulationBuilder::new(c, s)
+        .policy(Box::new(Recorder(policy, log.clone())))
+        .build()
+        .unwrap();
+    sim.run(|_| {}).unwrap();
+    let out = sim.finish().unwrap();
+    let commands = log.lock().unwrap().clone();
+    (
+        commands,
+        format!("{:?}", out.summary),
+        out.summary.dispatches,
+    )
+}
+
+fn compare(c: &SimConfig, model: impl Fn() -> QModel) {
+    let s = Scenario::synthetic(c).unwrap();
+    let (fast, fast_summary, moves) = run(c, &s, Dqn::new(c, &s, model(), false));
+    let (slow, slow_summary, _) = run(
+        c,
+        &s,
+        Dqn::new(c, &s, model(), false).with_reference_windows(),
+    );
+    assert!(moves > 50, "too few moves to compare: {moves}");
+    assert_eq!(fast.len(), slow.len());
+    for (i, (a, b)) in fast.iter().zip(&slow).enumerate() {
+        assert_eq!(a, b, "command {i} differs");
+    }
+    assert_eq!(fast_summary, slow_summary);
+}
+
+#[test]
+fn bounds_decide_as_a_window_pass_per_move_with_the_shipped_network() {
+    let mut c = SimConfig::default();
+    c.sim.duration_min = 150;
+    c.output.requests = false;
+    c.fleet.size = 300;
+    c.dispatch.lambda = 10.0;
+    c.dqn.feature_scale = movi_engine::config::FeatureScale::Mean;
+    compare(&c, || dqn::load_model(&c).unwrap());
+}
+
+#[test]
+fn bounds_decide_as_a_window_pass_per_move_with_an_untrained_network() {
+    let mut c = SimConfig::default();
+    c.sim.duration_min = 120;
+    c.output.requests = false;
+    c.fleet.size = 300;
+    // The mean scaling makes an untrained network move (see tests/dqn.rs).
+    c.dqn.feature_scale = movi_engine::config::FeatureScale::Mean;
+    compare(&c, || QModel::new(&Config::default(), 5, "test").unwrap());
+}
