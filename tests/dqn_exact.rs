@@ -50,13 +50,13 @@ fn run(c: &SimConfig, s: &Scenario, policy: Dqn) -> (Vec<(i64, DispatchCommand)>
     )
 }
 
-fn compare(c: &SimConfig, model: impl Fn() -> QModel) {
+fn compare(c: &SimConfig, model: impl Fn(&Scenario) -> QModel) {
     let s = Scenario::synthetic(c).unwrap();
-    let (fast, fast_summary, moves) = run(c, &s, Dqn::new(c, &s, model(), false));
+    let (fast, fast_summary, moves) = run(c, &s, Dqn::new(c, &s, model(&s), false));
     let (slow, slow_summary, _) = run(
         c,
         &s,
-        Dqn::new(c, &s, model(), false).with_reference_windows(),
+        Dqn::new(c, &s, model(&s), false).with_reference_windows(),
     );
     assert!(moves > 50, "too few moves to compare: {moves}");
     assert_eq!(fast.len(), slow.len());
@@ -74,7 +74,7 @@ fn bounds_decide_as_a_window_pass_per_move_with_the_shipped_network() {
     c.fleet.size = 300;
     c.dispatch.lambda = 10.0;
     c.dqn.feature_scale = movi_engine::config::FeatureScale::Mean;
-    compare(&c, || dqn::load_model(&c).unwrap());
+    compare(&c, |s| dqn::load_model(&c, s).unwrap());
 }
 
 #[test]
@@ -85,5 +85,5 @@ fn bounds_decide_as_a_window_pass_per_move_with_an_untrained_network() {
     c.fleet.size = 300;
     // The mean scaling makes an untrained network move (see tests/dqn.rs).
     c.dqn.feature_scale = movi_engine::config::FeatureScale::Mean;
-    compare(&c, || QModel::new(&Config::default(), 5, "test").unwrap());
+    compare(&c, |_| QModel::new(&Config::default(), 5, "test").unwrap());
 }

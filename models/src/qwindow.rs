@@ -536,10 +536,7 @@ mod tests {
             assert!((x - y).abs() < 1e-4, "{x} vs {y}");
             assert_eq!(y.to_bits(), z.to_bits());
             // Candle's and the loops' results are within both evaluations' bounds.
-            assert!(
-                (x - y).abs() <= 2.0 * e,
-                "{x} vs {y}: bound {e}"
-            );
+            assert!((x - y).abs() <= 2.0 * e, "{x} vs {y}: bound {e}");
         }
     }
 
