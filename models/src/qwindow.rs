@@ -167,7 +167,7 @@ fn conv_layer(x: &[f32], (sh, sw): (usize, usize), l: &DirectConv) -> (Vec<f32>,
     assert_eq!(x.len(), l.inp * sh * sw, "layer input size");
     let (oh, ow) = (sh + 1 - l.k, sw + 1 - l.k);
     let mut y = vec![0f32; l.out * oh * ow];
-    if l.out % CHANNELS != 0 {
+    if !l.out.is_multiple_of(CHANNELS) {
         // Other widths than the default 8: the reference loops, same order.
         conv_plain(x, (sh, sw), l, &mut y, (oh, ow));
         return (y, oh, ow);
@@ -560,11 +560,12 @@ mod tests {
                 }
             }
             let q = net.main_q(&crop);
-            for a in 0..ACTIONS {
+            assert_eq!(q.len(), ACTIONS);
+            for (a, qa) in q.iter().enumerate() {
                 let (y, x) = (wy + a / 15, wx + a % 15);
                 if (y0..y1).contains(&y) && (x0..x1).contains(&x) {
                     let p = patch[(y - y0) * (x1 - x0) + x - x0];
-                    assert_eq!(p.to_bits(), q[a].to_bits(), "({y},{x})");
+                    assert_eq!(p.to_bits(), qa.to_bits(), "({y},{x})");
                 }
             }
         }
