@@ -167,7 +167,7 @@ fn conv_layer(x: &[f32], (sh, sw): (usize, usize), l: &DirectConv) -> (Vec<f32>,
     assert_eq!(x.len(), l.inp * sh * sw, "layer input size");
     let (oh, ow) = (sh + 1 - l.k, sw + 1 - l.k);
     let mut y = vec![0f32; l.out * oh * ow];
-    if l.out % CHANNELS != 0 {
+    if !l.out.is_multiple_of(CHANNELS) {
         // Other widths than the default 8: the reference loops, same order.
         conv_plain(x, (sh, sw), l, &mut y, (oh, ow));
         return (y, oh, ow);
@@ -536,10 +536,7 @@ mod tests {
             assert!((x - y).abs() < 1e-4, "{x} vs {y}");
             assert_eq!(y.to_bits(), z.to_bits());
             // Candle's and the loops' results are within both evaluations' bounds.
-            assert!(
-                (x - y).abs() <= 2.0 * e,
-                "{x} vs {y}: bound {e}"
-            );
+            assert!((x - y).abs() <= 2.0 * e, "{x} vs {y}: bound {e}");
         }
     }
 
@@ -563,11 +560,12 @@ mod tests {
                 }
             }
             let q = net.main_q(&crop);
-            for a in 0..ACTIONS {
+            assert_eq!(q.len(), ACTIONS);
+            for (a, qa) in q.iter().enumerate() {
                 let (y, x) = (wy + a / 15, wx + a % 15);
                 if (y0..y1).contains(&y) && (x0..x1).contains(&x) {
                     let p = patch[(y - y0) * (x1 - x0) + x - x0];
-                    assert_eq!(p.to_bits(), q[a].to_bits(), "({y},{x})");
+                    assert_eq!(p.to_bits(), qa.to_bits(), "({y},{x})");
                 }
             }
         }
