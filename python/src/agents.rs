@@ -19,6 +19,9 @@ type Planes<'py> = (
 );
 
 /// The per-vehicle environment's core.
+/// What `step` returns: moves, invalid commands, terminated, (vehicle, reward) pairs.
+type StepResult = (u64, u64, bool, Vec<(u32, f32)>);
+
 #[pyclass(module = "movi._movi", unsendable)]
 pub struct AgentsCore {
     env: VehicleAgents,
@@ -94,10 +97,7 @@ impl AgentsCore {
 
     /// One move per due vehicle (-1: none, the vehicle stays); returns (moves, invalid
     /// commands, terminated, final rewards as (vehicle, reward) pairs).
-    fn step(
-        &mut self,
-        actions: PyReadonlyArray1<'_, i64>,
-    ) -> PyResult<(u64, u64, bool, Vec<(u32, f32)>)> {
+    fn step(&mut self, actions: PyReadonlyArray1<'_, i64>) -> PyResult<StepResult> {
         let n = self.env.agents().len();
         if actions.len() != n {
             return Err(PyValueError::new_err(format!(

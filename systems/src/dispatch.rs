@@ -106,7 +106,7 @@ pub fn dispatch(
     let now = clock.tick_end();
     let views = vehicle_views(
         &space.grid,
-        vehicles.iter().map(|(v, pos, s, _)| (v, pos, &*s)),
+        vehicles.iter().map(|(v, pos, s, _)| (v, pos, s)),
     );
     let obs = observation(&clock, &space, &routing, &maps, &views);
     let orders = match policy.0.decide(&obs, &mut rng.0) {
