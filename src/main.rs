@@ -378,17 +378,16 @@ fn run(args: RunArgs) -> Result<()> {
         &args.overrides,
         args.lambda.is_some(),
     )?;
-    let mut scenario = match &args.scenario {
-        Some(dir) => movi_engine::prepared::load(dir, &config)
-            .with_context(|| format!("loading scenario {}", dir.display()))?,
-        None => Scenario::synthetic(&config).context("building the synthetic city")?,
-    };
+    let scenario =
+        Scenario::for_run(&config, args.scenario.as_deref()).with_context(|| {
+            match &args.scenario {
+                Some(dir) => format!("loading scenario {}", dir.display()),
+                None => "building the synthetic city".into(),
+            }
+        })?;
     let here = movi_systems::learned::ScenarioStamp::of(&scenario);
     for note in network::prepare(&mut config, explicit, Some(&here))? {
         eprintln!("{note}");
-    }
-    if let Some(k) = config.demand.scale {
-        scenario.apply_demand_scale(k, &config)?;
     }
     warn_before_run(&config, &scenario);
     let ticks = (config.sim.duration_min as u64 * 60).div_ceil(config.sim.step_s as u64);

@@ -156,10 +156,10 @@ pub fn prepare_dqn(
     let mut failures = Vec::new();
     // `auto` picks the shipped network by the scenario's stamp: one prepared scenario has
     // one stamp; the synthetic city's depends on each point's `synthetic` section.
-    let mut prepared_stamp = None;
+    let mut prepared_stamp: Option<movi_systems::learned::ScenarioStamp> = None;
     for p in points.iter_mut() {
         let here = match (scenario_dir, &prepared_stamp) {
-            (Some(_), Some(s)) => Some(Clone::clone(s)),
+            (Some(_), Some(s)) => Some(s.clone()),
             _ => {
                 let s = crate::network::auto_stamp(&p.config, scenario_dir)?;
                 if scenario_dir.is_some() && s.is_some() {
@@ -249,13 +249,7 @@ pub fn run_points(
                         skipped.fetch_add(1, Ordering::Relaxed);
                         return Ok(());
                     }
-                    let mut scenario = match scenario_dir {
-                        Some(d) => movi_engine::prepared::load(d, &p.config)?,
-                        None => Scenario::synthetic(&p.config)?,
-                    };
-                    if let Some(k) = p.config.demand.scale {
-                        scenario.apply_demand_scale(k, &p.config)?;
-                    }
+                    let scenario = Scenario::for_run(&p.config, scenario_dir)?;
                     run_to_dir(&p.config, &scenario, &dir, build, |_| {})?;
                     Ok(())
                 })();

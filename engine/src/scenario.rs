@@ -80,6 +80,20 @@ pub struct DemandPool {
 }
 
 impl Scenario {
+    /// The scenario a run of `config` uses: the prepared one in `dir`, else the synthetic
+    /// city, with `demand.scale` applied — what `movi run`, `movi sweep` and the Python
+    /// module all run, so the same config means the same demand everywhere.
+    pub fn for_run(config: &SimConfig, dir: Option<&std::path::Path>) -> Result<Self> {
+        let mut scenario = match dir {
+            Some(d) => crate::prepared::load(d, config)?,
+            None => Self::synthetic(config)?,
+        };
+        if let Some(k) = config.demand.scale {
+            scenario.apply_demand_scale(k, config)?;
+        }
+        Ok(scenario)
+    }
+
     /// The synthetic city's streets and service grid for `config`: what
     /// [`Scenario::synthetic`] builds before it generates demand (cheap: no trips), and all
     /// that identifies the city to a model trained on it.
@@ -280,5 +294,27 @@ impl Scenario {
         if dropped > 0 {
             *self.dropped.entry("outside_grid".into()).or_default() += dropped;
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Regression: the Python environments built the synthetic city without the run's
+    /// `demand.scale`, so the same config met other demand than `movi run`.
+    #[test]
+    fn a_run_s_scenario_carries_its_demand_scale() {
+        let mut c = SimConfig::default();
+        c.sim.duration_min = 120;
+        let plain = Scenario::for_run(&c, None).unwrap();
+        assert_eq!(
+            plain.trips.len(),
+            Scenario::synthetic(&c).unwrap().trips.len()
+        );
+        c.demand.scale = Some(2.0);
+        let scaled = Scenario::for_run(&c, None).unwrap();
+        let ratio = scaled.trips.len() as f64 / plain.trips.len() as f64;
+        assert!((1.7..2.3).contains(&ratio), "{ratio}");
     }
 }

@@ -18,10 +18,10 @@ type Planes<'py> = (
     Bound<'py, PyArray2<i8>>,
 );
 
-/// The per-vehicle environment's core.
 /// What `step` returns: moves, invalid commands, terminated, (vehicle, reward) pairs.
 type StepResult = (u64, u64, bool, Vec<(u32, f32)>);
 
+/// The per-vehicle environment's core.
 #[pyclass(module = "movi._movi", unsendable)]
 pub struct AgentsCore {
     env: VehicleAgents,
@@ -34,10 +34,10 @@ impl AgentsCore {
     fn new(kind: &str, text: &str, scenario: Option<PathBuf>) -> PyResult<Self> {
         guarded(|| {
             let config = parse_config(kind, text)?;
-            let scenario = match &scenario {
-                Some(d) => Some(crate::load_scenario(&config, Some(d))?),
-                None => None,
-            };
+            let scenario = scenario
+                .as_ref()
+                .map(|d| crate::load_scenario(&config, Some(d)))
+                .transpose()?;
             Ok(AgentsCore {
                 env: VehicleAgents::new(config, scenario).map_err(env_err)?,
             })

@@ -33,10 +33,10 @@ impl FleetCore {
     fn new(kind: &str, text: &str, scenario: Option<PathBuf>) -> PyResult<Self> {
         guarded(|| {
             let config = parse_config(kind, text)?;
-            let scenario = match &scenario {
-                Some(d) => Some(crate::load_scenario(&config, Some(d))?),
-                None => None,
-            };
+            let scenario = scenario
+                .as_ref()
+                .map(|d| crate::load_scenario(&config, Some(d)))
+                .transpose()?;
             let env = FleetEnv::new(config, scenario).map_err(env_err)?;
             let (rows, cols) = env.shape().map_err(env_err)?;
             Ok(FleetCore { env, rows, cols })

@@ -101,15 +101,7 @@ pub(crate) fn parse_config(kind: &str, text: &str) -> PyResult<SimConfig> {
 /// The scenario of a run: a prepared directory, or the synthetic city of `config`, with
 /// `demand.scale` applied as the CLI does.
 pub(crate) fn load_scenario(config: &SimConfig, dir: Option<&PathBuf>) -> PyResult<Scenario> {
-    let mut scenario = match dir {
-        Some(d) => movi_engine::prepared::load(d, config),
-        None => Scenario::synthetic(config),
-    }
-    .map_err(engine_err)?;
-    if let Some(k) = config.demand.scale {
-        scenario.apply_demand_scale(k, config).map_err(engine_err)?;
-    }
-    Ok(scenario)
+    Scenario::for_run(config, dir.map(PathBuf::as_path)).map_err(engine_err)
 }
 
 /// The documented default configuration as TOML (what `movi config` prints).

@@ -99,7 +99,7 @@ impl Episode {
         }
         let scenario = match &self.fixed {
             Some(s) => s.clone(),
-            None => Scenario::synthetic(&self.config)?,
+            None => Scenario::for_run(&self.config, None)?,
         };
         let (policy, mailbox) = External::new("external", cycle_s);
         let sim = SimulationBuilder::new(&self.config, &scenario)
@@ -228,7 +228,8 @@ impl FleetEnv {
             None => {
                 let grid = match &self.episode.fixed {
                     Some(s) => s.grid,
-                    None => Scenario::synthetic(&self.episode.config)?.grid,
+                    // The grid only: the city's streets, no demand generated.
+                    None => Scenario::synthetic_layout(&self.episode.config)?.3,
                 };
                 movi_engine::grid::RegionGrid::new(grid, self.episode.config.dispatch.region_cells)
             }
