@@ -12,7 +12,9 @@ en route, occupied) over the zone outlines, the requests made since the previous
 (grey dots; rejected ones as red crosses), the clock, the fleet's state counts and the
 running reject rate over the measured window so far. `--from/--to` (hours since the run's
 start) cut a part of the day. `.gif` is written with Pillow (matplotlib's PillowWriter);
-`.mp4` needs ffmpeg on PATH (an error says so when it is missing).
+`.mp4` is encoded by ffmpeg (H.264, yuv420p): the one on PATH, else the binary the PyPI
+package imageio-ffmpeg ships (in analysis/requirements.txt); an error says so when neither
+is there.
 """
 
 from __future__ import annotations
@@ -38,6 +40,21 @@ from rundata import (  # noqa: E402
     STATE_COLOURS, STATES, RunDataError, draw_outlines, load_run, scale_bar, zones_for)
 
 
+def find_ffmpeg() -> str | None:
+    """ffmpeg on PATH, else imageio-ffmpeg's bundled binary, else None."""
+    found = shutil.which("ffmpeg")
+    if found:
+        return found
+    try:
+        import imageio_ffmpeg
+    except ImportError:
+        return None
+    try:
+        return imageio_ffmpeg.get_ffmpeg_exe()
+    except RuntimeError:
+        return None
+
+
 def main(argv: list[str]) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("run")
@@ -52,8 +69,10 @@ def main(argv: list[str]) -> int:
     out = Path(args.out)
     if out.suffix not in (".gif", ".mp4"):
         p.error("--out must end in .gif or .mp4")
-    if out.suffix == ".mp4" and shutil.which("ffmpeg") is None:
-        print("animate: .mp4 needs ffmpeg on PATH (not found); write a .gif instead", file=sys.stderr)
+    ffmpeg = find_ffmpeg() if out.suffix == ".mp4" else None
+    if out.suffix == ".mp4" and ffmpeg is None:
+        print("animate: .mp4 needs ffmpeg (not on PATH, and the imageio-ffmpeg package is not"
+              " installed: `pip install imageio-ffmpeg`); or write a .gif instead", file=sys.stderr)
         return 1
     started = time.perf_counter()
     try:
@@ -166,8 +185,8 @@ def main(argv: list[str]) -> int:
         first.save(out, save_all=True, append_images=frames, duration=int(1000 / args.fps), loop=0,
                    optimize=False)
     else:
-        cmd = ["ffmpeg", "-y", "-loglevel", "error", "-f", "rawvideo", "-pix_fmt", "rgb24",
-               "-s", f"{width}x{height}", "-r", str(args.fps), "-i", "-", "-pix_fmt", "yuv420p",
+        cmd = [ffmpeg, "-y", "-loglevel", "error", "-f", "rawvideo", "-pix_fmt", "rgb24",
+               "-s", f"{width}x{height}", "-r", str(args.fps), "-i", "-", "-c:v", "libx264", "-pix_fmt", "yuv420p",
                "-vf", "pad=ceil(iw/2)*2:ceil(ih/2)*2", str(out)]
         with subprocess.Popen(cmd, stdin=subprocess.PIPE) as ff:
             for i in range(len(times)):

@@ -11,7 +11,9 @@ dispatches). Checks:
    in one dispatch region: zone_stats.csv gives that region reject rate 1 and every other
    0, and the darkest red of the map is drawn, where that region lies, and nowhere else;
 3. the difference map of RUN and the copy is written;
-4. animate.py writes a GIF of the first hour: one frame per minute, not one colour;
+4. animate.py writes a GIF of the first hour: one frame per minute, not one colour; and an
+   MP4 of the first half hour that decodes (imageio-ffmpeg) to the same frame count, with
+   frames that change;
 5. a run without positions: animate.py and viewer/build.py name output.positions_every_s.
 Exits non-zero naming each failure.
 """
@@ -110,6 +112,25 @@ def main(argv: list[str]) -> int:
         check(gif.stat().st_size > 20_000, f"GIF of {gif.stat().st_size} bytes")
         im.seek(im.n_frames - 1)
         check(len(im.convert("RGB").getcolors(1 << 20) or []) > 4, "last frame not one colour")
+
+    # 4b. The same as MP4, decoded back with imageio-ffmpeg's reader.
+    mp4 = out / "first-half-hour.mp4"
+    r = py(str(ROOT / "analysis/animate.py"), str(run_dir), "--out", str(mp4), "--to", "0.5")
+    check(r.returncode == 0, f"animate.py mp4: {(r.stdout + r.stderr).strip()[-300:]}")
+    if mp4.is_file():
+        import imageio_ffmpeg
+        head = mp4.read_bytes()[:12]
+        check(head[4:8] == b"ftyp", f"MP4 starts with an ftyp box: {head!r}")
+        reader = imageio_ffmpeg.read_frames(str(mp4))
+        meta = next(reader)
+        w, h = meta["size"]
+        frames = [np.frombuffer(f, dtype=np.uint8).reshape(h, w, 3) for f in reader]
+        check(len(frames) >= 29, f"MP4 with {len(frames)} frames (one a minute over 30 minutes)")
+        check(w >= 200 and h >= 200, f"MP4 of {w}x{h}")
+        if len(frames) >= 2:
+            changed = np.abs(frames[0].astype(int) - frames[-1].astype(int)).max(axis=2) > 40
+            check(changed.sum() > 20, f"first and last MP4 frames differ in {changed.sum()} pixels")
+            check(frames[-1].std() > 5, "last MP4 frame not one colour")
 
     # 5. No positions.
     bare = out / "bare-run"
