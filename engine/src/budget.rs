@@ -16,7 +16,7 @@ use crate::geo::{LonLatBox, Projection};
 pub const BYTES_PER_REQUEST: u64 = 256;
 /// Bytes per service-grid cell: zone id, demand and supply maps, forecast planes.
 pub const BYTES_PER_CELL: u64 = 64;
-/// Bytes per synthetic road node (node, edges, R-tree entry).
+/// Bytes per synthetic road node (node, edges, node-grid entry).
 pub const BYTES_PER_NODE: u64 = 160;
 /// Bytes per vehicle (entity, ledger, index entry, output row).
 pub const BYTES_PER_VEHICLE: u64 = 1024;

@@ -75,12 +75,20 @@ impl VehicleStatus {
 pub struct Motion(pub Option<Trajectory>);
 
 /// A leg being driven: points with absolute times.
+///
+/// The arrival time and end point are also kept inline: the Move stage asks every moving
+/// vehicle each tick whether it arrives, and reading them through the two heap vectors was
+/// a cache miss per vehicle per tick (5 % of a no-dispatch day, measured with `perf`).
 #[derive(Debug, Clone, PartialEq)]
 pub struct Trajectory {
     /// Points, local metres (at least two).
-    pub points: Vec<Vec2>,
+    points: Vec<Vec2>,
     /// Time at each point, seconds since the run's start (non-decreasing).
-    pub times: Vec<f64>,
+    times: Vec<f64>,
+    /// `times.last()`.
+    arrive_s: f64,
+    /// `points.last()`.
+    end: Vec2,
     /// Index of the segment last used (positions are asked in increasing time).
     cursor: usize,
 }
@@ -116,11 +124,27 @@ impl Trajectory {
                 depart_s + share * duration_s
             })
             .collect();
+        Trajectory::from_parts(points, times)
+    }
+
+    fn from_parts(points: Vec<Vec2>, times: Vec<f64>) -> Self {
         Trajectory {
+            arrive_s: *times.last().expect("non-empty"),
+            end: *points.last().expect("non-empty"),
             points,
             times,
             cursor: 0,
         }
+    }
+
+    /// The points, local metres.
+    pub fn points(&self) -> &[Vec2] {
+        &self.points
+    }
+
+    /// Time at each point, seconds since the run's start.
+    pub fn times(&self) -> &[f64] {
+        &self.times
     }
 
     /// Departure time.
@@ -130,12 +154,12 @@ impl Trajectory {
 
     /// Arrival time.
     pub fn arrive_s(&self) -> f64 {
-        *self.times.last().expect("non-empty")
+        self.arrive_s
     }
 
     /// End point.
     pub fn end(&self) -> Vec2 {
-        *self.points.last().expect("non-empty")
+        self.end
     }
 
     /// The same trajectory ending at time `t` where the vehicle is then (unchanged if it
@@ -153,8 +177,7 @@ impl Trajectory {
         self.times.truncate(keep);
         self.points.push(at);
         self.times.push(t);
-        self.cursor = 0;
-        self
+        Trajectory::from_parts(self.points, self.times)
     }
 
     /// Position at time `t` (clamped to the ends), interpolated along the segment.

@@ -14,7 +14,7 @@
 //!   150 m service grid and its dispatch regions; a bucket index for nearest-vehicle
 //!   queries.
 //! - **Movement** ([`movement`], [`road`], [`travel_time`]): road or straight-line legs; a
-//!   petgraph network with R-tree snapping and A*
+//!   petgraph network with bucket-grid snapping and A*
 //!   routes, and the [`travel_time::TravelTimeProvider`] trait that a learned ETA model
 //!   implements.
 //! - **Demand** ([`trips`], [`synthetic`], [`scenario`], [`demand`]): trip records, the

@@ -1,5 +1,5 @@
 //! The road network: a directed petgraph graph with travel times, nearest-node snapping
-//! through an R-tree, and fastest routes by a contraction hierarchy ([`hierarchy`], built
+//! through a bucket grid ([`nearest`]), and fastest routes by a contraction hierarchy ([`hierarchy`], built
 //! once per network), with A* as the reference and the fallback.
 //!
 //! Every leg a vehicle drives — to a pickup, to a drop-off, to a dispatch target — is a
@@ -16,12 +16,11 @@ use glam::Vec2;
 use petgraph::algo::tarjan_scc;
 use petgraph::graph::{DiGraph, NodeIndex};
 use petgraph::visit::EdgeRef;
-use rstar::RTree;
-use rstar::primitives::GeomWithData;
 use serde::{Deserialize, Serialize};
 use std::sync::{Arc, OnceLock};
 
 mod hierarchy;
+mod nearest;
 pub use hierarchy::{CacheOutcome, Routing, WEIGHT_PER_SECOND};
 
 /// Speed assumed on the straight stubs between a point and its nearest node, m/s
@@ -97,13 +96,11 @@ impl Route {
     }
 }
 
-type NodePoint = GeomWithData<[f32; 2], NodeIndex>;
-
 /// The road graph, a resource of the world.
 #[derive(Debug, Clone)]
 pub struct RoadNetwork {
     graph: DiGraph<RoadNode, RoadEdge>,
-    index: RTree<NodePoint>,
+    index: nearest::NodeGrid,
     max_speed_mps: f32,
     /// Set once, on the first route or from a cache; shared by clones (the graph never
     /// changes after building).
@@ -171,12 +168,8 @@ impl RoadNetwork {
         }
         report.nodes_kept = graph.node_count();
         report.edges_kept = graph.edge_count();
-        let index = RTree::bulk_load(
-            graph
-                .node_indices()
-                .map(|i| NodePoint::new(graph[i].pos.to_array(), i))
-                .collect(),
-        );
+        let positions: Vec<Vec2> = graph.node_weights().map(|n| n.pos).collect();
+        let index = nearest::NodeGrid::new(&positions);
         Ok((
             RoadNetwork {
                 graph,
@@ -226,16 +219,12 @@ impl RoadNetwork {
 
     /// South-west and north-east corners of the nodes' bounding box.
     pub fn bounds(&self) -> (Vec2, Vec2) {
-        let env = self.index.root().envelope();
-        (Vec2::from(env.lower()), Vec2::from(env.upper()))
+        self.index.bounds()
     }
 
     /// The node nearest to a point.
     pub fn nearest_node(&self, p: Vec2) -> NodeIndex {
-        self.index
-            .nearest_neighbor(p.to_array())
-            .expect("a built network has at least two nodes")
-            .data
+        NodeIndex::new(self.index.nearest(p) as usize)
     }
 
     /// Fastest node path by A* with the straight-line / top-speed heuristic (admissible,

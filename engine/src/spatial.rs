@@ -109,9 +109,9 @@ impl BucketIndex {
             {
                 break;
             }
-            for (x, y) in ring_cells(cx, cy, ring) {
+            let visit = |x: i32, y: i32| {
                 if x < 0 || y < 0 || x >= self.cols || y >= self.rows {
-                    continue;
+                    return;
                 }
                 for &(id, p) in &self.buckets[(y * self.cols + x) as usize] {
                     let d = p.distance(q);
@@ -126,27 +126,29 @@ impl BucketIndex {
                         best = Some((id, d));
                     }
                 }
-            }
+            };
+            for_each_ring_cell(cx, cy, ring, visit);
         }
         best
     }
 }
 
-/// The bucket coordinates on the square ring at Chebyshev distance `r` around (cx, cy).
-fn ring_cells(cx: i32, cy: i32, r: i32) -> impl Iterator<Item = (i32, i32)> {
-    let side = if r == 0 { 1 } else { 2 * r + 1 };
-    (0..side).flat_map(move |i| {
-        let x = cx - r + i;
-        let edge = i == 0 || i == side - 1;
-        let ys: Vec<i32> = if r == 0 {
-            vec![cy]
-        } else if edge {
-            (cy - r..=cy + r).collect()
-        } else {
-            vec![cy - r, cy + r]
-        };
-        ys.into_iter().map(move |y| (x, y))
-    })
+/// Calls `f` on each bucket coordinate of the square ring at Chebyshev distance `r`
+/// around (cx, cy), once each, without allocating (this runs once per request and once
+/// per route end).
+pub(crate) fn for_each_ring_cell(cx: i32, cy: i32, r: i32, mut f: impl FnMut(i32, i32)) {
+    if r == 0 {
+        f(cx, cy);
+        return;
+    }
+    for x in cx - r..=cx + r {
+        f(x, cy - r);
+        f(x, cy + r);
+    }
+    for y in cy - r + 1..cy + r {
+        f(cx - r, y);
+        f(cx + r, y);
+    }
 }
 
 #[cfg(test)]
@@ -157,9 +159,7 @@ mod tests {
     fn rings_cover_each_cell_once() {
         let mut seen = std::collections::HashSet::new();
         for r in 0..4 {
-            for c in ring_cells(0, 0, r) {
-                assert!(seen.insert(c), "{c:?} twice");
-            }
+            for_each_ring_cell(0, 0, r, |x, y| assert!(seen.insert((x, y)), "{x} {y} twice"));
         }
         assert_eq!(seen.len(), 49);
     }
