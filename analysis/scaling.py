@@ -33,7 +33,8 @@ def medians(path: Path) -> dict[str, list[dict]]:
             groups[(row["city"], float(row["scale"]))].append(row)
     order = list(dict.fromkeys(city for city, _ in groups))  # cities as the CSV lists them
     out: dict[str, list[dict]] = {}
-    for (city, scale), rows in sorted(groups.items(), key=lambda g: (order.index(g[0][0]), g[0][1])):
+    for (city, scale), rows in sorted(groups.items(),
+                                      key=lambda g: (order.index(g[0][0]), g[0][1])):
         med = {k: statistics.median(float(r[k]) for r in rows)
                for k in ("vehicles", "requests", "wall_s", "cpu_s", "maxrss_mb")}
         out.setdefault(city, []).append({"scale": scale, "runs": len(rows), **med})

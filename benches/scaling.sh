@@ -20,7 +20,10 @@
 #
 # Environment (all optional): MOVI (binary; default target/release/movi, built when missing),
 # SCALES (default "1 2 5 10"), CITIES (default "synthetic nyc"), RUNS (default 1),
-# MOVI_DATA (default ../shared/data/nyc), SCENARIO (default target/scaling/nyc-scenario).
+# MOVI_DATA (default ../shared/data/nyc), SCENARIO (default target/scaling/nyc-scenario),
+# PERF_DIR (set: each run also sampled by `perf record -F 49` into PERF_DIR/CITY-K.data;
+# /usr/bin/time runs inside perf, so the times are movi's own; compare the two ends with
+# `perf report -i PERF_DIR/synthetic-1.data --no-children --sort symbol`).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -66,9 +69,15 @@ for city in $CITIES; do
     for r in $(seq 1 "$RUNS"); do
       out=$WORK/$city-$k
       echo "== $city ${k}× run $r: movi ${ARGS[*]}"
-      "$TIME" -f "%e %U %S %M" -o "$WORK/time.txt" "$MOVI" "${ARGS[@]}" --out "$out"
+      PERF=()
+      if [[ -n ${PERF_DIR:-} ]]; then
+        mkdir -p "$PERF_DIR"
+        PERF=(perf record -q -F 49 -o "$PERF_DIR/$city-$k.data" --)
+      fi
+      "${PERF[@]}" "$TIME" -f "%e %U %S %M" -o "$WORK/time.txt" "$MOVI" "${ARGS[@]}" --out "$out"
       read -r wall user sys rss < "$WORK/time.txt"
-      requests=$(python3 -c "import pyarrow.parquet as pq, sys; print(pq.read_table(sys.argv[1]).column('requests')[0].as_py())" "$out/summary.parquet")
+      requests=$(python3 -c "import pyarrow.parquet as pq, sys
+print(pq.read_table(sys.argv[1]).column('requests')[0].as_py())" "$out/summary.parquet")
       row="$city,$k,$vehicles,$requests,$r,$wall,$(awk "BEGIN{print $user + $sys}"),$((rss / 1024)),$COMMIT"
       echo "$row" | tee -a "$CSV"
     done

@@ -163,7 +163,8 @@ def simulate(day_dir: Path) -> dict:
                 do = Position(day["dropoff_lon"][i], day["dropoff_lat"][i])
                 ride = max(1, math.ceil(day["ride_s"][i] / 60.0))
                 self.router.rides[do.id] = (pu, ride)
-                out.append(Booking(self.clock, pu, do, seats=1, booking_id=str(day["request_id"][i])))
+                rid = str(day["request_id"][i])
+                out.append(Booking(self.clock, pu, do, seats=1, booking_id=rid))
                 self.in_window += day["in_window"][i]
             return out
 
