@@ -45,7 +45,7 @@ COMMIT=$(git rev-parse --short HEAD 2>/dev/null || echo unknown)
 mkdir -p "$WORK"
 [[ -s $CSV ]] || echo "city,scale,vehicles,requests,run,wall_s,cpu_s,maxrss_mb,commit" > "$CSV"
 
-if [[ " $CITIES " == *" nyc "* && ! -f $SCENARIO/manifest.json ]]; then
+if [[ " $CITIES " == *" nyc "* && ! -f $SCENARIO/scenario.json ]]; then
   echo "== prepare $SCENARIO (the paper's New York: test week 2016-06-06..12, training May)"
   "$MOVI" prepare \
     --trips "$DATA"/trips/yellow_tripdata_2016-0{1,2,3,4,5,6}.sample.csv \
