@@ -5,14 +5,23 @@
    at most 1.5 × the CLI's time.
 2. movi.VehicleAgentsEnv: the cost of building the observations of the deciding vehicles
    (core.observe plus the per-agent dicts), per deciding vehicle. Target: at most 20 µs.
+3. With --paper: what handing a paper-scale day's tables to Python costs (8000 vehicles,
+   400 k requests, every table written): the run, then reading its Parquet files back
+   with Polars, which is what movi.run does instead of zero-copy Arrow.
 
-    python benches/python_envs.py --movi target/release/movi [--agents-minutes 120]
+    python benches/python_envs.py --movi target/release/movi [--agents-minutes 120] [--paper]
 """
 
 import argparse
+import json
+import os
+import resource
 import subprocess
 import tempfile
 import time
+from pathlib import Path
+
+import polars as pl
 
 import movi
 
@@ -51,10 +60,39 @@ def agents(minutes):
     )
 
 
+def cpu():
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    return r.ru_utime + r.ru_stime
+
+
+def paper_tables():
+    config = {"fleet": {"size": 8000}, "synthetic": {"weekday_requests": 400000.0}}
+    with tempfile.TemporaryDirectory() as d:
+        c0, t0 = cpu(), time.perf_counter()
+        movi._movi.run("json", json.dumps(config), d)
+        c1, t1 = cpu(), time.perf_counter()
+        frames = {f.stem: pl.read_parquet(f) for f in sorted(Path(d).glob("*.parquet"))}
+        c2, t2 = cpu(), time.perf_counter()
+        mb = sum(os.path.getsize(f) for f in Path(d).glob("*.parquet")) / 1e6
+        mem = sum(df.estimated_size() for df in frames.values()) / 1e6
+    rows = {k: v.height for k, v in frames.items()}
+    print(
+        f"paper-scale day: run {t1 - t0:.2f} s wall / {c1 - c0:.2f} s CPU; reading its "
+        f"{len(frames)} tables ({rows}; {mb:.1f} MB Parquet, {mem:.1f} MB in Polars) "
+        f"{t2 - t1:.3f} s wall / {c2 - c1:.3f} s CPU: {(c2 - c1) / (c1 - c0) * 100:.1f} % "
+        f"of the run's CPU"
+    )
+
+
 if __name__ == "__main__":
     ap = argparse.ArgumentParser()
     ap.add_argument("--movi", default="target/release/movi")
     ap.add_argument("--agents-minutes", type=int, default=120)
+    ap.add_argument("--paper", action="store_true")
+    ap.add_argument("--skip-envs", action="store_true")
     a = ap.parse_args()
-    fleet_day(a.movi)
-    agents(a.agents_minutes)
+    if not a.skip_envs:
+        fleet_day(a.movi)
+        agents(a.agents_minutes)
+    if a.paper:
+        paper_tables()

@@ -32,9 +32,6 @@ mod sweep;
 mod train;
 use std::path::PathBuf;
 
-/// Most seeds a sweep takes (each is a point per combination).
-const MAX_SEEDS: u64 = 100_000;
-
 /// The documented default configuration (kept equal to `SimConfig::default()` by a test).
 const DEFAULT_CONFIG: &str = include_str!("../assets/default.toml");
 
@@ -457,22 +454,12 @@ fn sweep(args: SweepArgs) -> Result<()> {
         Some(p) => SimConfig::from_file(p)?,
         None => SimConfig::default(),
     };
-    for p in &args.policy {
-        if !POLICY_NAMES.contains(&p.as_str()) {
-            bail!(
-                "unknown policy `{p}`; known policies: {}",
-                POLICY_NAMES.join(", ")
-            );
-        }
-    }
+    movi_systems::sweep::check_policies(&args.policy)?;
     let axes = args
         .axes
         .iter()
         .map(|a| sweep::parse_axis(a))
-        .collect::<Result<Vec<_>>>()?;
-    if args.seeds == 0 || args.seeds > MAX_SEEDS {
-        bail!("--seeds {}: expected 1..={MAX_SEEDS} seeds", args.seeds);
-    }
+        .collect::<Result<Vec<_>, _>>()?;
     let mut points = sweep::points(&base, &args.policy, &axes, args.seeds)?;
     let explicit = axes.iter().any(|a| a.key == "dispatch.lambda")
         || network::lambda_explicit(args.config.as_deref(), &[], false)?;
@@ -579,23 +566,9 @@ fn sweep(args: SweepArgs) -> Result<()> {
     Ok(())
 }
 
-fn parse_date(flag: &str, v: &str) -> Result<chrono::NaiveDate> {
-    chrono::NaiveDate::parse_from_str(v, "%Y-%m-%d")
-        .with_context(|| format!("{flag} {v}: expected a date like 2016-06-06"))
-}
-
 fn window(flag: &str, from: &Option<String>, to: &Option<String>) -> Result<Option<DateWindow>> {
     match (from, to) {
-        (Some(f), Some(t)) => {
-            let w = DateWindow {
-                from: parse_date(flag, f)?,
-                to: parse_date(flag, t)?,
-            };
-            if w.to < w.from {
-                bail!("{flag}: the last day {t} precedes the first {f}");
-            }
-            Ok(Some(w))
-        }
+        (Some(f), Some(t)) => Ok(Some(DateWindow::parse(flag, f, t)?)),
         _ => Ok(None),
     }
 }
@@ -603,36 +576,22 @@ fn window(flag: &str, from: &Option<String>, to: &Option<String>) -> Result<Opti
 /// Cleaning rules from a TOML file, or the defaults.
 pub(crate) fn read_rules(path: &Option<PathBuf>) -> Result<CleaningRules> {
     match path {
-        Some(p) => {
-            let text =
-                std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
-            toml::from_str(&text).with_context(|| format!("invalid cleaning rules {}", p.display()))
-        }
+        Some(p) => Ok(CleaningRules::from_file(p)?),
         None => Ok(CleaningRules::default()),
     }
 }
 
 fn prepare(args: PrepareArgs) -> Result<()> {
     let rules = read_rules(&args.rules)?;
-    let name = args.name.clone().unwrap_or_else(|| {
-        args.out
-            .file_name()
-            .map(|n| n.to_string_lossy().to_string())
-            .unwrap_or_else(|| "scenario".into())
-    });
+    let name = args
+        .name
+        .clone()
+        .unwrap_or_else(|| movi_engine::prepared::spec::default_name(&args.out));
     let spec = PrepareSpec {
         name,
         trips: args.trips.clone(),
         network: args.network.clone(),
-        cells: match args.cells.as_str() {
-            "paper" => CellSpec::Degrees(movi_engine::prepared::PAPER_CELL_DEG),
-            m => match m.parse::<f32>() {
-                Ok(v) if v.is_finite() && v >= 10.0 => CellSpec::Metres(v),
-                _ => anyhow::bail!(
-                    "--cells {m}: expected `paper` or a cell side in metres (at least 10)"
-                ),
-            },
-        },
+        cells: CellSpec::parse("--cells", &args.cells)?,
         zones: args.zones.clone(),
         out: args.out.clone(),
         test: window("--from/--to", &args.from, &args.to)?,

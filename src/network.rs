@@ -1,6 +1,7 @@
 //! The CLI side of "λ belongs to the Q-network": a `dqn` or `dqn-star` run without an
 //! explicit λ runs at the λ its network was trained with; an explicit λ the network was not
-//! trained with is an error naming both (`movi_systems::policies::dqn::network`).
+//! trained with is an error naming both (`movi_systems::policies::dqn::network`, which
+//! holds the logic the Python module shares).
 
 use anyhow::{Context, Result};
 use movi_engine::config::SimConfig;
@@ -27,51 +28,16 @@ pub fn lambda_explicit(
     };
     let text =
         std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-    let table: toml::Table =
-        toml::from_str(&text).with_context(|| format!("parsing {}", path.display()))?;
-    Ok(table
-        .get("dispatch")
-        .and_then(|d| d.get("lambda"))
-        .is_some())
+    toml::from_str::<toml::Table>(&text).with_context(|| format!("parsing {}", path.display()))?;
+    Ok(network::lambda_set_in_toml(&text))
 }
 
 /// For a DQN run on the scenario stamped `here`: adopts the network's λ unless `explicit`,
-/// then checks the network against the run. Returns lines to tell the user (the λ adopted,
-/// warnings about old checkpoints or a shipped network that learned another city).
+/// then checks the network against the run (see [`network::prepare_run`]).
 pub fn prepare(
     config: &mut SimConfig,
     explicit: bool,
     here: Option<&ScenarioStamp>,
 ) -> Result<Vec<String>> {
-    if !config.dispatch.policy.starts_with("dqn") {
-        return Ok(Vec::new());
-    }
-    let mut notes = Vec::new();
-    if !explicit && let Some((l, source)) = network::adopt_lambda(config, here)? {
-        notes.push(format!(
-            "λ = {l}, the λ the Q-network {source} was trained with"
-        ));
-    }
-    let (_, warnings) = network::load_checked(config, here)?;
-    notes.extend(warnings.into_iter().map(|w| format!("warning: {w}")));
-    Ok(notes)
-}
-
-/// The stamp `models.dqn = "auto"` chooses a shipped network by, for a run of `config` on
-/// `scenario_dir` (or the synthetic city): `None` unless the run is a DQN on `auto` (the
-/// stamp of a prepared scenario costs loading it).
-pub fn auto_stamp(
-    config: &SimConfig,
-    scenario_dir: Option<&Path>,
-) -> Result<Option<ScenarioStamp>> {
-    if !config.dispatch.policy.starts_with("dqn") || network::model_path(config) != "auto" {
-        return Ok(None);
-    }
-    Ok(Some(match scenario_dir {
-        Some(dir) => ScenarioStamp::of(
-            &movi_engine::prepared::load(dir, config)
-                .with_context(|| format!("loading scenario {}", dir.display()))?,
-        ),
-        None => ScenarioStamp::of_synthetic(config).context("laying out the synthetic city")?,
-    }))
+    Ok(network::prepare_run(config, explicit, here)?)
 }

@@ -87,3 +87,61 @@ fn bounds_decide_as_a_window_pass_per_move_with_an_untrained_network() {
     c.dqn.feature_scale = movi_engine::config::FeatureScale::Mean;
     compare(&c, |_| QModel::new(&Config::default(), 5, "test").unwrap());
 }
+
+/// The sequential agents environment (`VehicleAgents::sequential`), driven by greedy picks
+/// of the shipped network over the planes it shows each vehicle, orders what `dqn` orders:
+/// it applies the same move update between a tick's vehicles.
+#[test]
+fn sequential_agents_env_with_greedy_picks_orders_what_dqn_orders() {
+    use movi_models::qnet::{ACTIONS, AUX_PLANES, WindowNet};
+    use movi_systems::env::agents::VehicleAgents;
+    let mut c = SimConfig::default();
+    c.sim.duration_min = 120;
+    c.output.requests = false;
+    c.fleet.size = 200;
+    c.dispatch.lambda = 10.0;
+    c.dqn.feature_scale = movi_engine::config::FeatureScale::Mean;
+    let s = Scenario::synthetic(&c).unwrap();
+    let model = dqn::load_model(&c, &s).unwrap();
+    // The env runs the config's move limit; the policy the network's.
+    c.dqn.max_move_min = Some(dqn::network::max_move_for(&model, &c));
+    let policy = Dqn::new(&c, &s, dqn::load_model(&c, &s).unwrap(), false);
+    let (expected, _, moves) = run(&c, &s, policy);
+    assert!(moves > 20, "too few moves to compare: {moves}");
+
+    let net = WindowNet::new(&model.net).unwrap();
+    let aux_w = model.net.aux_weights().unwrap();
+    let mut env = VehicleAgents::new(c.clone(), Some(s.clone()))
+        .unwrap()
+        .sequential(true);
+    env.reset(None).unwrap();
+    let mut got = Vec::new();
+    let mut parallel_ticks = 0;
+    while !env.terminated() {
+        assert_eq!(env.agents().len(), 1, "one vehicle at a time");
+        let (mut main, mut aux, mut mask) = (Vec::new(), Vec::new(), Vec::new());
+        env.observe_all(&mut main, &mut aux, &mut mask);
+        let q_main = net.main_q(&main);
+        let q: Vec<f32> = (0..ACTIONS)
+            .map(|a| {
+                q_main[a]
+                    + (0..AUX_PLANES.len())
+                        .map(|k| aux_w[k] * aux[k * ACTIONS + a])
+                        .sum::<f32>()
+            })
+            .collect();
+        let pick = (0..ACTIONS)
+            .filter(|&a| mask[a] == 1)
+            .max_by(|&a, &b| q[a].total_cmp(&q[b]).then(b.cmp(&a)))
+            .unwrap();
+        let step = env.step(&[Some(pick)]).unwrap();
+        parallel_ticks += step.advanced as usize;
+        got.extend(step.commands);
+    }
+    assert!(parallel_ticks > 0);
+    let expected: Vec<DispatchCommand> = expected.into_iter().map(|(_, c)| c).collect();
+    assert_eq!(got.len(), expected.len());
+    for (i, (a, b)) in got.iter().zip(&expected).enumerate() {
+        assert_eq!(a, b, "command {i} differs");
+    }
+}

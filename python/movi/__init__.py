@@ -2,6 +2,8 @@
 
 - :func:`run` simulates one scenario (the CLI's ``movi run``) and returns its tables as
   Polars DataFrames and its manifest as a dict; ``policy=obj`` runs a Python policy.
+- :func:`prepare` and :func:`sweep` are ``movi prepare`` and ``movi sweep`` (the same
+  Rust code): a scenario directory from TLC files, a hive-partitioned parameter sweep.
 - :func:`default_config` is the documented default configuration, as a dict.
 - :class:`FleetEnv` is a ``gymnasium.Env``: one step per dispatch decision point, a
   region-to-region flow matrix as the action.
@@ -12,6 +14,7 @@ Every rule lives in the Rust crates; this package only converts values.
 """
 
 from ._movi import ConfigError, MoviError
+from ._batch import SweepResult, prepare, sweep
 from ._run import RunResult, default_config, run
 
 __all__ = [
@@ -20,6 +23,9 @@ __all__ = [
     "RunResult",
     "default_config",
     "run",
+    "prepare",
+    "sweep",
+    "SweepResult",
     "FleetEnv",
     "VehicleAgentsEnv",
 ]

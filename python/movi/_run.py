@@ -6,6 +6,7 @@ import json
 import os
 import shutil
 import tempfile
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -51,6 +52,7 @@ class RunResult:
     manifest: dict
     out: Path | None = None
     extra: dict[str, pl.DataFrame] = field(default_factory=dict)
+    notes: list[str] = field(default_factory=list)
 
 
 def _qualname(policy: Any) -> str:
@@ -77,6 +79,11 @@ def run(
         ``(vehicle_id, x, y)``), asked every ``policy.cycle_min`` minutes (default
         ``dispatch.cycle_min``); the outputs name it ``python:<module>.<qualname>``.
 
+    A ``dqn`` / ``dqn-star`` run whose config does not set ``dispatch.lambda`` runs at the
+    λ its Q-network was trained with, as ``movi run`` (``RunResult.notes`` says so; lines
+    starting ``warning:`` are also issued as Python warnings); a λ the network was not
+    trained with is a :class:`ConfigError` naming both.
+
     The tables are the files the run wrote, read back with Polars (the Parquet bytes are
     the CLI's; reading them is not zero-copy).
     """
@@ -84,7 +91,7 @@ def run(
     keep = out is not None
     out_dir = Path(out) if keep else Path(tempfile.mkdtemp(prefix="movi-run-"))
     try:
-        _movi.run(
+        _, notes = _movi.run(
             kind,
             text,
             str(out_dir),
@@ -103,6 +110,9 @@ def run(
             else:
                 extra[f.stem] = df
         manifest = json.loads((out_dir / "manifest.json").read_text())
+        for n in notes:
+            if n.startswith("warning: "):
+                warnings.warn(n[len("warning: ") :], stacklevel=2)
     finally:
         if not keep:
             shutil.rmtree(out_dir, ignore_errors=True)
@@ -114,4 +124,5 @@ def run(
         manifest=manifest,
         out=out_dir if keep else None,
         extra=extra,
+        notes=notes,
     )

@@ -13,8 +13,15 @@ Action: ``Discrete(225)``, a move of (a // 15 − 7) region rows and (a % 15 −
 Vehicles not due get a mask that only allows staying, and zero planes; their actions are
 ignored. A masked move counts in ``infos[agent]["invalid_commands"]`` (shared) and the
 vehicle stays. Rewards are training's: λ per pickup − dispatch minutes between a vehicle's
-decisions, paid when it next decides (or at the end of the day). The maps are those at the
-start of the tick for every vehicle (no sequential update between vehicles).
+decisions, paid when it next decides (or at the end of the day).
+
+``sequential=False`` (default): every due vehicle of a tick reads the maps as they were at
+the start of the tick, and all act in one ``step``. ``sequential=True``: the paper's
+Algorithm 2, as the Rust ``dqn`` policy runs it — the due vehicles of a tick decide one
+after another in id order, one per ``step`` (only that vehicle is due; simulated time stands
+still until the tick's last vehicle has acted), each observing the supply and idle maps
+updated by the moves before it (the ``dqn`` policy's own update code). ``infos[a]["tick_done"]``
+says whether the step ended the tick.
 """
 
 from __future__ import annotations
@@ -36,9 +43,15 @@ class VehicleAgentsEnv(ParallelEnv):
 
     metadata = {"name": "movi_vehicle_agents_v0", "render_modes": []}
 
-    def __init__(self, config=None, scenario=None):
+    def __init__(self, config=None, scenario=None, sequential=False):
         kind, text = config_args(config)
-        self._core = _movi.AgentsCore(kind, text, scenario=None if scenario is None else str(scenario))
+        self.sequential = bool(sequential)
+        self._core = _movi.AgentsCore(
+            kind,
+            text,
+            scenario=None if scenario is None else str(scenario),
+            sequential=self.sequential,
+        )
         self.possible_agents = [f"vehicle_{i}" for i in range(self._core.fleet())]
         self.agents = []
         self._obs_space = spaces.Dict(
@@ -75,7 +88,7 @@ class VehicleAgentsEnv(ParallelEnv):
         self._core.reset(seed)
         self.agents = list(self.possible_agents)
         obs, rewards = self._observe()
-        return obs, self._infos(0)
+        return obs, self._infos(0, True)
 
     def _observe(self):
         ids, rewards = self._core.agents()
@@ -89,10 +102,10 @@ class VehicleAgentsEnv(ParallelEnv):
             rew[name] = float(rewards[k])
         return obs, rew
 
-    def _infos(self, invalid):
+    def _infos(self, invalid, tick_done):
         due = set(self._due.tolist())
         return {
-            a: {"due": i in due, "invalid_commands": invalid}
+            a: {"due": i in due, "invalid_commands": invalid, "tick_done": tick_done}
             for i, a in enumerate(self.agents)
         }
 
@@ -110,7 +123,7 @@ class VehicleAgentsEnv(ParallelEnv):
                     f"action of {self.possible_agents[v]}: expected a move index in 0..225, got {a!r}"
                 )
             acts[k] = int(a)
-        moves, invalid, terminated, final = self._core.step(acts)
+        moves, invalid, terminated, final, advanced = self._core.step(acts)
         if terminated:
             agents = self.agents
             rew = dict.fromkeys(agents, 0.0)
@@ -118,10 +131,10 @@ class VehicleAgentsEnv(ParallelEnv):
                 rew[self.possible_agents[v]] = float(r)
             obs = dict.fromkeys(agents, self._idle_obs)
             self._due = np.zeros(0, np.uint32)
-            infos = self._infos(invalid)
+            infos = self._infos(invalid, True)
             self.agents = []
             return obs, rew, dict.fromkeys(agents, True), dict.fromkeys(agents, False), infos
         obs, rew = self._observe()
-        infos = self._infos(invalid)
+        infos = self._infos(invalid, advanced)
         false = dict.fromkeys(self.agents, False)
         return obs, rew, false, dict(false), infos

@@ -12,13 +12,25 @@ Observation (a ``Dict`` of float32 arrays; maps are ``(rows, cols)`` of dispatch
 - ``available_now`` / ``available_15`` / ``available_30``: vehicles free now, within 15,
   within 30 minutes, by the region where they will be free;
 - ``time_of_day``: hour / 24, shape (1,);
-- ``calendar``: sin, cos of the weekday and of the hour, shape (4,).
+- ``calendar``: sin, cos of the weekday and of the hour, shape (4,);
+- ``vehicles``: the vehicle table, one row per vehicle in id order (N = ``fleet.size``):
+  ``id`` uint32 (N,), ``position`` float32 (N, 2) local metres (x east, y north),
+  ``region`` uint32 (N,) the region of the position, ``state`` uint8 (N,) (0 idle, 1 dispatched, 2 en route to a pickup, 3 occupied),
+  ``available_at`` float64 (N,) simulated seconds when it is next free (now if idle).
 
-Action: a ``(R, R)`` matrix, R = rows × cols (region id = row × cols + col), of
-non-negative vehicle counts (integers; floats are floored): entry (i, j) sends that many
-idle vehicles of region i (lowest ids first) to region j (its lowest-η cell). The diagonal
-is ignored. Counts beyond the idle vehicles of i, targets the roads do not reach and orders
-the simulator drops are counted in ``info["invalid_commands"]``.
+Action, chosen by the constructor's ``action`` argument (R = rows × cols regions, region
+id = row × cols + col; N vehicles):
+
+- ``action="flow"`` (default): a ``Box`` ``(R, R)`` matrix of non-negative vehicle counts
+  (integers; floats are floored): entry (i, j) sends that many idle vehicles of region i
+  (lowest ids first) to region j (its lowest-η cell). The diagonal is ignored. Counts
+  beyond the idle vehicles of i, targets the roads do not reach and orders the simulator
+  drops are counted in ``info["invalid_commands"]``.
+- ``action="targets"``: a ``MultiDiscrete([R + 1] * N)``: entry k is the region vehicle k
+  should drive to (its lowest-η cell), or R (:attr:`FleetEnv.NO_ORDER` of the env) for no
+  order; its own region means stay. Orders for vehicles the simulator will not dispatch
+  (carrying or fetching a passenger) and unreachable target regions are counted in
+  ``info["invalid_commands"]``. An idle or dispatched vehicle may be (re)directed.
 
 Reward: ``dispatch.lambda`` × requests matched during the step − the planned minutes of
 the moves the step ordered. ``terminated`` at the end of the simulated window
@@ -50,7 +62,12 @@ class FleetEnv(gym.Env):
 
     metadata = {"render_modes": []}
 
-    def __init__(self, config=None, scenario=None):
+    ACTIONS = ("flow", "targets")
+
+    def __init__(self, config=None, scenario=None, action="flow"):
+        if action not in self.ACTIONS:
+            raise ValueError(f"action: expected one of {self.ACTIONS}, got {action!r}")
+        self.action_kind = action
         kind, text = config_args(config)
         self._core = _movi.FleetCore(kind, text, scenario=None if scenario is None else str(scenario))
         rows, cols = self._core.shape()
@@ -61,10 +78,28 @@ class FleetEnv(gym.Env):
         obs = {m: spaces.Box(0.0, inf, (rows, cols), np.float32) for m in MAPS}
         obs["time_of_day"] = spaces.Box(0.0, 1.0, (1,), np.float32)
         obs["calendar"] = spaces.Box(-1.0, 1.0, (4,), np.float32)
-        self.observation_space = spaces.Dict(obs)
-        self.action_space = spaces.Box(
-            0, fleet, (self.n_regions, self.n_regions), np.int64
+        n = max(fleet, 1)
+        obs["vehicles"] = spaces.Dict(
+            {
+                "id": spaces.Box(0, n - 1, (fleet,), np.uint32),
+                "position": spaces.Box(-np.inf, np.inf, (fleet, 2), np.float32),
+                "region": spaces.Box(0, max(self.n_regions - 1, 0), (fleet,), np.uint32),
+                "state": spaces.Box(0, 3, (fleet,), np.uint8),
+                "available_at": spaces.Box(0.0, np.inf, (fleet,), np.float64),
+            }
         )
+        self.observation_space = spaces.Dict(obs)
+        self.n_vehicles = fleet
+        #: The "targets" action's "no order" value (one past the last region id).
+        self.NO_ORDER = self.n_regions
+        if action == "flow":
+            self.action_space = spaces.Box(
+                0, fleet, (self.n_regions, self.n_regions), np.int64
+            )
+        else:
+            self.action_space = spaces.MultiDiscrete(
+                np.full(fleet, self.n_regions + 1, np.int64)
+            )
         self._seeded = False
         self._done = True
 
@@ -87,6 +122,8 @@ class FleetEnv(gym.Env):
                 "step() after the episode ended (or before reset()): call reset()"
             )
         a = np.asarray(action)
+        if self.action_kind == "targets":
+            return self._step_targets(a)
         if a.dtype.kind not in "iuf":
             raise ValueError(
                 f"action: expected a numeric array of vehicle counts, got dtype {a.dtype}"
@@ -105,6 +142,27 @@ class FleetEnv(gym.Env):
         self._done = terminated
         return obs, float(reward), terminated, False, info
 
+    def _step_targets(self, a):
+        if a.dtype.kind not in "iu":
+            raise ValueError(
+                f"action: expected integer region ids (one per vehicle), got dtype {a.dtype}"
+            )
+        if a.shape != (self.n_vehicles,):
+            raise ValueError(
+                f"action: expected shape ({self.n_vehicles},) (one target per vehicle), "
+                f"got {a.shape}"
+            )
+        if ((a < 0) | (a > self.NO_ORDER)).any():
+            raise ValueError(
+                f"action: region ids are 0..{self.n_regions - 1}, {self.NO_ORDER} for no order"
+            )
+        t = np.where(a == self.NO_ORDER, -1, a).astype(np.int64)
+        obs, reward, terminated, info = self._core.step_targets(t)
+        self._done = terminated
+        return obs, float(reward), terminated, False, info
+
     def noop(self):
         """The action that moves nobody."""
+        if self.action_kind == "targets":
+            return np.full(self.n_vehicles, self.NO_ORDER, np.int64)
         return np.zeros((self.n_regions, self.n_regions), np.int64)

@@ -18,8 +18,9 @@ type Planes<'py> = (
     Bound<'py, PyArray2<i8>>,
 );
 
-/// What `step` returns: moves, invalid commands, terminated, (vehicle, reward) pairs.
-type StepResult = (u64, u64, bool, Vec<(u32, f32)>);
+/// What `step` returns: moves, invalid commands, terminated, (vehicle, reward) pairs,
+/// whether the simulation advanced.
+type StepResult = (u64, u64, bool, Vec<(u32, f32)>, bool);
 
 /// The per-vehicle environment's core.
 #[pyclass(module = "movi._movi", unsendable)]
@@ -30,8 +31,8 @@ pub struct AgentsCore {
 #[pymethods]
 impl AgentsCore {
     #[new]
-    #[pyo3(signature = (kind, text, scenario=None))]
-    fn new(kind: &str, text: &str, scenario: Option<PathBuf>) -> PyResult<Self> {
+    #[pyo3(signature = (kind, text, scenario=None, sequential=false))]
+    fn new(kind: &str, text: &str, scenario: Option<PathBuf>, sequential: bool) -> PyResult<Self> {
         guarded(|| {
             let config = parse_config(kind, text)?;
             let scenario = scenario
@@ -39,7 +40,9 @@ impl AgentsCore {
                 .map(|d| crate::load_scenario(&config, Some(d)))
                 .transpose()?;
             Ok(AgentsCore {
-                env: VehicleAgents::new(config, scenario).map_err(env_err)?,
+                env: VehicleAgents::new(config, scenario)
+                    .map_err(env_err)?
+                    .sequential(sequential),
             })
         })
     }
@@ -96,7 +99,8 @@ impl AgentsCore {
     }
 
     /// One move per due vehicle (-1: none, the vehicle stays); returns (moves, invalid
-    /// commands, terminated, final rewards as (vehicle, reward) pairs).
+    /// commands, terminated, final rewards as (vehicle, reward) pairs, whether the
+    /// simulation advanced: in sequential mode only after a tick's last vehicle).
     fn step(&mut self, actions: PyReadonlyArray1<'_, i64>) -> PyResult<StepResult> {
         let n = self.env.agents().len();
         if actions.len() != n {
@@ -111,7 +115,13 @@ impl AgentsCore {
             .map(|&a| (a >= 0).then_some(a as usize))
             .collect();
         let s = guarded(|| self.env.step(&acts).map_err(env_err))?;
-        Ok((s.moves, s.invalid_commands, s.terminated, s.final_rewards))
+        Ok((
+            s.moves,
+            s.invalid_commands,
+            s.terminated,
+            s.final_rewards,
+            s.advanced,
+        ))
     }
 
     /// Whether the episode has ended.

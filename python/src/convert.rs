@@ -31,6 +31,21 @@ pub fn region_obs<'py>(
     d.set_item("available_30", map(o.available_30)?)?;
     d.set_item("time_of_day", vec![o.time_of_day].into_pyarray(py))?;
     d.set_item("calendar", o.calendar.to_vec().into_pyarray(py))?;
+    let t = o.vehicles;
+    let v = PyDict::new(py);
+    let n = t.id.len();
+    v.set_item("id", t.id.into_pyarray(py))?;
+    let position: Vec<f32> = t.position.into_iter().flatten().collect();
+    v.set_item(
+        "position",
+        Array2::from_shape_vec((n, 2), position)
+            .map_err(|e| PyValueError::new_err(e.to_string()))?
+            .into_pyarray(py),
+    )?;
+    v.set_item("region", t.region.into_pyarray(py))?;
+    v.set_item("state", t.state.into_pyarray(py))?;
+    v.set_item("available_at", t.available_at_s.into_pyarray(py))?;
+    d.set_item("vehicles", v)?;
     Ok(d)
 }
 

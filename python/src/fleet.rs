@@ -2,8 +2,8 @@
 
 use crate::convert::region_obs;
 use crate::{MoviError, guarded, parse_config, systems_err};
-use movi_systems::env::{EnvError, FleetEnv};
-use numpy::{PyReadonlyArray2, PyUntypedArrayMethods};
+use movi_systems::env::{EnvError, FleetEnv, FleetStep};
+use numpy::{PyReadonlyArray1, PyReadonlyArray2, PyUntypedArrayMethods};
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
@@ -17,6 +17,9 @@ pub(crate) fn env_err(e: EnvError) -> PyErr {
         other => MoviError::new_err(other.to_string()),
     }
 }
+
+/// What a step returns: (observation, reward, terminated, info).
+type StepOutcome<'py> = (Bound<'py, PyDict>, f64, bool, Bound<'py, PyDict>);
 
 /// The fleet environment's core.
 #[pyclass(module = "movi._movi", unsendable)]
@@ -70,7 +73,7 @@ impl FleetCore {
         &mut self,
         py: Python<'py>,
         flow: PyReadonlyArray2<'py, f64>,
-    ) -> PyResult<(Bound<'py, PyDict>, f64, bool, Bound<'py, PyDict>)> {
+    ) -> PyResult<StepOutcome<'py>> {
         let n = self.rows * self.cols;
         if flow.shape() != [n, n] {
             return Err(PyValueError::new_err(format!(
@@ -83,6 +86,33 @@ impl FleetCore {
             .map(|s| s.to_vec())
             .or_else(|_| Ok::<_, PyErr>(flow.as_array().iter().copied().collect::<Vec<f64>>()))?;
         let s = guarded(|| self.env.step(&flow).map_err(env_err))?;
+        self.outcome(py, s)
+    }
+
+    /// One decision by per-vehicle targets (`targets[id]`: a region id, -1: no order);
+    /// returns (observation, reward, terminated, info).
+    fn step_targets<'py>(
+        &mut self,
+        py: Python<'py>,
+        targets: PyReadonlyArray1<'py, i64>,
+    ) -> PyResult<StepOutcome<'py>> {
+        let targets: Vec<Option<usize>> = targets
+            .as_array()
+            .iter()
+            .map(|&t| usize::try_from(t).ok())
+            .collect();
+        let s = guarded(|| self.env.step_targets(&targets).map_err(env_err))?;
+        self.outcome(py, s)
+    }
+
+    /// Whether the episode has ended.
+    fn terminated(&self) -> bool {
+        self.env.terminated()
+    }
+}
+
+impl FleetCore {
+    fn outcome<'py>(&self, py: Python<'py>, s: FleetStep) -> PyResult<StepOutcome<'py>> {
         let info = PyDict::new(py);
         info.set_item("served", s.served)?;
         info.set_item("dispatch_minutes", s.dispatch_min)?;
@@ -105,10 +135,5 @@ impl FleetCore {
         )?;
         let obs = region_obs(py, s.obs, self.rows, self.cols)?;
         Ok((obs, s.reward, s.terminated, info))
-    }
-
-    /// Whether the episode has ended.
-    fn terminated(&self) -> bool {
-        self.env.terminated()
     }
 }

@@ -11,6 +11,7 @@
 //! The simulation runs with the GIL released; a Python policy re-acquires it to decide.
 
 mod agents;
+mod batch;
 mod convert;
 mod fleet;
 mod policy;
@@ -80,15 +81,7 @@ pub(crate) fn parse_config(kind: &str, text: &str) -> PyResult<SimConfig> {
         "default" => Ok(SimConfig::default()),
         "toml" => SimConfig::from_toml_str(text, "config string"),
         "path" => SimConfig::from_file(std::path::Path::new(text)),
-        "json" => {
-            let value: serde_json::Value = serde_json::from_str(text)
-                .map_err(|e| ConfigError::new_err(format!("config dict: {e}")))?;
-            let doc = toml::Value::try_from(value)
-                .map_err(|e| ConfigError::new_err(format!("config dict: {e}")))?;
-            let text = toml::to_string(&doc)
-                .map_err(|e| ConfigError::new_err(format!("config dict: {e}")))?;
-            SimConfig::from_toml_str(&text, "config dict")
-        }
+        "json" => SimConfig::from_toml_str(&json_to_toml(text, "config dict")?, "config dict"),
         other => {
             return Err(PyValueError::new_err(format!(
                 "unknown config kind {other}"
@@ -96,6 +89,38 @@ pub(crate) fn parse_config(kind: &str, text: &str) -> PyResult<SimConfig> {
         }
     };
     parsed.map_err(engine_err)
+}
+
+/// A dict (as JSON) as a TOML document; `what` names it in errors.
+pub(crate) fn json_to_toml(text: &str, what: &str) -> PyResult<String> {
+    let err = |e: &dyn std::fmt::Display| ConfigError::new_err(format!("{what}: {e}"));
+    let value: serde_json::Value = serde_json::from_str(text).map_err(|e| err(&e))?;
+    let doc = toml::Value::try_from(value).map_err(|e| err(&e))?;
+    toml::to_string(&doc).map_err(|e| err(&e))
+}
+
+/// A dict (as JSON) as a TOML document (cleaning rules given as a dict).
+#[pyfunction]
+fn dict_to_toml(json: &str) -> PyResult<String> {
+    json_to_toml(json, "dict")
+}
+
+/// Whether the configuration sets `dispatch.lambda` itself: then a DQN run uses that λ
+/// (refused if its network was trained with another), else the network's (as the CLI).
+pub(crate) fn lambda_explicit(kind: &str, text: &str) -> PyResult<bool> {
+    use movi_systems::policies::dqn::network::lambda_set_in_toml;
+    Ok(match kind {
+        "toml" => lambda_set_in_toml(text),
+        "path" => std::fs::read_to_string(text)
+            .map(|t| lambda_set_in_toml(&t))
+            .unwrap_or(false),
+        "json" => serde_json::from_str::<serde_json::Value>(text)
+            .map_err(|e| ConfigError::new_err(format!("config dict: {e}")))?
+            .get("dispatch")
+            .and_then(|d| d.get("lambda"))
+            .is_some(),
+        _ => false,
+    })
 }
 
 /// The scenario of a run: a prepared directory, or the synthetic city of `config`, with
@@ -133,7 +158,9 @@ fn resolve_config(kind: &str, text: &str, seed: Option<u64>) -> PyResult<String>
 
 /// Runs a simulation into `out` (every table and the manifest, as `movi run --out`).
 /// `policy`, if given, is a Python object with `decide(observation) -> commands`, named
-/// `policy_name` in the outputs. Returns the output directory.
+/// `policy_name` in the outputs. A `dqn` run without its own λ adopts its network's, as
+/// `movi run` does. Returns the output directory and the notes the CLI prints (the λ
+/// adopted, warnings about the network).
 #[pyfunction]
 #[pyo3(signature = (kind, text, out, scenario=None, seed=None, policy=None, policy_name=None, cycle_min=None))]
 #[allow(clippy::too_many_arguments)]
@@ -147,8 +174,10 @@ fn run(
     policy: Option<Py<PyAny>>,
     policy_name: Option<String>,
     cycle_min: Option<u32>,
-) -> PyResult<String> {
+) -> PyResult<(String, Vec<String>)> {
     let mut config = guarded(|| parse_config(kind, text))?;
+    let explicit = lambda_explicit(kind, text)?;
+    let builtin = policy.is_none();
     if let Some(s) = seed {
         config.seed = s;
     }
@@ -180,16 +209,28 @@ fn run(
     let result = py.detach(|| {
         guarded(|| {
             let scenario = load_scenario(&config, scenario.as_ref())?;
+            let notes = if builtin {
+                let here = movi_systems::learned::ScenarioStamp::of(&scenario);
+                movi_systems::policies::dqn::network::prepare_run(
+                    &mut config,
+                    explicit,
+                    Some(&here),
+                )
+                .map_err(|e| ConfigError::new_err(e.to_string()))?
+            } else {
+                Vec::new()
+            };
             movi_systems::run_to_dir_with(&config, &scenario, &out, &build, boxed, |_| {})
-                .map_err(systems_err)
+                .map_err(systems_err)?;
+            Ok(notes)
         })
     });
     // A Python policy's own exception is the one to raise, not the run's report of it.
     if let Some(err) = error.and_then(|e| e.lock().ok().and_then(|mut g| g.take())) {
         return Err(err);
     }
-    result?;
-    Ok(out.display().to_string())
+    let notes = result?;
+    Ok((out.display().to_string(), notes))
 }
 
 /// The extension module.
@@ -201,6 +242,9 @@ fn _movi(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(default_config_json, m)?)?;
     m.add_function(wrap_pyfunction!(resolve_config, m)?)?;
     m.add_function(wrap_pyfunction!(run, m)?)?;
+    m.add_function(wrap_pyfunction!(dict_to_toml, m)?)?;
+    m.add_function(wrap_pyfunction!(batch::prepare, m)?)?;
+    m.add_function(wrap_pyfunction!(batch::sweep, m)?)?;
     m.add_class::<fleet::FleetCore>()?;
     m.add_class::<agents::AgentsCore>()?;
     Ok(())

@@ -44,6 +44,7 @@ pub mod resources;
 pub mod run;
 pub mod sim;
 pub mod stepping;
+pub mod sweep;
 
 pub use error::SystemsError;
 pub use run::{BuildInfo, RunReport, run_to_dir, run_to_dir_with};

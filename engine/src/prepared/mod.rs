@@ -739,6 +739,7 @@ fn write_json(path: &Path, v: &impl Serialize) -> Result<()> {
 
 mod calibrate;
 mod load;
+pub mod spec;
 mod write;
 
 use calibrate::{calibrate_congestion, calibrate_straight};

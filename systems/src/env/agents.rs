@@ -11,9 +11,13 @@
 //! λ per pickup − dispatch minutes between a vehicle's decisions, given when the vehicle
 //! next decides (or at the end of the day).
 //!
-//! All due vehicles observe the maps as they were at the start of the tick (the parallel
-//! view); the sequential update of Algorithm 2 (each move changing the maps the next
-//! vehicle reads) is not offered here: the Rust `dqn` policy does it.
+//! By default all due vehicles observe the maps as they were at the start of the tick (the
+//! parallel view) and act together. With `sequential` (the `dqn` policy's way, Algorithm 2
+//! of the paper) the due vehicles of a tick decide one after another in id order: each
+//! [`VehicleAgents::step`] takes one vehicle's action, applies its move to the supply and
+//! idle maps ([`features::apply_move`], the `dqn` policy's exact update) and shows the next
+//! vehicle the updated planes; the simulation advances once the tick's last vehicle has
+//! decided. Greedy picks over these planes are the `dqn` exact mode's decisions.
 
 use super::{EnvError, Episode};
 use crate::placement::MismatchMap;
@@ -51,6 +55,14 @@ pub struct Agent {
 struct Decision {
     now_s: f64,
     agents: Vec<Agent>,
+    /// The first agent still to decide (sequential mode; 0 in the parallel one).
+    next: usize,
+    /// The maps the canvas shows (updated by each move in sequential mode).
+    maps: RegionMaps,
+    factor: f32,
+    /// The tick's orders so far, and what could not be carried out.
+    commands: Vec<DispatchCommand>,
+    invalid: u64,
     canvas: Canvas,
     calendar: [f32; 4],
     mismatch: MismatchMap,
@@ -61,10 +73,15 @@ struct Decision {
 /// The outcome of one agents step.
 #[derive(Debug, Clone, PartialEq)]
 pub struct AgentsStep {
-    /// Moves issued.
+    /// Moves issued (in sequential mode: by this step's vehicle).
     pub moves: u64,
     /// Masked moves (the vehicle stays) and orders the Dispatch stage dropped.
     pub invalid_commands: u64,
+    /// Whether the simulation advanced (always in parallel mode; in sequential mode after
+    /// the tick's last vehicle).
+    pub advanced: bool,
+    /// The tick's orders, as the Dispatch stage received them (when it advanced).
+    pub commands: Vec<DispatchCommand>,
     /// The day is over; `final_rewards` holds what the last deciders earned since.
     pub terminated: bool,
     /// At the end of the day: (vehicle, reward since its last decision) of the vehicles
@@ -86,11 +103,13 @@ pub struct VehicleAgents {
     ledger: reward::Ledger<()>,
     decision: Option<Decision>,
     last_deciders: Vec<VehicleId>,
+    sequential: bool,
 }
 
 impl VehicleAgents {
     /// Agents for `config` on `scenario` (the synthetic city of each episode's seed if
-    /// None). Call [`VehicleAgents::reset`] first.
+    /// None), acting together at each tick (see [`VehicleAgents::sequential`]). Call
+    /// [`VehicleAgents::reset`] first.
     pub fn new(config: SimConfig, scenario: Option<Scenario>) -> Result<Self, EnvError> {
         let scaling = Scaling::of(config.dqn.feature_scale, config.dqn.feature_constant);
         Ok(VehicleAgents {
@@ -106,7 +125,15 @@ impl VehicleAgents {
             ledger: reward::Ledger::default(),
             decision: None,
             last_deciders: Vec::new(),
+            sequential: false,
         })
+    }
+
+    /// The same agents deciding one after another within a tick, each seeing the maps
+    /// updated by the moves before it (the module docs).
+    pub fn sequential(mut self, on: bool) -> Self {
+        self.sequential = on;
+        self
     }
 
     /// The fleet size (agents are vehicles `0..fleet`).
@@ -184,7 +211,12 @@ impl VehicleAgents {
                 Some(Decision {
                     now_s: now,
                     agents,
+                    next: 0,
                     canvas: Canvas::build(&maps, layout.rows, layout.cols),
+                    maps,
+                    factor,
+                    commands: Vec::new(),
+                    invalid: 0,
                     calendar: obs.calendar.cyclic(),
                     mismatch: MismatchMap::new(obs.idle_per_cell, obs.forecast_per_cell),
                     sensible,
@@ -197,9 +229,16 @@ impl VehicleAgents {
         }
     }
 
-    /// The vehicles due now, in id order (empty once the day is over).
+    /// The vehicles to decide now, in id order (in sequential mode the one whose turn it
+    /// is; empty once the day is over).
     pub fn agents(&self) -> &[Agent] {
-        self.decision.as_ref().map_or(&[], |d| &d.agents)
+        self.decision.as_ref().map_or(&[], |d| {
+            if self.sequential {
+                &d.agents[d.next..d.next + 1]
+            } else {
+                &d.agents
+            }
+        })
     }
 
     /// Whether the episode has ended.
@@ -215,11 +254,12 @@ impl VehicleAgents {
         let (Some(d), Some(layout)) = (self.decision.as_ref(), self.layout.as_ref()) else {
             return;
         };
-        let n = d.agents.len();
+        let agents = self.agents();
+        let n = agents.len();
         main.reserve(n * MAIN_LEN);
         aux.reserve(n * AUX_LEN);
         mask.reserve(n * ACTIONS);
-        for a in &d.agents {
+        for a in agents {
             let (row, col) = layout.row_col(a.region);
             d.canvas.append_crop(row, col, main);
             let sensible = d.sensible[a.region]
@@ -232,14 +272,17 @@ impl VehicleAgents {
         }
     }
 
-    /// Carries out one action per due vehicle (`actions[k]` for the `k`-th agent; a
-    /// vehicle without one stays) and runs to the next tick with a vehicle due.
+    /// Carries out one action per vehicle of [`VehicleAgents::agents`] (`actions[k]` for
+    /// the `k`-th; `None`: it stays) and runs to the next tick with a vehicle due (in
+    /// sequential mode: shows the tick's next vehicle the updated maps, or runs on after
+    /// the last).
     pub fn step(&mut self, actions: &[Option<usize>]) -> Result<AgentsStep, EnvError> {
+        let expected = self.agents().len();
         let mut d = self.decision.take().ok_or(EnvError::ResetNeeded)?;
-        if actions.len() != d.agents.len() {
+        if actions.len() != expected {
             self.decision = Some(d);
             return Err(EnvError::Shape {
-                expected: self.agents().len(),
+                expected,
                 what: "one per agent due".into(),
                 got: actions.len(),
             });
@@ -250,48 +293,27 @@ impl VehicleAgents {
                 "move {a}: expected an index in 0..{ACTIONS}"
             )));
         }
-        let layout = self.layout.as_ref().expect("reset builds the layout");
-        let mut commands = Vec::new();
-        let mut invalid = 0u64;
-        for (agent, action) in d.agents.iter().zip(actions) {
-            let vid = agent.vehicle as usize;
-            let action = action.unwrap_or(STAY);
-            self.last_decision[vid] = d.now_s;
-            let sensible = d.sensible[agent.region].expect("filled for every agent");
-            let action = if sensible[action] {
-                action
-            } else {
-                invalid += 1;
-                STAY
-            };
-            self.ledger.decide(vid, d.now_s, (), action);
-            if action == STAY {
-                continue;
-            }
-            let target = layout
-                .target(agent.region, action)
-                .expect("sensible moves stay on the map");
-            let Some(dst) = d
-                .mismatch
-                .target_cell(&layout.regions.cells_of(target as u32))
-            else {
-                continue;
-            };
-            d.mismatch.move_vehicle(agent.cell, dst);
-            commands.push(DispatchCommand {
-                vehicle: agent.vehicle,
-                target: self
-                    .episode
-                    .scenario
-                    .as_ref()
-                    .expect("an episode is under way")
-                    .grid
-                    .center(dst),
-            });
-            self.ledger.dispatched(vid, d.now_s);
+        let (before_moves, before_invalid) = (d.commands.len(), d.invalid);
+        for (k, action) in actions.iter().enumerate() {
+            let agent = d.agents[d.next + k];
+            self.decide(&mut d, agent, action.unwrap_or(STAY));
         }
-        let moves = commands.len() as u64;
-        self.episode.mailbox.post(commands);
+        d.next += actions.len();
+        let moves = (d.commands.len() - before_moves) as u64;
+        let mut invalid = d.invalid - before_invalid;
+        if d.next < d.agents.len() {
+            self.decision = Some(d);
+            return Ok(AgentsStep {
+                moves,
+                invalid_commands: invalid,
+                advanced: false,
+                commands: Vec::new(),
+                terminated: false,
+                final_rewards: Vec::new(),
+            });
+        }
+        let commands = std::mem::take(&mut d.commands);
+        self.episode.mailbox.post(commands.clone());
         let before = self.episode.sim()?.totals().invalid_commands;
         self.last_deciders = d.agents.iter().map(|a| a.vehicle).collect();
         self.advance()?;
@@ -309,9 +331,65 @@ impl VehicleAgents {
         Ok(AgentsStep {
             moves,
             invalid_commands: invalid,
+            advanced: true,
+            commands,
             terminated,
             final_rewards,
         })
+    }
+
+    /// One vehicle's decision: a masked move is invalid (it stays); a move goes to the
+    /// target region's lowest-η cell and, in sequential mode, updates the maps the next
+    /// vehicle reads.
+    fn decide(&mut self, d: &mut Decision, agent: Agent, action: usize) {
+        let layout = self.layout.as_ref().expect("reset builds the layout");
+        let vid = agent.vehicle as usize;
+        self.last_decision[vid] = d.now_s;
+        let sensible = d.sensible[agent.region].expect("filled for every agent");
+        let action = if sensible[action] {
+            action
+        } else {
+            d.invalid += 1;
+            STAY
+        };
+        self.ledger.decide(vid, d.now_s, (), action);
+        if action == STAY {
+            return;
+        }
+        let target = layout
+            .target(agent.region, action)
+            .expect("sensible moves stay on the map");
+        let Some(dst) = d
+            .mismatch
+            .target_cell(&layout.regions.cells_of(target as u32))
+        else {
+            return;
+        };
+        d.mismatch.move_vehicle(agent.cell, dst);
+        d.commands.push(DispatchCommand {
+            vehicle: agent.vehicle,
+            target: self
+                .episode
+                .scenario
+                .as_ref()
+                .expect("an episode is under way")
+                .grid
+                .center(dst),
+        });
+        self.ledger.dispatched(vid, d.now_s);
+        if self.sequential {
+            features::apply_move(
+                &mut d.maps,
+                layout,
+                agent.region,
+                target,
+                d.factor,
+                |_, _, _| {},
+            );
+            for f in features::MOVED_FEATURES {
+                d.canvas.refill(&d.maps, layout.rows, layout.cols, f);
+            }
+        }
     }
 }
 

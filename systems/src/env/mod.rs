@@ -21,6 +21,12 @@
 //! counted in `invalid_commands`. The reward of a step is λ (`dispatch.lambda`) × requests
 //! matched during the step − the planned minutes of the moves the step ordered (as RHC's
 //! objective prices a dispatch).
+//!
+//! The observation also carries the vehicle table ([`VehicleTable`]: id, position, region,
+//! state, when each vehicle is next free). Besides the flow matrix, [`FleetEnv::step_targets`]
+//! takes one target region per vehicle (or none): a vehicle sent to another region goes to
+//! its lowest-η cell; an order the Dispatch stage refuses (a vehicle carrying or fetching a
+//! passenger) or an unreachable target region is counted in `invalid_commands`.
 
 pub mod agents;
 
@@ -148,6 +154,37 @@ pub struct RegionObservation {
     pub calendar: [f32; 4],
     /// The decision instant, simulated seconds.
     pub now_s: i64,
+    /// Every vehicle, by id.
+    pub vehicles: VehicleTable,
+}
+
+/// The fleet as columns, one entry per vehicle in id order.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct VehicleTable {
+    /// Vehicle ids (`0..fleet`).
+    pub id: Vec<u32>,
+    /// Positions, local metres (x east, y north).
+    pub position: Vec<[f32; 2]>,
+    /// Dispatch regions of the positions (the observation maps' and actions' ids).
+    pub region: Vec<u32>,
+    /// States: 0 idle, 1 dispatched, 2 en route to a pickup, 3 occupied.
+    pub state: Vec<u8>,
+    /// When each is next free (now if idle), simulated seconds.
+    pub available_at_s: Vec<f64>,
+}
+
+impl VehicleTable {
+    /// The table of a policy observation.
+    pub fn of(obs: &FleetObservation<'_>) -> Self {
+        let vs = obs.vehicles;
+        VehicleTable {
+            id: vs.iter().map(|v| v.id).collect(),
+            position: vs.iter().map(|v| [v.pos.x, v.pos.y]).collect(),
+            region: vs.iter().map(|v| obs.regions.region_of(v.pos)).collect(),
+            state: vs.iter().map(|v| v.state.index() as u8).collect(),
+            available_at_s: vs.iter().map(|v| v.free_at_s).collect(),
+        }
+    }
 }
 
 impl RegionObservation {
@@ -168,6 +205,7 @@ impl RegionObservation {
             time_of_day: (obs.calendar.hour / 24.0).clamp(0.0, 1.0 - f32::EPSILON),
             calendar: obs.calendar.cyclic(),
             now_s: obs.now_s,
+            vehicles: VehicleTable::of(obs),
         }
     }
 }
@@ -276,7 +314,47 @@ impl FleetEnv {
                 k % n
             )));
         }
-        let (commands, mut invalid) = sim.observe(|obs| flow_commands(layout, obs, flow));
+        let (commands, invalid) = sim.observe(|obs| flow_commands(layout, obs, flow));
+        self.carry_out(commands, invalid)
+    }
+
+    /// Carries out one order per vehicle (`targets[id]`: a region id, or `None` to leave
+    /// it be; its own region: stay) and runs to the next decision point. A vehicle sent
+    /// to another region goes to that region's lowest-η cell.
+    pub fn step_targets(&mut self, targets: &[Option<usize>]) -> Result<FleetStep, EnvError> {
+        let layout = self.layout.as_ref().ok_or(EnvError::ResetNeeded)?;
+        let n = layout.regions.len();
+        let sim = self.episode.sim()?;
+        let fleet = sim.observe(|o| o.vehicles.len());
+        if targets.len() != fleet {
+            return Err(EnvError::Shape {
+                expected: fleet,
+                what: "one target per vehicle".into(),
+                got: targets.len(),
+            });
+        }
+        if let Some((v, t)) = targets
+            .iter()
+            .enumerate()
+            .find_map(|(v, t)| t.filter(|&t| t >= n).map(|t| (v, t)))
+        {
+            return Err(EnvError::Value(format!(
+                "target of vehicle {v} = {t}: expected a region id in 0..{n} (or none)"
+            )));
+        }
+        let (commands, invalid) = sim.observe(|obs| target_commands(layout, obs, targets));
+        self.carry_out(commands, invalid)
+    }
+
+    /// Posts `commands`, completes the decision tick, prices the moves it carried out and
+    /// runs to the next decision point; `invalid` counts what the action asked for and
+    /// could not be ordered.
+    fn carry_out(
+        &mut self,
+        commands: Vec<DispatchCommand>,
+        mut invalid: u64,
+    ) -> Result<FleetStep, EnvError> {
+        let sim = self.episode.sim()?;
         let now = sim.observe(|o| o.now_s) as f64;
         let moves = commands.len() as u64;
         self.episode.mailbox.post(commands);
@@ -313,6 +391,42 @@ impl FleetEnv {
     pub fn terminated(&self) -> bool {
         self.episode.done
     }
+}
+
+/// The commands per-vehicle targets ask for, and how many cannot be ordered (a target
+/// region the roads do not reach). Whether the vehicle may be dispatched is the Dispatch
+/// stage's to decide (it counts what it drops).
+fn target_commands(
+    layout: &RegionLayout,
+    obs: &FleetObservation<'_>,
+    targets: &[Option<usize>],
+) -> (Vec<DispatchCommand>, u64) {
+    let mut mismatch = MismatchMap::new(obs.idle_per_cell, obs.forecast_per_cell);
+    let mut commands = Vec::new();
+    let mut invalid = 0u64;
+    for (v, target) in obs.vehicles.iter().zip(targets) {
+        let Some(j) = *target else { continue };
+        if j == layout.regions.region_of(v.pos) as usize {
+            continue;
+        }
+        if layout.table_index[j].is_none() {
+            invalid += 1;
+            continue;
+        }
+        let Some(dst) = mismatch.target_cell(&layout.regions.cells_of(j as u32)) else {
+            invalid += 1;
+            continue;
+        };
+        // η counts idle vehicles: only an idle vehicle's move changes the supply.
+        if v.state == VehicleStateKind::Idle {
+            mismatch.move_vehicle(v.cell, dst);
+        }
+        commands.push(DispatchCommand {
+            vehicle: v.id,
+            target: obs.grid.center(dst),
+        });
+    }
+    (commands, invalid)
 }
 
 /// The commands a flow matrix asks for, and how many of its vehicles cannot be sent.

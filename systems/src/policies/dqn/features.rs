@@ -187,6 +187,46 @@ impl RegionMaps {
     }
 }
 
+/// The exact sequential update of Algorithm 2 for a vehicle moving from `region` to
+/// `target` at congestion `factor`: it leaves `region` now (idle and supply now, in 15 and
+/// in 30 minutes, −1) and counts in `target`'s supply in 15 / 30 minutes if the drive is
+/// that short. `changed(feature, region, change)` hears each scaled change (the exact
+/// mode's bounds follow them). Shared by the `dqn` policy and the sequential agents env.
+pub fn apply_move(
+    maps: &mut RegionMaps,
+    layout: &RegionLayout,
+    region: usize,
+    target: usize,
+    factor: f32,
+    mut changed: impl FnMut(usize, usize, f64),
+) {
+    let travel_s = layout.table_index[region]
+        .zip(layout.table_index[target])
+        .map_or(f32::INFINITY, |(a, b)| layout.table.get(a, b) * factor);
+    let mut add = |feature: usize, at: usize, count: f32| {
+        let before = maps.maps[feature][at];
+        maps.add(feature, at, count);
+        changed(
+            feature,
+            at,
+            f64::from(maps.maps[feature][at]) - f64::from(before),
+        );
+    };
+    add(SUPPLY_0, region, -1.0);
+    add(SUPPLY_15, region, -1.0);
+    add(SUPPLY_30, region, -1.0);
+    add(IDLE, region, -1.0);
+    if travel_s <= 900.0 {
+        add(SUPPLY_15, target, 1.0);
+    }
+    if travel_s <= 1800.0 {
+        add(SUPPLY_30, target, 1.0);
+    }
+}
+
+/// The features a move changes (the canvas planes to refill after one).
+pub const MOVED_FEATURES: [usize; 4] = [SUPPLY_0, SUPPLY_15, SUPPLY_30, IDLE];
+
 /// The padded canvas of the 15 main planes: `(15, rows + 22, cols + 22)`, row-major.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Canvas {

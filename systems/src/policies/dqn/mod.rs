@@ -39,10 +39,7 @@ pub mod train;
 
 use crate::placement::MismatchMap;
 use crate::policies::PolicyBuildError;
-use features::{
-    Canvas, IDLE, MAIN_FEATURES, RegionLayout, RegionMaps, SUPPLY_0, SUPPLY_15, SUPPLY_30, Scaling,
-    aux_planes,
-};
+use features::{Canvas, MAIN_FEATURES, RegionLayout, RegionMaps, Scaling, aux_planes};
 use movi_engine::components::VehicleId;
 use movi_engine::config::{SimConfig, VehicleStateKind};
 use movi_engine::policy::{DispatchCommand, DispatchPolicy, FleetObservation, PolicyError};
@@ -426,7 +423,7 @@ impl Dqn {
             () => {
                 if canvas_stale {
                     // Moves change the supply and idle maps, never the forecast.
-                    for f in [SUPPLY_0, SUPPLY_15, SUPPLY_30, IDLE] {
+                    for f in features::MOVED_FEATURES {
                         canvas.refill(&maps, layout.rows, layout.cols, f);
                     }
                     canvas_stale = false;
@@ -578,30 +575,21 @@ impl Dqn {
             }
             tick.moves += 1;
             // The exact sequential update: the vehicle leaves now and arrives later.
-            let travel_s = layout.table_index[region]
-                .zip(layout.table_index[target])
-                .map_or(f32::INFINITY, |(a, b)| layout.table.get(a, b) * factor);
             if certifier.is_some() {
                 canvas_stale = true;
             }
-            let mut add = |feature: usize, at: usize, count: f32| {
-                let before = maps.maps[feature][at];
-                maps.add(feature, at, count);
-                if let (Some(tr), Some(cert)) = (tracker.as_mut(), certifier.as_ref()) {
-                    let change = f64::from(maps.maps[feature][at]) - f64::from(before);
-                    tr.changed(cert, feature, at, change);
-                }
-            };
-            add(SUPPLY_0, region, -1.0);
-            add(SUPPLY_15, region, -1.0);
-            add(SUPPLY_30, region, -1.0);
-            add(IDLE, region, -1.0);
-            if travel_s <= 900.0 {
-                add(SUPPLY_15, target, 1.0);
-            }
-            if travel_s <= 1800.0 {
-                add(SUPPLY_30, target, 1.0);
-            }
+            features::apply_move(
+                &mut maps,
+                layout,
+                region,
+                target,
+                factor,
+                |f, at, change| {
+                    if let (Some(tr), Some(cert)) = (tracker.as_mut(), certifier.as_ref()) {
+                        tr.changed(cert, f, at, change);
+                    }
+                },
+            );
             if certifier.is_some() {
                 continue;
             }

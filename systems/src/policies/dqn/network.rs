@@ -304,6 +304,53 @@ pub fn adopt_lambda(
     }))
 }
 
+/// Whether a TOML configuration document sets `dispatch.lambda` itself (then λ is the
+/// run's, not the network's). Text that is not TOML sets nothing; parsing the config
+/// reports it.
+pub fn lambda_set_in_toml(text: &str) -> bool {
+    toml::from_str::<toml::Table>(text)
+        .is_ok_and(|t| t.get("dispatch").and_then(|d| d.get("lambda")).is_some())
+}
+
+/// Readies a `dqn` or `dqn-star` run on the scenario stamped `here` (`movi run`, sweeps,
+/// `movi.run`): adopts the network's λ unless λ was set `explicit`ly, then checks the
+/// network against the run. Returns lines to tell the user (the λ adopted, warnings about
+/// old checkpoints or a shipped network that learned another city). Other policies: nothing.
+pub fn prepare_run(
+    config: &mut SimConfig,
+    explicit: bool,
+    here: Option<&ScenarioStamp>,
+) -> Result<Vec<String>, PolicyBuildError> {
+    if !config.dispatch.policy.starts_with("dqn") {
+        return Ok(Vec::new());
+    }
+    let mut notes = Vec::new();
+    if !explicit && let Some((l, source)) = adopt_lambda(config, here)? {
+        notes.push(format!(
+            "λ = {l}, the λ the Q-network {source} was trained with"
+        ));
+    }
+    let (_, warnings) = load_checked(config, here)?;
+    notes.extend(warnings.into_iter().map(|w| format!("warning: {w}")));
+    Ok(notes)
+}
+
+/// The stamp `models.dqn = "auto"` chooses a shipped network by, for a run of `config` on
+/// `scenario_dir` (or the synthetic city): `None` unless the run is a DQN on `auto` (the
+/// stamp of a prepared scenario costs loading it).
+pub fn auto_stamp(
+    config: &SimConfig,
+    scenario_dir: Option<&std::path::Path>,
+) -> Result<Option<ScenarioStamp>, crate::SystemsError> {
+    if !config.dispatch.policy.starts_with("dqn") || model_path(config) != "auto" {
+        return Ok(None);
+    }
+    Ok(Some(match scenario_dir {
+        Some(dir) => ScenarioStamp::of(&movi_engine::prepared::load(dir, config)?),
+        None => ScenarioStamp::of_synthetic(config)?,
+    }))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
