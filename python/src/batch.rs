@@ -6,7 +6,7 @@ use crate::{ConfigError, MoviError, engine_err, guarded, lambda_explicit, parse_
 use movi_engine::ingest::clean::CleaningRules;
 use movi_engine::prepared::{self, CellSpec, DateWindow, PrepareSpec};
 use movi_systems::BuildInfo;
-use movi_systems::sweep::{self, SweepError};
+use movi_systems::sweep::{self as sw, SweepError};
 use pyo3::prelude::*;
 use std::path::PathBuf;
 
@@ -102,7 +102,7 @@ pub fn sweep(
     let base = guarded(|| parse_config(kind, text))?;
     let axes = axes
         .iter()
-        .map(|a| sweep::parse_axis(a))
+        .map(|a| sw::parse_axis(a))
         .collect::<Result<Vec<_>, _>>()
         .map_err(sweep_err)?;
     let explicit = axes.iter().any(|a| a.key == "dispatch.lambda") || lambda_explicit(kind, text)?;
@@ -112,8 +112,8 @@ pub fn sweep(
     };
     py.detach(|| {
         guarded(|| {
-            let mut points = sweep::points(&base, &policies, &axes, seeds).map_err(sweep_err)?;
-            let notes = sweep::prepare_dqn(&mut points, explicit, scenario.as_deref())
+            let mut points = sw::points(&base, &policies, &axes, seeds).map_err(sweep_err)?;
+            let notes = sw::prepare_dqn(&mut points, explicit, scenario.as_deref())
                 .map_err(sweep_err)?;
             let dirs = points
                 .iter()
@@ -125,7 +125,7 @@ pub fn sweep(
             let jobs =
                 jobs.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
             let (ran, skipped) =
-                sweep::run_points(&points, &out, scenario.as_deref(), jobs, &build, &|| {})
+                sw::run_points(&points, &out, scenario.as_deref(), jobs, &build, &|| {})
                     .map_err(sweep_err)?;
             Ok((ran, skipped, notes, dirs))
         })
