@@ -113,8 +113,8 @@ pub fn sweep(
     py.detach(|| {
         guarded(|| {
             let mut points = sw::points(&base, &policies, &axes, seeds).map_err(sweep_err)?;
-            let notes = sw::prepare_dqn(&mut points, explicit, scenario.as_deref())
-                .map_err(sweep_err)?;
+            let notes =
+                sw::prepare_dqn(&mut points, explicit, scenario.as_deref()).map_err(sweep_err)?;
             let dirs = points
                 .iter()
                 .map(|p| p.rel_dir.display().to_string())
