@@ -149,3 +149,16 @@ def test_dqn_sweep_adopts_the_networks_lambda(tmp_path):
     )
     assert res.summary["lambda"].to_list() == [10.0]
     assert any("λ = 10" in n for n in res.notes)
+
+
+def test_sweep_point_is_the_run_of_its_config(tmp_path):
+    """Without the CLI: a sweep point's tables are movi.run's for the point's config."""
+    res = movi.sweep(sweep_config(), set={"fleet": [40]}, out=tmp_path / "sw")
+    c = sweep_config()
+    c["fleet"]["size"] = 40
+    c["seed"] = 1  # a sweep's seeds are 1..=N
+    movi.run(c, out=tmp_path / "run")
+    for table in ["summary", "timeseries", "requests", "vehicles"]:
+        a = (tmp_path / "sw" / res.points[0] / f"{table}.parquet").read_bytes()
+        b = (tmp_path / "run" / f"{table}.parquet").read_bytes()
+        assert a == b, table
