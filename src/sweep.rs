@@ -4,7 +4,7 @@
 use anyhow::Result;
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use movi_systems::BuildInfo;
-pub use movi_systems::sweep::{MAX_SEEDS, Point, parse_axis, points, prepare_dqn};
+pub use movi_systems::sweep::{Point, parse_axis, points, prepare_dqn};
 use std::io::IsTerminal;
 use std::path::Path;
 
