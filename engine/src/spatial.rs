@@ -159,7 +159,9 @@ mod tests {
     fn rings_cover_each_cell_once() {
         let mut seen = std::collections::HashSet::new();
         for r in 0..4 {
-            for_each_ring_cell(0, 0, r, |x, y| assert!(seen.insert((x, y)), "{x} {y} twice"));
+            for_each_ring_cell(0, 0, r, |x, y| {
+                assert!(seen.insert((x, y)), "{x} {y} twice")
+            });
         }
         assert_eq!(seen.len(), 49);
     }
