@@ -38,8 +38,21 @@ use rand_chacha::ChaCha8Rng;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
-/// Side of a matching-index bucket, metres.
+/// Largest side of a matching-index bucket, metres.
 const MATCH_BUCKET_M: f32 = 500.0;
+
+/// Smallest side of a matching-index bucket, metres.
+const MATCH_BUCKET_MIN_M: f32 = 150.0;
+
+/// Side of the matching index's buckets for `fleet` vehicles over `area_m2`: about one
+/// vehicle per bucket (three times the mean spacing), between 150 and 500 m. A fixed 500 m
+/// made each nearest-vehicle search scan k times more vehicles at k times the density
+/// (matching grew 18–21× from 1× to 10× the paper's city, `benches/scaling.sh`). The answer
+/// does not depend on the size: the search is exact and ties go to the smaller id.
+fn match_bucket_m(fleet: usize, area_m2: f32) -> f32 {
+    let spacing = (area_m2 / fleet.max(1) as f32).sqrt();
+    (3.0 * spacing).clamp(MATCH_BUCKET_MIN_M, MATCH_BUCKET_M)
+}
 
 /// `n` positions of uniformly drawn road nodes, or without a road network of uniformly
 /// drawn land cells' centres.
@@ -259,10 +272,11 @@ impl<'a> SimulationBuilder<'a> {
         });
         world.insert_resource(VehicleEntities(ids));
         world.insert_resource(TripFeed { trips, cursor: 0 });
+        let extent = grid.max() - grid.min;
         world.insert_resource(MatchIndex(BucketIndex::new(
             grid.min,
             grid.max(),
-            MATCH_BUCKET_M,
+            match_bucket_m(fleet, extent.x * extent.y),
         )));
         world.insert_resource(RunFault::default());
         world.insert_resource(Demand(demand));
@@ -460,5 +474,22 @@ impl Simulation {
             }
         }
         Ok(outcome)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::match_bucket_m;
+
+    #[test]
+    fn match_buckets_shrink_with_density_within_their_bounds() {
+        // The synthetic city's 100 km²: 500 m at the paper's 8000 vehicles' density is not
+        // reached (3 × 112 m), 150 m at ten times it.
+        let area = 1e8;
+        assert_eq!(match_bucket_m(800, area), 500.0);
+        assert!((match_bucket_m(8000, area) - 335.4).abs() < 0.1);
+        assert_eq!(match_bucket_m(80_000, area), 150.0);
+        assert_eq!(match_bucket_m(0, area), 500.0);
+        assert_eq!(match_bucket_m(10, 0.0), 150.0);
     }
 }
