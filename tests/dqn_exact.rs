@@ -93,7 +93,7 @@ fn bounds_decide_as_a_window_pass_per_move_with_an_untrained_network() {
 /// it applies the same move update between a tick's vehicles.
 #[test]
 fn sequential_agents_env_with_greedy_picks_orders_what_dqn_orders() {
-    use movi_models::qnet::{ACTIONS, AUX_PLANES, WindowNet};
+    use movi_models::qnet::{ACTIONS, WindowNet};
     use movi_systems::env::agents::VehicleAgents;
     let mut c = SimConfig::default();
     c.sim.duration_min = 120;
@@ -123,12 +123,7 @@ fn sequential_agents_env_with_greedy_picks_orders_what_dqn_orders() {
         env.observe_all(&mut main, &mut aux, &mut mask);
         let q_main = net.main_q(&main);
         let q: Vec<f32> = (0..ACTIONS)
-            .map(|a| {
-                q_main[a]
-                    + (0..AUX_PLANES.len())
-                        .map(|k| aux_w[k] * aux[k * ACTIONS + a])
-                        .sum::<f32>()
-            })
+            .map(|a| q_main[a] + dqn::aux_q(&aux_w, &aux, a))
             .collect();
         let pick = (0..ACTIONS)
             .filter(|&a| mask[a] == 1)

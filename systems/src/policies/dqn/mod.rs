@@ -53,6 +53,15 @@ use resume::PolicySnapshot;
 use std::sync::{Arc, Mutex};
 use train::Trainer;
 
+/// The auxiliary planes' part of move `a`'s Q-value: the network's aux head is linear in
+/// them, summed in plane order (the same order everywhere, so every caller gets the same
+/// bits). `aux` is `AUX_PLANES.len()` planes of `ACTIONS` values.
+pub fn aux_q(aux_w: &[f32], aux: &[f32], a: usize) -> f32 {
+    (0..AUX_PLANES.len())
+        .map(|k| aux_w[k] * aux[k * ACTIONS + a])
+        .sum::<f32>()
+}
+
 /// Counters of a run's decisions (`dqn_decisions.parquet` is one row per tick with any).
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct DecisionCounts {
@@ -479,9 +488,7 @@ impl Dqn {
                     tracker.get_or_insert_with(|| exact::Tracker::start(cert, layout, &canvas));
                 let mut aux_q = [0f32; ACTIONS];
                 for &a in &legal {
-                    aux_q[a] = (0..AUX_PLANES.len())
-                        .map(|k| aux_w[k] * aux[k * ACTIONS + a])
-                        .sum::<f32>();
+                    aux_q[a] = self::aux_q(&aux_w, &aux, a);
                 }
                 drew = true;
                 pick = if epsilon > 0.0 && rng.random::<f64>() < epsilon {
@@ -529,12 +536,7 @@ impl Dqn {
                 }
                 let q_main = cache.windows[region].as_ref().expect("just filled");
                 let q: Vec<f32> = (0..ACTIONS)
-                    .map(|a| {
-                        q_main[a]
-                            + (0..AUX_PLANES.len())
-                                .map(|k| aux_w[k] * aux[k * ACTIONS + a])
-                                .sum::<f32>()
-                    })
+                    .map(|a| q_main[a] + self::aux_q(&aux_w, &aux, a))
                     .collect();
                 if !drew && epsilon > 0.0 && rng.random::<f64>() < epsilon {
                     legal[rng.random_range(0..legal.len())]
