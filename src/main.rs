@@ -22,11 +22,12 @@ use movi_engine::output::SummaryRow;
 use movi_engine::prepared::{CellSpec, DateWindow, PrepareSpec};
 use movi_engine::scenario::Scenario;
 use movi_systems::policies::POLICY_NAMES;
-use movi_systems::{BuildInfo, run_to_dir};
+use movi_systems::{BuildInfo, RunEnd, run_to_dir_snapshotted};
 use std::io::IsTerminal;
 
 mod compare;
 mod network;
+mod resume;
 mod slurm;
 mod sweep;
 mod train;
@@ -237,6 +238,8 @@ struct SweepArgs {
     /// With --emit-slurm: the account the jobs are charged to (#SBATCH --account).
     #[arg(long, value_name = "NAME", requires = "emit_slurm")]
     slurm_account: Option<String>,
+    #[command(flatten)]
+    snapshots: resume::SnapshotArgs,
     /// No progress bar.
     #[arg(long, short)]
     quiet: bool,
@@ -278,6 +281,12 @@ struct RunArgs {
     /// Output directory (created if missing; existing result files are replaced).
     #[arg(long, short, default_value = "out/run")]
     out: PathBuf,
+    /// Continue the run in DIR from its snapshot (given the arguments it was started
+    /// with; another configuration is refused, naming the difference). DIR is the output.
+    #[arg(long, value_name = "DIR", conflicts_with = "out")]
+    resume: Option<PathBuf>,
+    #[command(flatten)]
+    snapshots: resume::SnapshotArgs,
     /// No progress bar and no summary on stdout.
     #[arg(long, short)]
     quiet: bool,
@@ -406,20 +415,41 @@ fn run(args: RunArgs) -> Result<()> {
         version: env!("CARGO_PKG_VERSION").to_string(),
         git_commit: Some(env!("MOVI_GIT_COMMIT").to_string()).filter(|s| !s.is_empty()),
     };
-    let report = run_to_dir(&config, &scenario, &args.out, &build, |clock| {
-        bar.inc(1);
+    let out = args.resume.as_ref().unwrap_or(&args.out);
+    let opts = resume::options(&args.snapshots, args.resume.is_some(), !args.quiet)?;
+    let end = run_to_dir_snapshotted(&config, &scenario, out, &build, None, &opts, |clock| {
+        bar.set_position(clock.tick);
         if clock.tick % 60 == 0 {
             bar.set_message(clock.datetime(clock.now).format("%a %H:%M").to_string());
         }
     })
-    .with_context(|| format!("running into {}", args.out.display()))?;
+    .with_context(|| format!("running into {}", out.display()))?;
     bar.finish_and_clear();
+    let report = match end {
+        RunEnd::Finished(report) => report,
+        RunEnd::Stopped { snapshot, tick, .. } => {
+            eprintln!(
+                "movi run: stopped by a signal after tick {tick}; snapshot {}. Continue with \
+                 the same arguments and --resume {} (exit code {})",
+                snapshot.display(),
+                out.display(),
+                resume::EXIT_STOPPED
+            );
+            std::process::exit(resume::EXIT_STOPPED);
+        }
+    };
     if !args.quiet {
-        print_summary(
-            &report.outcome.summary,
-            report.manifest.wall_seconds,
-            &args.out,
-        );
+        print_summary(&report.outcome.summary, report.manifest.wall_seconds, out);
+        let s = report.snapshots;
+        if s.taken > 0 {
+            println!(
+                "  snapshots         {} (last {:.1} MB in {:.3} s, slowest {:.3} s)",
+                s.taken,
+                s.last_bytes as f64 / 1e6,
+                s.last_seconds,
+                s.max_seconds
+            );
+        }
     }
     Ok(())
 }
@@ -562,20 +592,33 @@ fn sweep(args: SweepArgs) -> Result<()> {
         git_commit: Some(env!("MOVI_GIT_COMMIT").to_string()).filter(|s| !s.is_empty()),
     };
     let started = std::time::Instant::now();
-    let (ran, skipped) = sweep::run_points(
+    let snap = resume::options(&args.snapshots, false, false)?;
+    let r = sweep::run_points(
         &selected,
         &args.out,
         args.scenario.as_deref(),
         jobs,
         &build,
         args.quiet,
+        &snap,
     )?;
     println!(
-        "movi sweep: {} points into {} ({ran} run, {skipped} already complete) in {:.1} s",
+        "movi sweep: {} points into {} ({} run, {} already complete) in {:.1} s",
         selected.len(),
         args.out.display(),
+        r.ran,
+        r.skipped,
         started.elapsed().as_secs_f64()
     );
+    if r.stopped > 0 {
+        eprintln!(
+            "movi sweep: stopped by a signal: {} points left with snapshots or not started; \
+             the same command resumes them (exit code {})",
+            r.stopped,
+            resume::EXIT_STOPPED
+        );
+        std::process::exit(resume::EXIT_STOPPED);
+    }
     Ok(())
 }
 

@@ -8,8 +8,12 @@
 //! `OUT/slurm-logs/`. Resources are estimated per point from what is known before running
 //! (see [`Resources`]); the array asks for the largest point's. A point is atomic — its
 //! directory is cleared and rewritten by a rerun, and a finished one is skipped — so a
-//! task that Slurm requeues (`--requeue`: preemption, node failure) simply runs its point
-//! again; snapshots within a point are not there yet.
+//! task that Slurm requeues (`--requeue`: preemption, node failure) runs its point again.
+//! Within a point, a task resumes from the point's snapshot when it has one (`movi sweep`
+//! resumes a point directory holding a snapshot by itself): Slurm signals the batch
+//! shell 60 s before the time limit (`--signal=B:TERM@60`) and on preemption, the script
+//! passes SIGTERM on to movi, which writes a snapshot and exits with 75, and the script
+//! puts the task back in the queue (`scontrol requeue`) to go on from there.
 
 use crate::sweep::Point;
 use std::path::Path;
@@ -102,6 +106,7 @@ pub fn array_script(
          #SBATCH --mem={mem}M\n\
          #SBATCH --time={time}\n\
          #SBATCH --requeue\n\
+         #SBATCH --signal=B:TERM@60\n\
          #SBATCH --chdir={dir}\n\
          #SBATCH --output={logs}/%A_%a.log\n",
         last = points.len().saturating_sub(1),
@@ -119,11 +124,21 @@ pub fn array_script(
          #   sbatch --dependency=afterok:$jid THIS_FILE.collect\n\
          # Resources are the largest point's estimate (memory 1 GiB + 256 kB a vehicle; time\n\
          # 10x the measured speed of its policy, fleet and simulated minutes, at least 10 min).\n\
-         # A requeued task runs its point again from the start (a point is atomic).\n\
+         # SIGTERM (60 s before the time limit, or preemption) makes movi snapshot its point\n\
+         # and exit 75; the task is then requeued and resumes from the snapshot.\n\
          {header}\
-         set -euo pipefail\n\
+         set -uo pipefail\n\
          MOVI=${{MOVI:-{movi}}}\n\
-         exec \"$MOVI\" sweep {args} --point \"$SLURM_ARRAY_TASK_ID\"\n",
+         \"$MOVI\" sweep {args} --point \"$SLURM_ARRAY_TASK_ID\" &\n\
+         pid=$!\n\
+         trap 'kill -TERM \"$pid\" 2>/dev/null' TERM INT\n\
+         rc=0; wait \"$pid\" || rc=$?\n\
+         # A trapped signal interrupts wait: wait again until movi has written its snapshot.\n\
+         while kill -0 \"$pid\" 2>/dev/null; do rc=0; wait \"$pid\" || rc=$?; done\n\
+         if [ \"$rc\" -eq 75 ]; then\n\
+         \x20 scontrol requeue \"${{SLURM_ARRAY_JOB_ID}}_${{SLURM_ARRAY_TASK_ID}}\" && exit 0\n\
+         fi\n\
+         exit \"$rc\"\n",
         n = points.len(),
         movi = shell_quote(&movi.display().to_string()),
         args = quoted.join(" ")
@@ -280,7 +295,14 @@ mod tests {
         );
         assert!(s.contains("MOVI=${MOVI:-/opt/movi/bin/movi}"), "{s}");
         assert!(
-            s.contains("exec \"$MOVI\" sweep --policy none,rhc --out 'my sweep' --point"),
+            s.contains("\"$MOVI\" sweep --policy none,rhc --out 'my sweep' --point"),
+            "{s}"
+        );
+        // Stopped with a snapshot (exit 75) on SIGTERM, then requeued to resume.
+        assert!(s.contains("#SBATCH --signal=B:TERM@60\n"), "{s}");
+        assert!(s.contains("trap 'kill -TERM \"$pid\" 2>/dev/null' TERM"), "{s}");
+        assert!(
+            s.contains("if [ \"$rc\" -eq 75 ]; then\n  scontrol requeue"),
             "{s}"
         );
         let c = collect_script(

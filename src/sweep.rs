@@ -15,7 +15,7 @@ use anyhow::{Context, Result, bail};
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use movi_engine::config::SimConfig;
 use movi_engine::scenario::Scenario;
-use movi_systems::{BuildInfo, run_to_dir};
+use movi_systems::{BuildInfo, RunEnd, SnapshotOptions, run_to_dir_snapshotted};
 use rayon::prelude::*;
 use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
@@ -217,7 +217,57 @@ pub fn is_done(dir: &Path, config: &SimConfig) -> bool {
         && movi_engine::manifest::verify_run_dir(dir, true).is_none()
 }
 
-/// Runs the given points with `jobs` threads; returns (ran, skipped).
+/// What [`run_points`] did.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Ran {
+    /// Points run to the end.
+    pub ran: usize,
+    /// Points already complete.
+    pub skipped: usize,
+    /// Points stopped by a signal (with a snapshot) or not started after one.
+    pub stopped: usize,
+}
+
+/// One point: resumed from its snapshot if it has one (a snapshot another configuration
+/// left is set aside: the point starts afresh), else run from the start.
+fn run_point(
+    p: &Point,
+    dir: &Path,
+    scenario_dir: Option<&Path>,
+    build: &BuildInfo,
+    snap: &SnapshotOptions,
+) -> Result<RunEnd> {
+    let scenario = Scenario::for_run(&p.config, scenario_dir)?;
+    let resume = movi_systems::run::snapshot_path(dir).is_file()
+        && !movi_systems::run::run_is_complete(dir);
+    let opts = |resume| SnapshotOptions {
+        resume,
+        ..snap.clone()
+    };
+    if resume {
+        match run_to_dir_snapshotted(&p.config, &scenario, dir, build, None, &opts(true), |_| {})
+        {
+            Ok(end) => return Ok(end),
+            Err(movi_systems::SystemsError::Engine(e @ movi_engine::EngineError::Snapshot { .. })) => {
+                eprintln!("movi sweep: point {}: {e}; running it from the start", p.index);
+            }
+            Err(e) => return Err(e.into()),
+        }
+    }
+    Ok(run_to_dir_snapshotted(
+        &p.config,
+        &scenario,
+        dir,
+        build,
+        None,
+        &opts(false),
+        |_| {},
+    )?)
+}
+
+/// Runs the given points with `jobs` threads, with snapshots as `snap` says (a point
+/// holding a snapshot resumes from it); a set stop flag stops the running points with a
+/// snapshot and starts no more.
 pub fn run_points(
     points: &[Point],
     out: &Path,
@@ -225,7 +275,8 @@ pub fn run_points(
     jobs: usize,
     build: &BuildInfo,
     quiet: bool,
-) -> Result<(usize, usize)> {
+    snap: &SnapshotOptions,
+) -> Result<Ran> {
     let bar = ProgressBar::new(points.len() as u64);
     if quiet || !std::io::stderr().is_terminal() {
         bar.set_draw_target(ProgressDrawTarget::hidden());
@@ -235,6 +286,12 @@ pub fn run_points(
             .expect("valid template"),
     );
     let skipped = AtomicUsize::new(0);
+    let stopped = AtomicUsize::new(0);
+    let stop_set = || {
+        snap.stop
+            .as_ref()
+            .is_some_and(|s| s.load(Ordering::SeqCst))
+    };
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(jobs.max(1))
         .build()
@@ -249,8 +306,13 @@ pub fn run_points(
                         skipped.fetch_add(1, Ordering::Relaxed);
                         return Ok(());
                     }
-                    let scenario = Scenario::for_run(&p.config, scenario_dir)?;
-                    run_to_dir(&p.config, &scenario, &dir, build, |_| {})?;
+                    if stop_set() {
+                        stopped.fetch_add(1, Ordering::Relaxed);
+                        return Ok(());
+                    }
+                    if let RunEnd::Stopped { .. } = run_point(p, &dir, scenario_dir, build, snap)? {
+                        stopped.fetch_add(1, Ordering::Relaxed);
+                    }
                     Ok(())
                 })();
                 bar.inc(1);
@@ -270,5 +332,10 @@ pub fn run_points(
         );
     }
     let skipped = skipped.load(Ordering::Relaxed);
-    Ok((points.len() - skipped, skipped))
+    let stopped = stopped.load(Ordering::Relaxed);
+    Ok(Ran {
+        ran: points.len() - skipped - stopped,
+        skipped,
+        stopped,
+    })
 }

@@ -124,7 +124,10 @@ fn list_point_resume_and_slurm() {
         s.contains("#SBATCH --requeue") && s.contains("#SBATCH --mem="),
         "{s}"
     );
-    let exec = s.lines().find(|l| l.starts_with("exec ")).unwrap();
+    let exec = s
+        .lines()
+        .find(|l| l.starts_with("\"$MOVI\" sweep"))
+        .unwrap();
     assert!(!exec.contains("--emit-slurm"), "{exec}");
     // The collection job, and the log directory Slurm will not create itself.
     let collect = std::fs::read_to_string(dir.join("array.sh.collect")).unwrap();

@@ -75,7 +75,7 @@ impl VehicleStatus {
 pub struct Motion(pub Option<Trajectory>);
 
 /// A leg being driven: points with absolute times.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Trajectory {
     /// Points, local metres (at least two).
     pub points: Vec<Vec2>,
@@ -190,7 +190,7 @@ pub struct Request {
 }
 
 /// Where a request is in its life.
-#[derive(Component, Debug, Clone, Copy, PartialEq)]
+#[derive(Component, Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub enum RequestState {
     /// Arrived, not yet matched (only within the tick of arrival).
     Waiting,
@@ -218,7 +218,7 @@ pub struct Cell {
 }
 
 /// What the demand stage last observed and forecast in a cell.
-#[derive(Component, Debug, Clone, Copy, PartialEq, Default)]
+#[derive(Component, Debug, Clone, Copy, PartialEq, Default, serde::Serialize, serde::Deserialize)]
 pub struct CellCounts {
     /// Idle vehicles in the cell.
     pub idle: u32,

@@ -46,7 +46,7 @@ pub trait DemandModel: Send + Sync {
 pub struct Demand(pub Box<dyn DemandModel>);
 
 /// Observed and forecast demand, dense over the service grid, a resource.
-#[derive(Resource, Debug, Clone)]
+#[derive(Resource, Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct DemandMaps {
     /// Pickup cells of the requests that arrived during the current tick (filled by
     /// LoadRequests, folded into `recent` by InferDemand).

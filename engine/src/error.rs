@@ -46,6 +46,14 @@ pub enum EngineError {
         /// What failed.
         message: String,
     },
+    /// A snapshot cannot be restored here (foreign, truncated, another run's).
+    #[error("snapshot {path}: {message}")]
+    Snapshot {
+        /// The snapshot file.
+        path: PathBuf,
+        /// Why it is refused.
+        message: String,
+    },
     /// An input file is malformed or lacks something required.
     #[error("{path}: {message}")]
     Input {

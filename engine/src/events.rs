@@ -13,7 +13,9 @@ use bevy_ecs::prelude::*;
 use glam::Vec2;
 
 /// Why a request was rejected.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, serde::Serialize, serde::Deserialize,
+)]
 pub enum RejectReason {
     /// No matchable vehicle within `matching.max_pickup_km`.
     NoVehicleInRange,
@@ -32,7 +34,7 @@ impl RejectReason {
 }
 
 /// A request entered the world.
-#[derive(Message, Debug, Clone, Copy, PartialEq)]
+#[derive(Message, Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct RequestArrived {
     /// The trip.
     pub trip: Trip,
@@ -43,7 +45,7 @@ pub struct RequestArrived {
 }
 
 /// A request was matched to a vehicle.
-#[derive(Message, Debug, Clone, Copy, PartialEq)]
+#[derive(Message, Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct RequestAssigned {
     /// The request.
     pub request: RequestId,
@@ -58,7 +60,7 @@ pub struct RequestAssigned {
 }
 
 /// A request was rejected and left the world.
-#[derive(Message, Debug, Clone, Copy, PartialEq)]
+#[derive(Message, Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct RequestRejected {
     /// The request.
     pub request: RequestId,
@@ -69,7 +71,7 @@ pub struct RequestRejected {
 }
 
 /// A passenger boarded.
-#[derive(Message, Debug, Clone, Copy, PartialEq)]
+#[derive(Message, Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct PassengerPickedUp {
     /// The request.
     pub request: RequestId,
@@ -80,7 +82,7 @@ pub struct PassengerPickedUp {
 }
 
 /// A passenger alighted: the request's life is over.
-#[derive(Message, Debug, Clone, Copy, PartialEq)]
+#[derive(Message, Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct PassengerDroppedOff {
     /// The request.
     pub request: RequestId,
@@ -91,7 +93,7 @@ pub struct PassengerDroppedOff {
 }
 
 /// A vehicle was sent to a dispatch target.
-#[derive(Message, Debug, Clone, Copy, PartialEq)]
+#[derive(Message, Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct VehicleDispatched {
     /// The vehicle.
     pub vehicle: VehicleId,
@@ -106,7 +108,7 @@ pub struct VehicleDispatched {
 }
 
 /// A vehicle changed state (every change, at its exact time).
-#[derive(Message, Debug, Clone, Copy, PartialEq)]
+#[derive(Message, Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct VehicleStateChanged {
     /// The vehicle.
     pub vehicle: VehicleId,
@@ -120,7 +122,7 @@ pub struct VehicleStateChanged {
 
 /// Commands a policy gave that the environment could not carry out (unknown vehicle, a
 /// state the policy may not command, a vehicle commanded twice, a non-finite target).
-#[derive(Message, Debug, Clone, Copy, PartialEq)]
+#[derive(Message, Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct DispatchCommandsDropped {
     /// When, seconds.
     pub at_s: f64,

@@ -56,6 +56,7 @@ pub mod resample;
 pub mod rng;
 pub mod road;
 pub mod scenario;
+pub mod snapshot;
 pub mod spatial;
 pub mod stage;
 pub mod synthetic;

@@ -302,7 +302,8 @@ fn plain_name(name: &str) -> bool {
 
 /// Removes the previous run from `dir` before a new one starts: its `manifest.json`
 /// first (so a killed re-run never leaves a manifest vouching for old files), then every
-/// output that manifest listed, the tables in [`RUN_FILES`] and their `.tmp` leftovers.
+/// output that manifest listed, the tables in [`RUN_FILES`] and their `.tmp` leftovers,
+/// and the `.movi-snapshot/` directory of its snapshot and spooled tables.
 /// Files movi never wrote are kept. Returns the names removed.
 pub fn clear_previous_run(dir: &Path) -> Result<Vec<String>> {
     let manifest = dir.join(RUN_MARKER);
@@ -327,6 +328,13 @@ pub fn clear_previous_run(dir: &Path) -> Result<Vec<String>> {
             std::fs::remove_file(&p).map_err(|e| io(&p, e))?;
             removed.push(m);
         }
+    }
+    // An earlier run's snapshot and spooled tables (movi's own directory): a fresh run
+    // must not be resumable into the old one.
+    let snapshots = dir.join(crate::snapshot::SNAPSHOT_DIR);
+    if snapshots.is_dir() {
+        std::fs::remove_dir_all(&snapshots).map_err(|e| io(&snapshots, e))?;
+        removed.push(crate::snapshot::SNAPSHOT_DIR.to_string());
     }
     names.sort();
     names.dedup();

@@ -424,39 +424,90 @@ fn writer_properties() -> WriterProperties {
 /// Rows buffered before a row group is written.
 const ROW_GROUP: usize = 65_536;
 
+/// Where a [`TableWriter`]'s row groups go.
+enum Sink {
+    /// Straight into the Parquet file (`FILE.tmp`).
+    Parquet(ArrowWriter<File>),
+    /// Into IPC segments a snapshot can resume (see [`spool`]), Parquet at the end.
+    Spool(spool::Spool),
+}
+
 /// Streams rows of one table into a Parquet file. Rows go to `FILE.tmp`, renamed to
 /// `FILE` only when [`TableWriter::finish`] succeeds, so a crashed run leaves no file that
-/// looks complete (and any stale `FILE` from an earlier run is removed up front).
+/// looks complete (and any stale `FILE` from an earlier run is removed up front). A
+/// spooled writer ([`TableWriter::create_spooled`]) streams into a [`spool`] instead and
+/// writes the same Parquet bytes at the end.
 pub struct TableWriter<R: Table> {
     path: PathBuf,
     tmp: PathBuf,
-    writer: Option<ArrowWriter<File>>,
+    sink: Option<Sink>,
     buffer: Vec<R>,
     rows: u64,
 }
 
+/// The spool directory of `dir/FILE`.
+fn spool_dir(dir: &Path, file: &str) -> PathBuf {
+    dir.join(crate::snapshot::SNAPSHOT_DIR)
+        .join("spool")
+        .join(file)
+}
+
 impl<R: Table> TableWriter<R> {
-    /// Creates `dir/R::FILE`.
-    pub fn create(dir: &Path) -> Result<Self> {
+    fn open(dir: &Path, sink: impl FnOnce(&Path) -> Result<Sink>) -> Result<Self> {
         let path = dir.join(R::FILE);
         let tmp = dir.join(format!("{}.tmp", R::FILE));
-        let err = |m: String| EngineError::Output {
-            path: path.clone(),
-            message: m,
-        };
         if path.exists() {
-            std::fs::remove_file(&path).map_err(|e| err(format!("removing the old file: {e}")))?;
+            std::fs::remove_file(&path).map_err(|e| EngineError::Output {
+                path: path.clone(),
+                message: format!("removing the old file: {e}"),
+            })?;
         }
-        let file = File::create(&tmp).map_err(|e| err(e.to_string()))?;
-        let writer = ArrowWriter::try_new(file, R::schema(), Some(writer_properties()))
-            .map_err(|e| err(e.to_string()))?;
+        let sink = sink(&tmp)?;
         Ok(TableWriter {
             path,
             tmp,
-            writer: Some(writer),
+            sink: Some(sink),
             buffer: Vec::with_capacity(1024),
             rows: 0,
         })
+    }
+
+    /// Creates `dir/R::FILE`.
+    pub fn create(dir: &Path) -> Result<Self> {
+        let path = dir.join(R::FILE);
+        TableWriter::open(dir, |tmp| {
+            let err = |m: String| EngineError::Output {
+                path: path.clone(),
+                message: m,
+            };
+            let file = File::create(tmp).map_err(|e| err(e.to_string()))?;
+            let writer = ArrowWriter::try_new(file, R::schema(), Some(writer_properties()))
+                .map_err(|e| err(e.to_string()))?;
+            Ok(Sink::Parquet(writer))
+        })
+    }
+
+    /// Creates `dir/R::FILE`, spooling rows until [`TableWriter::finish`] so that
+    /// [`TableWriter::checkpoint`] can mark a point to resume from.
+    pub fn create_spooled(dir: &Path) -> Result<Self> {
+        let sdir = spool_dir(dir, R::FILE);
+        TableWriter::open(dir, |_| {
+            Ok(Sink::Spool(spool::Spool::create(&sdir, R::schema())?))
+        })
+    }
+
+    /// Reopens the spool of `dir/R::FILE` as it was at `mark`.
+    pub fn resume_spooled(dir: &Path, mark: SpoolMark) -> Result<Self> {
+        let sdir = spool_dir(dir, R::FILE);
+        let mut w = TableWriter::open(dir, |_| {
+            Ok(Sink::Spool(spool::Spool::resume(
+                &sdir,
+                R::schema(),
+                mark,
+            )?))
+        })?;
+        w.rows = mark.rows;
+        Ok(w)
     }
 
     /// The file's path.
@@ -483,30 +534,64 @@ impl<R: Table> TableWriter<R> {
             return Ok(());
         }
         let batch = R::to_batch(&self.buffer);
-        let writer = self.writer.as_mut().expect("writer is open until finish");
-        writer.write(&batch).map_err(|e| EngineError::Output {
-            path: self.path.clone(),
-            message: e.to_string(),
-        })?;
+        match self.sink.as_mut().expect("the sink is open until finish") {
+            Sink::Parquet(writer) => writer.write(&batch).map_err(|e| EngineError::Output {
+                path: self.path.clone(),
+                message: e.to_string(),
+            })?,
+            Sink::Spool(spool) => spool.write(&batch)?,
+        }
         self.rows += self.buffer.len() as u64;
         self.buffer.clear();
         Ok(())
     }
 
+    /// Makes every row so far durable in the spool and returns the mark a snapshot
+    /// records. A writer that is not spooled cannot be resumed: an error.
+    pub fn checkpoint(&mut self) -> Result<SpoolMark> {
+        if !matches!(self.sink, Some(Sink::Spool(_))) {
+            return Err(EngineError::Output {
+                path: self.path.clone(),
+                message: "written directly to Parquet, so it cannot be snapshotted (build the \
+                          run with snapshots enabled)"
+                    .into(),
+            });
+        }
+        self.flush()?;
+        let Some(Sink::Spool(spool)) = self.sink.as_mut() else {
+            unreachable!("checked above");
+        };
+        let segments = spool.close_segment()?;
+        Ok(SpoolMark {
+            segments,
+            rows: self.rows,
+        })
+    }
+
     /// Writes what is buffered and closes the file; returns the row count.
     pub fn finish(mut self) -> Result<u64> {
         self.flush()?;
-        let writer = self.writer.take().expect("finish is called once");
+        let sink = self.sink.take().expect("finish is called once");
+        let err = |m: String| EngineError::Output {
+            path: self.path.clone(),
+            message: m,
+        };
+        let writer = match sink {
+            Sink::Parquet(w) => Ok(w),
+            Sink::Spool(spool) => File::create(&self.tmp)
+                .map_err(|e| err(e.to_string()))
+                .and_then(|file| {
+                    let mut w = ArrowWriter::try_new(file, R::schema(), Some(writer_properties()))
+                        .map_err(|e| err(e.to_string()))?;
+                    spool.drain_into(&mut w, ROW_GROUP, &self.path)?;
+                    Ok(w)
+                }),
+        };
         let done = writer
-            .close()
-            .map_err(|e| EngineError::Output {
-                path: self.path.clone(),
-                message: e.to_string(),
-            })
+            .and_then(|w| w.close().map_err(|e| err(e.to_string())))
             .and_then(|_| {
-                std::fs::rename(&self.tmp, &self.path).map_err(|e| EngineError::Output {
-                    path: self.path.clone(),
-                    message: format!("renaming {} into place: {e}", self.tmp.display()),
+                std::fs::rename(&self.tmp, &self.path).map_err(|e| {
+                    err(format!("renaming {} into place: {e}", self.tmp.display()))
                 })
             });
         if done.is_err() {
@@ -518,9 +603,10 @@ impl<R: Table> TableWriter<R> {
 
 impl<R: Table> Drop for TableWriter<R> {
     /// A writer dropped before [`TableWriter::finish`] (a failed or aborted run) removes
-    /// its temporary file: a `.tmp` left behind would only keep a full disk full.
+    /// its temporary file: a `.tmp` left behind would only keep a full disk full. A spool
+    /// stays: it is what a snapshot resumes.
     fn drop(&mut self) {
-        if self.writer.take().is_some() {
+        if let Some(Sink::Parquet(_)) = self.sink.take() {
             let _ = std::fs::remove_file(&self.tmp);
         }
     }
@@ -604,5 +690,7 @@ pub fn column<T: arrow_array::ArrowPrimitiveType>(
     Ok(typed.clone())
 }
 
+pub mod spool;
 pub mod trace;
+pub use spool::SpoolMark;
 pub use trace::{DispatchRow, PositionRow};

@@ -110,6 +110,27 @@ pub trait DispatchPolicy: Send + Sync {
         Vec::new()
     }
 
+    /// The policy's internal state between ticks, encoded as it likes, for a snapshot
+    /// ([`crate::snapshot`]): whatever [`DispatchPolicy::restore_state`] needs, on a
+    /// policy freshly built from the same configuration and scenario, to decide from here
+    /// on exactly as this one will. Default: the policy cannot be snapshotted (an error,
+    /// so a run with snapshots refuses it up front instead of failing later).
+    fn save_state(&self) -> Result<Vec<u8>, PolicyError> {
+        Err(PolicyError(format!(
+            "policy `{}` cannot be snapshotted (it does not save its state)",
+            self.name()
+        )))
+    }
+
+    /// Takes back the state [`DispatchPolicy::save_state`] returned.
+    fn restore_state(&mut self, state: &[u8]) -> Result<(), PolicyError> {
+        let _ = state;
+        Err(PolicyError(format!(
+            "policy `{}` cannot be restored from a snapshot",
+            self.name()
+        )))
+    }
+
     /// Decides. Commands for vehicles not in a commandable state are dropped and counted.
     fn decide(
         &mut self,

@@ -9,7 +9,7 @@ use glam::Vec2;
 use sha2::{Digest, Sha256};
 
 /// One trip request.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Trip {
     /// Unique id within the scenario (stable across runs: the output key).
     pub id: u64,

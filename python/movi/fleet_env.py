@@ -105,6 +105,19 @@ class FleetEnv(gym.Env):
         self._done = terminated
         return obs, float(reward), terminated, False, info
 
+    def clone_state(self):
+        """The simulation's state now, as bytes (a movi snapshot): `restore_state` goes
+        back to it, for planning and rollouts from a state."""
+        if self._done:
+            raise gym.error.ResetNeeded("clone_state() after the episode ended: call reset()")
+        return self._core.snapshot()
+
+    def restore_state(self, state):
+        """Goes back to a state `clone_state` returned in this episode (another
+        episode's seed or configuration is refused)."""
+        self._core.restore(bytes(state))
+        self._done = self._core.terminated()
+
     def noop(self):
         """The action that moves nobody."""
         return np.zeros((self.n_regions, self.n_regions), np.int64)

@@ -111,4 +111,15 @@ impl FleetCore {
     fn terminated(&self) -> bool {
         self.env.terminated()
     }
+
+    /// The simulation's state now (a decision point) as bytes, for `restore`.
+    fn snapshot<'py>(&mut self, py: Python<'py>) -> PyResult<Bound<'py, pyo3::types::PyBytes>> {
+        let bytes = guarded(|| self.env.snapshot().map_err(env_err))?;
+        Ok(pyo3::types::PyBytes::new(py, &bytes))
+    }
+
+    /// Goes back to a state `snapshot` returned in this episode.
+    fn restore(&mut self, state: &[u8]) -> PyResult<()> {
+        guarded(|| self.env.restore(state).map_err(env_err))
+    }
 }

@@ -43,9 +43,14 @@ pub mod record;
 pub mod resources;
 pub mod run;
 pub mod sim;
+pub mod snapshot;
 pub mod stepping;
 
 pub use error::SystemsError;
-pub use run::{BuildInfo, RunReport, run_to_dir, run_to_dir_with};
+pub use run::{
+    BuildInfo, RunEnd, RunReport, SnapshotOptions, SnapshotStats, run_to_dir,
+    run_to_dir_snapshotted,
+    run_to_dir_with,
+};
 pub use sim::{Simulation, SimulationBuilder};
 pub use stepping::Pause;

@@ -15,6 +15,7 @@
 //! - utilisation = a vehicle's occupied time in the window / the window's length
 //!   (mean and minimum over vehicles).
 
+mod state;
 mod trace;
 
 use crate::resources::{RunFault, Space, VehicleEntities};
@@ -30,6 +31,7 @@ use movi_engine::events::{
 use movi_engine::output::{RequestRow, SummaryRow, Table, TableWriter, TimeseriesRow, VehicleRow};
 use std::collections::BTreeMap;
 use std::path::Path;
+pub use state::{OutputMode, RecorderState, WritersMark};
 pub use trace::TraceWriters;
 
 /// The open output files.
@@ -40,27 +42,36 @@ pub struct Writers {
 }
 
 impl Writers {
-    /// Opens the streaming tables `output` asks for in `dir`; `cell_zone` (taxi zone per
-    /// grid cell) and `policy` label the dispatch rows.
+    /// Opens the streaming tables `output` asks for in `dir` as `mode` says; `cell_zone`
+    /// (taxi zone per grid cell) and `policy` label the dispatch rows.
     pub fn create(
         dir: &Path,
         output: &OutputConfig,
         cell_zone: Option<Vec<u32>>,
         policy: &str,
+        mode: &OutputMode,
     ) -> Result<Self> {
         Ok(Writers {
-            timeseries: TableWriter::create(dir)?,
-            requests: if output.requests {
-                Some(TableWriter::create(dir)?)
-            } else {
-                None
-            },
-            trace: TraceWriters::create(dir, output, cell_zone, policy)?,
+            timeseries: mode.open(dir, true, |m| Some(m.timeseries))?.expect("wanted"),
+            requests: mode.open(dir, output.requests, |m| m.requests)?,
+            trace: TraceWriters::create(dir, output, cell_zone, policy, mode)?,
+        })
+    }
+
+    /// Makes every row so far durable and says where each table is (spooled writers
+    /// only; see [`OutputMode`]).
+    pub fn checkpoint(&mut self) -> Result<WritersMark> {
+        let (positions, dispatches) = self.trace.checkpoint()?;
+        Ok(WritersMark {
+            timeseries: self.timeseries.checkpoint()?,
+            requests: self.requests.as_mut().map(|w| w.checkpoint()).transpose()?,
+            positions,
+            dispatches,
         })
     }
 }
 
-#[derive(Debug, Clone, Default)]
+#[derive(Debug, Clone, Default, serde::Serialize, serde::Deserialize)]
 struct Bin {
     start_s: i64,
     requests: u64,
@@ -72,7 +83,7 @@ struct Bin {
 }
 
 /// Totals over the measured window.
-#[derive(Debug, Clone, Default, PartialEq)]
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Totals {
     /// Requests made in the window.
     pub requests: u64,

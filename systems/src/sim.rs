@@ -14,7 +14,7 @@ use crate::infer_demand::{ForecastCadence, infer_demand};
 use crate::load_requests::load_requests;
 use crate::matching::match_requests;
 use crate::movement::move_vehicles;
-use crate::record::{RecordOutcome, Recorder, RunLabels, Writers, record};
+use crate::record::{OutputMode, RecordOutcome, Recorder, RunLabels, Writers, record};
 use crate::resources::{MatchIndex, Routing, RunFault, Settings, Space, TripFeed, VehicleEntities};
 use bevy_ecs::message::{MessageRegistry, message_update_system};
 use bevy_ecs::prelude::*;
@@ -85,6 +85,7 @@ pub struct SimulationBuilder<'a> {
     demand: Option<Box<dyn DemandModel>>,
     travel: Option<Box<dyn TravelTimeProvider>>,
     out_dir: Option<PathBuf>,
+    output_mode: OutputMode,
 }
 
 impl<'a> SimulationBuilder<'a> {
@@ -97,7 +98,24 @@ impl<'a> SimulationBuilder<'a> {
             demand: None,
             travel: None,
             out_dir: None,
+            output_mode: OutputMode::Direct,
         }
+    }
+
+    /// How the output tables are opened (default: straight to Parquet; spooled tables
+    /// let [`Simulation::snapshot`] mark where they are).
+    pub fn output_mode(mut self, mode: OutputMode) -> Self {
+        self.output_mode = mode;
+        self
+    }
+
+    /// The snapshot header of the simulation this builder makes (tick and body aside).
+    pub(crate) fn identity(&self) -> movi_engine::snapshot::SnapshotHeader {
+        let policy = match &self.policy {
+            Some(p) => p.name(),
+            None => self.config.dispatch.policy.as_str(),
+        };
+        crate::snapshot::identity(self.config, self.scenario, policy)
     }
 
     /// Uses this policy instead of building `config.dispatch.policy` by name.
@@ -208,6 +226,7 @@ impl<'a> SimulationBuilder<'a> {
                 &config.output,
                 scenario.zones.as_ref().map(|z| z.cell_zone.clone()),
                 policy.name(),
+                &self.output_mode,
             )?),
             None => None,
         };
@@ -228,6 +247,7 @@ impl<'a> SimulationBuilder<'a> {
             duration_min: config.sim.duration_min,
             warmup_min: config.sim.warmup_min,
         };
+        let identity = crate::snapshot::identity(config, scenario, policy.name());
         let demand_name = demand.name().to_string();
         let travel_name = travel.name().to_string();
 
@@ -322,6 +342,7 @@ impl<'a> SimulationBuilder<'a> {
             demand_name,
             travel_name,
             movement,
+            identity,
         })
     }
 }
@@ -341,6 +362,8 @@ pub struct Simulation {
     demand_name: String,
     travel_name: String,
     movement: MovementModel,
+    /// What this simulation's snapshots say they belong to.
+    pub(crate) identity: movi_engine::snapshot::SnapshotHeader,
 }
 
 impl Simulation {

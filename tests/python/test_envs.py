@@ -59,6 +59,36 @@ def test_same_seed_same_episode_bitwise():
     assert sum(i["moves"] for _, _, i in a[1:]) > 0
 
 
+def test_a_cloned_state_replays_the_same_rollout():
+    env = movi.FleetEnv(short())
+    n = env.n_regions
+
+    def spread(obs):
+        flow = np.zeros((n, n), np.int64)
+        idle = obs["idle"].ravel()
+        for i in np.argsort(-idle)[:2]:
+            flow[i, (i + 1) % n] = 1
+        return flow
+
+    obs, _ = env.reset(seed=3)
+    for _ in range(3):
+        obs, *_ = env.step(spread(obs))
+    state = env.clone_state()
+
+    def rollout(obs):
+        out, done = [], False
+        while not done:
+            obs, r, done, trunc, info = env.step(spread(obs))
+            out.append((obs, r, info))
+        return out
+
+    first = rollout(obs)
+    env.restore_state(state)
+    assert same(first, rollout(obs))
+    with pytest.raises(gym.error.ResetNeeded):
+        env.clone_state()
+
+
 def test_fleet_env_counts_what_cannot_be_carried_out():
     env = movi.FleetEnv(short())
     obs, _ = env.reset(seed=1)

@@ -76,6 +76,8 @@ pub(crate) struct Episode {
     pub(crate) sim: Option<Simulation>,
     pub(crate) mailbox: Mailbox,
     pub(crate) done: bool,
+    /// The external policy's cycle of the current episode.
+    cycle_s: Option<i64>,
 }
 
 impl Episode {
@@ -88,6 +90,7 @@ impl Episode {
             sim: None,
             mailbox: Mailbox::default(),
             done: true,
+            cycle_s: None,
         })
     }
 
@@ -109,6 +112,28 @@ impl Episode {
         self.sim = Some(sim);
         self.mailbox = mailbox;
         self.done = false;
+        self.cycle_s = cycle_s;
+        Ok(())
+    }
+
+    /// The episode's simulation as snapshot bytes (see [`crate::snapshot`]).
+    fn snapshot(&mut self) -> Result<Vec<u8>, EnvError> {
+        Ok(self.sim()?.snapshot()?.to_bytes())
+    }
+
+    /// Replaces the episode's simulation by one restored from [`Episode::snapshot`]'s
+    /// bytes (taken in this episode: another seed's or configuration's is refused).
+    fn restore(&mut self, bytes: &[u8]) -> Result<(), EnvError> {
+        let path = std::path::Path::new("<snapshot bytes>");
+        let snap = movi_engine::snapshot::Snapshot::from_bytes(bytes, path)?;
+        let scenario = self.scenario.as_ref().ok_or(EnvError::ResetNeeded)?;
+        let (policy, mailbox) = External::new("external", self.cycle_s);
+        let sim = SimulationBuilder::new(&self.config, scenario)
+            .policy(Box::new(policy))
+            .restore(&snap, path)?;
+        self.done = sim.finished();
+        self.sim = Some(sim);
+        self.mailbox = mailbox;
         Ok(())
     }
 
@@ -312,6 +337,17 @@ impl FleetEnv {
     /// Whether the episode has ended.
     pub fn terminated(&self) -> bool {
         self.episode.done
+    }
+
+    /// The current state (at a decision point) as bytes, for [`FleetEnv::restore`]:
+    /// planning and rollouts from a state.
+    pub fn snapshot(&mut self) -> Result<Vec<u8>, EnvError> {
+        self.episode.snapshot()
+    }
+
+    /// Goes back to a state [`FleetEnv::snapshot`] returned in this episode.
+    pub fn restore(&mut self, bytes: &[u8]) -> Result<(), EnvError> {
+        self.episode.restore(bytes)
     }
 }
 

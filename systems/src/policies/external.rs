@@ -63,6 +63,16 @@ impl DispatchPolicy for External {
         on_cycle(clock, self.cycle_s)
     }
 
+    fn save_state(&self) -> Result<Vec<u8>, PolicyError> {
+        // The agent posts its orders after observing, so between decisions there is
+        // nothing of its own to keep; a restored simulation has a fresh mailbox.
+        Ok(Vec::new())
+    }
+
+    fn restore_state(&mut self, _state: &[u8]) -> Result<(), PolicyError> {
+        Ok(())
+    }
+
     fn decide(
         &mut self,
         _obs: &FleetObservation<'_>,

@@ -18,6 +18,15 @@ impl DispatchPolicy for NoDispatch {
         false
     }
 
+    fn save_state(&self) -> Result<Vec<u8>, PolicyError> {
+        // Stateless: the whole decision comes from the observation.
+        Ok(Vec::new())
+    }
+
+    fn restore_state(&mut self, _state: &[u8]) -> Result<(), PolicyError> {
+        Ok(())
+    }
+
     fn decide(
         &mut self,
         _obs: &FleetObservation<'_>,

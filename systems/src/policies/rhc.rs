@@ -53,7 +53,7 @@ use std::sync::Arc;
 use std::time::Instant;
 
 /// One LP solve, as logged.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct SolveRecord {
     /// Decision time, seconds since the run's start.
     pub at_s: i64,
@@ -673,6 +673,18 @@ impl DispatchPolicy for Rhc {
         ])
         .expect("log columns have equal lengths");
         vec![("rhc_solves.parquet", batch)]
+    }
+
+    fn save_state(&self) -> Result<Vec<u8>, PolicyError> {
+        // Everything else is built from the configuration and the scenario; the solve
+        // log is what `rhc_solves.parquet` is written from at the end.
+        bincode::serialize(&self.log).map_err(|e| PolicyError(format!("rhc state: {e}")))
+    }
+
+    fn restore_state(&mut self, state: &[u8]) -> Result<(), PolicyError> {
+        self.log =
+            bincode::deserialize(state).map_err(|e| PolicyError(format!("rhc state: {e}")))?;
+        Ok(())
     }
 
     fn decide(

@@ -6,6 +6,7 @@
 //! already `dispatched`), vehicles in id order: a run of D seconds writes
 //! `vehicles × ⌊D / N⌋` rows.
 
+use super::OutputMode;
 use crate::resources::{Space, VehicleEntities};
 use bevy_ecs::prelude::*;
 use glam::Vec2;
@@ -13,7 +14,7 @@ use movi_engine::Result;
 use movi_engine::components::{Position, VehicleStatus};
 use movi_engine::config::OutputConfig;
 use movi_engine::events::VehicleDispatched;
-use movi_engine::output::{DispatchRow, PositionRow, TableWriter};
+use movi_engine::output::{DispatchRow, PositionRow, SpoolMark, TableWriter};
 use std::path::Path;
 
 /// The open trace files and what they need to label rows.
@@ -35,22 +36,15 @@ impl TraceWriters {
         output: &OutputConfig,
         cell_zone: Option<Vec<u32>>,
         policy: &str,
+        mode: &OutputMode,
     ) -> Result<Self> {
         let mut vehicles = output.positions_vehicles.clone();
         vehicles.sort_unstable();
         Ok(TraceWriters {
-            positions: if output.positions_every_s > 0 {
-                Some(TableWriter::create(dir)?)
-            } else {
-                None
-            },
+            positions: mode.open(dir, output.positions_every_s > 0, |m| m.positions)?,
             every_s: output.positions_every_s as i64,
             vehicles,
-            dispatches: if output.dispatches {
-                Some(TableWriter::create(dir)?)
-            } else {
-                None
-            },
+            dispatches: mode.open(dir, output.dispatches, |m| m.dispatches)?,
             cell_zone,
             policy: policy.to_string(),
         })
@@ -140,6 +134,15 @@ impl TraceWriters {
             w.push(r)?;
         }
         Ok(())
+    }
+
+    /// Checkpoints the spooled positions and dispatches tables (see
+    /// [`TableWriter::checkpoint`]).
+    pub fn checkpoint(&mut self) -> Result<(Option<SpoolMark>, Option<SpoolMark>)> {
+        Ok((
+            self.positions.as_mut().map(|w| w.checkpoint()).transpose()?,
+            self.dispatches.as_mut().map(|w| w.checkpoint()).transpose()?,
+        ))
     }
 
     /// Closes the files; returns `(file, rows)` of each written.

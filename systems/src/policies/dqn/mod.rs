@@ -57,7 +57,7 @@ use std::sync::{Arc, Mutex};
 use train::Trainer;
 
 /// Counters of a run's decisions (`dqn_decisions.parquet` is one row per tick with any).
-#[derive(Debug, Clone, Copy, Default, PartialEq)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct DecisionCounts {
     /// Vehicles that decided.
     pub decisions: u64,
@@ -304,6 +304,34 @@ impl DispatchPolicy for Dqn {
         ])
         .expect("columns of equal length");
         vec![("dqn_decisions.parquet", batch)]
+    }
+
+    fn save_state(&self) -> Result<Vec<u8>, PolicyError> {
+        // A training episode has its own checkpoints (`movi train dqn --resume`); a run
+        // acts with a fixed network, so its state is when each vehicle last decided and
+        // the decision log (the certifier's tables are rebuilt from the network).
+        if matches!(self.brain, Brain::Learning(_)) || self.replaying.is_some() {
+            return Err(PolicyError(
+                "a learning DQN is checkpointed by `movi train dqn`, not by run snapshots"
+                    .into(),
+            ));
+        }
+        bincode::serialize(&(&self.last_decision, &self.counts, &self.per_tick))
+            .map_err(|e| PolicyError(format!("dqn state: {e}")))
+    }
+
+    fn restore_state(&mut self, state: &[u8]) -> Result<(), PolicyError> {
+        if matches!(self.brain, Brain::Learning(_)) {
+            return Err(PolicyError(
+                "a learning DQN resumes from `movi train dqn --resume`, not a run snapshot".into(),
+            ));
+        }
+        let (last, counts, per_tick): (Vec<f64>, DecisionCounts, Vec<(i64, DecisionCounts)>) =
+            bincode::deserialize(state).map_err(|e| PolicyError(format!("dqn state: {e}")))?;
+        self.last_decision = last;
+        self.counts = counts;
+        self.per_tick = per_tick;
+        Ok(())
     }
 
     fn decide(
