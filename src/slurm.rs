@@ -300,7 +300,10 @@ mod tests {
         );
         // Stopped with a snapshot (exit 75) on SIGTERM, then requeued to resume.
         assert!(s.contains("#SBATCH --signal=B:TERM@60\n"), "{s}");
-        assert!(s.contains("trap 'kill -TERM \"$pid\" 2>/dev/null' TERM"), "{s}");
+        assert!(
+            s.contains("trap 'kill -TERM \"$pid\" 2>/dev/null' TERM"),
+            "{s}"
+        );
         assert!(
             s.contains("if [ \"$rc\" -eq 75 ]; then\n  scontrol requeue"),
             "{s}"

@@ -238,18 +238,22 @@ fn run_point(
     snap: &SnapshotOptions,
 ) -> Result<RunEnd> {
     let scenario = Scenario::for_run(&p.config, scenario_dir)?;
-    let resume = movi_systems::run::snapshot_path(dir).is_file()
-        && !movi_systems::run::run_is_complete(dir);
+    let resume =
+        movi_systems::run::snapshot_path(dir).is_file() && !movi_systems::run::run_is_complete(dir);
     let opts = |resume| SnapshotOptions {
         resume,
         ..snap.clone()
     };
     if resume {
-        match run_to_dir_snapshotted(&p.config, &scenario, dir, build, None, &opts(true), |_| {})
-        {
+        match run_to_dir_snapshotted(&p.config, &scenario, dir, build, None, &opts(true), |_| {}) {
             Ok(end) => return Ok(end),
-            Err(movi_systems::SystemsError::Engine(e @ movi_engine::EngineError::Snapshot { .. })) => {
-                eprintln!("movi sweep: point {}: {e}; running it from the start", p.index);
+            Err(movi_systems::SystemsError::Engine(
+                e @ movi_engine::EngineError::Snapshot { .. },
+            )) => {
+                eprintln!(
+                    "movi sweep: point {}: {e}; running it from the start",
+                    p.index
+                );
             }
             Err(e) => return Err(e.into()),
         }
@@ -287,11 +291,7 @@ pub fn run_points(
     );
     let skipped = AtomicUsize::new(0);
     let stopped = AtomicUsize::new(0);
-    let stop_set = || {
-        snap.stop
-            .as_ref()
-            .is_some_and(|s| s.load(Ordering::SeqCst))
-    };
+    let stop_set = || snap.stop.as_ref().is_some_and(|s| s.load(Ordering::SeqCst));
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(jobs.max(1))
         .build()

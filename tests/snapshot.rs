@@ -96,7 +96,10 @@ fn assert_same(a: &Path, b: &Path) {
             b.display()
         );
     }
-    assert!(!b.join(".movi-snapshot").exists(), "a finished run keeps no snapshot");
+    assert!(
+        !b.join(".movi-snapshot").exists(),
+        "a finished run keeps no snapshot"
+    );
 }
 
 /// A tick in `lo..hi` from a seed (SplitMix64).
@@ -116,7 +119,8 @@ fn uninterrupted(root: &Path, args: &[String]) -> PathBuf {
 /// Kills (an abort right after tick `t`, snapshots every `every` ticks), resumes.
 fn killed_at(args: &[String], dir: &Path, every: u64, t: u64, resume: bool) {
     let mut c = movi();
-    c.args(args).args(["--snapshot-every-ticks", &every.to_string()]);
+    c.args(args)
+        .args(["--snapshot-every-ticks", &every.to_string()]);
     if resume {
         c.arg("--resume").arg(dir);
     } else {
@@ -268,7 +272,7 @@ fn foreign_truncated_and_other_runs_snapshots_are_refused() {
 
     // Another configuration: the differing field is named.
     let mut other = args.clone();
-    other.extend(["--fleet".into(), "61".into()]);
+    other.extend(["--set".into(), "fleet.size=61".into()]);
     refused(
         &resume(&other, &dir),
         "fleet.size is 60 in the snapshot, 61 here",
@@ -277,9 +281,13 @@ fn foreign_truncated_and_other_runs_snapshots_are_refused() {
     refused(&resume(&base("rhc", 2), &dir), "dispatch.policy");
 
     // Another movi version (the JSON header rewritten, same length).
-    let text = String::from_utf8_lossy(&good[..2048.min(good.len())]).to_string();
     let version = env!("CARGO_PKG_VERSION");
-    let at = text.find(&format!("\"movi_version\":\"{version}\"")).unwrap() + 16;
+    let needle = format!("\"movi_version\":\"{version}\"");
+    let at = good
+        .windows(needle.len())
+        .position(|w| w == needle.as_bytes())
+        .expect("the header names the version")
+        + 16;
     let mut patched = good.clone();
     let fake: String = version
         .chars()

@@ -36,8 +36,8 @@ fn a_restored_snapshot_runs_to_the_originals_end() {
             sim.step().unwrap();
         }
         // Through bytes, as a file would carry it.
-        let snap = Snapshot::from_bytes(&sim.snapshot().unwrap().to_bytes(), Path::new("m"))
-            .unwrap();
+        let snap =
+            Snapshot::from_bytes(&sim.snapshot().unwrap().to_bytes(), Path::new("m")).unwrap();
         assert_eq!(snap.header.tick, 37);
         let clone = build().restore(&snap, Path::new("m")).unwrap();
         assert_eq!(clone.clock().now, sim.clock().now);

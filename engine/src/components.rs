@@ -218,7 +218,9 @@ pub struct Cell {
 }
 
 /// What the demand stage last observed and forecast in a cell.
-#[derive(Component, Debug, Clone, Copy, PartialEq, Default, serde::Serialize, serde::Deserialize)]
+#[derive(
+    Component, Debug, Clone, Copy, PartialEq, Default, serde::Serialize, serde::Deserialize,
+)]
 pub struct CellCounts {
     /// Idle vehicles in the cell.
     pub idle: u32,

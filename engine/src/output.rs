@@ -500,11 +500,7 @@ impl<R: Table> TableWriter<R> {
     pub fn resume_spooled(dir: &Path, mark: SpoolMark) -> Result<Self> {
         let sdir = spool_dir(dir, R::FILE);
         let mut w = TableWriter::open(dir, |_| {
-            Ok(Sink::Spool(spool::Spool::resume(
-                &sdir,
-                R::schema(),
-                mark,
-            )?))
+            Ok(Sink::Spool(spool::Spool::resume(&sdir, R::schema(), mark)?))
         })?;
         w.rows = mark.rows;
         Ok(w)
@@ -590,9 +586,8 @@ impl<R: Table> TableWriter<R> {
         let done = writer
             .and_then(|w| w.close().map_err(|e| err(e.to_string())))
             .and_then(|_| {
-                std::fs::rename(&self.tmp, &self.path).map_err(|e| {
-                    err(format!("renaming {} into place: {e}", self.tmp.display()))
-                })
+                std::fs::rename(&self.tmp, &self.path)
+                    .map_err(|e| err(format!("renaming {} into place: {e}", self.tmp.display())))
             });
         if done.is_err() {
             let _ = std::fs::remove_file(&self.tmp);

@@ -235,8 +235,8 @@ fn flatten(prefix: &str, v: &toml::Value, out: &mut std::collections::BTreeMap<S
 pub fn config_differences(snapshot: &str, here: &str) -> Vec<String> {
     let parse = |s: &str| {
         let mut m = std::collections::BTreeMap::new();
-        if let Ok(v) = s.parse::<toml::Value>() {
-            flatten("", &v, &mut m);
+        if let Ok(t) = toml::from_str::<toml::Table>(s) {
+            flatten("", &toml::Value::Table(t), &mut m);
         }
         m
     };
@@ -333,7 +333,10 @@ mod tests {
         let inside = Snapshot::from_bytes(&bytes[..20], p).unwrap_err();
         assert!(inside.to_string().contains("truncated"), "{inside}");
         let foreign = Snapshot::from_bytes(b"PAR1 not a snapshot at all", p).unwrap_err();
-        assert!(foreign.to_string().contains("not a movi snapshot"), "{foreign}");
+        assert!(
+            foreign.to_string().contains("not a movi snapshot"),
+            "{foreign}"
+        );
         let mut flipped = bytes.clone();
         *flipped.last_mut().unwrap() ^= 1;
         let bad = Snapshot::from_bytes(&flipped, p).unwrap_err();
@@ -347,7 +350,10 @@ mod tests {
         b.config_sha256 = "b".into();
         b.config_toml = "seed = 1\n[fleet]\nsize = 50\n".into();
         let e = a.check_matches(&b, Path::new("x")).unwrap_err().to_string();
-        assert!(e.contains("fleet.size is 40 in the snapshot, 50 here"), "{e}");
+        assert!(
+            e.contains("fleet.size is 40 in the snapshot, 50 here"),
+            "{e}"
+        );
         let mut v = header();
         v.movi_version = "0.2.0".into();
         let e = a.check_matches(&v, Path::new("x")).unwrap_err().to_string();

@@ -49,8 +49,7 @@ pub mod stepping;
 pub use error::SystemsError;
 pub use run::{
     BuildInfo, RunEnd, RunReport, SnapshotOptions, SnapshotStats, run_to_dir,
-    run_to_dir_snapshotted,
-    run_to_dir_with,
+    run_to_dir_snapshotted, run_to_dir_with,
 };
 pub use sim::{Simulation, SimulationBuilder};
 pub use stepping::Pause;

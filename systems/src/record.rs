@@ -29,9 +29,9 @@ use movi_engine::events::{
     RequestAssigned, RequestRejected, VehicleDispatched, VehicleStateChanged,
 };
 use movi_engine::output::{RequestRow, SummaryRow, Table, TableWriter, TimeseriesRow, VehicleRow};
+pub use state::{OutputMode, RecorderState, WritersMark};
 use std::collections::BTreeMap;
 use std::path::Path;
-pub use state::{OutputMode, RecorderState, WritersMark};
 pub use trace::TraceWriters;
 
 /// The open output files.
@@ -52,7 +52,9 @@ impl Writers {
         mode: &OutputMode,
     ) -> Result<Self> {
         Ok(Writers {
-            timeseries: mode.open(dir, true, |m| Some(m.timeseries))?.expect("wanted"),
+            timeseries: mode
+                .open(dir, true, |m| Some(m.timeseries))?
+                .expect("wanted"),
             requests: mode.open(dir, output.requests, |m| m.requests)?,
             trace: TraceWriters::create(dir, output, cell_zone, policy, mode)?,
         })

@@ -85,7 +85,7 @@ pub fn run_to_dir_with(
         &SnapshotOptions::default(),
         on_tick,
     )? {
-        RunEnd::Finished(report) => Ok(report),
+        RunEnd::Finished(report) => Ok(*report),
         RunEnd::Stopped { .. } => unreachable!("a run without snapshot options never stops"),
     }
 }

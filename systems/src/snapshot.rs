@@ -280,10 +280,7 @@ impl Simulation {
             let fresh = clock.tick == 0 && !self.paused;
             let mut q = world.query::<&Request>();
             if !fresh || q.iter(world).next().is_some() {
-                return Err(corrupt(
-                    "restoring",
-                    "only into a freshly built simulation",
-                ));
+                return Err(corrupt("restoring", "only into a freshly built simulation"));
             }
         }
         if body.cells.len() != world.query::<&Cell>().iter(world).count()

@@ -103,8 +103,8 @@ impl Spool {
         if self.open.is_none() {
             let p = self.segment(self.segments);
             let f = File::create(&p).map_err(|e| err(&p, e))?;
-            let w = StreamWriter::try_new(BufWriter::new(f), &self.schema)
-                .map_err(|e| err(&p, e))?;
+            let w =
+                StreamWriter::try_new(BufWriter::new(f), &self.schema).map_err(|e| err(&p, e))?;
             self.open = Some(w);
         }
         let p = self.segment(self.segments);

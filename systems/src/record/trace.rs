@@ -140,8 +140,14 @@ impl TraceWriters {
     /// [`TableWriter::checkpoint`]).
     pub fn checkpoint(&mut self) -> Result<(Option<SpoolMark>, Option<SpoolMark>)> {
         Ok((
-            self.positions.as_mut().map(|w| w.checkpoint()).transpose()?,
-            self.dispatches.as_mut().map(|w| w.checkpoint()).transpose()?,
+            self.positions
+                .as_mut()
+                .map(|w| w.checkpoint())
+                .transpose()?,
+            self.dispatches
+                .as_mut()
+                .map(|w| w.checkpoint())
+                .transpose()?,
         ))
     }
 

@@ -312,8 +312,7 @@ impl DispatchPolicy for Dqn {
         // the decision log (the certifier's tables are rebuilt from the network).
         if matches!(self.brain, Brain::Learning(_)) || self.replaying.is_some() {
             return Err(PolicyError(
-                "a learning DQN is checkpointed by `movi train dqn`, not by run snapshots"
-                    .into(),
+                "a learning DQN is checkpointed by `movi train dqn`, not by run snapshots".into(),
             ));
         }
         bincode::serialize(&(&self.last_decision, &self.counts, &self.per_tick))
