@@ -79,7 +79,7 @@ pub struct Motion(pub Option<Trajectory>);
 /// The arrival time and end point are also kept inline: the Move stage asks every moving
 /// vehicle each tick whether it arrives, and reading them through the two heap vectors was
 /// a cache miss per vehicle per tick (5 % of a no-dispatch day, measured with `perf`).
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Trajectory {
     /// Points, local metres (at least two).
     points: Vec<Vec2>,
@@ -213,7 +213,7 @@ pub struct Request {
 }
 
 /// Where a request is in its life.
-#[derive(Component, Debug, Clone, Copy, PartialEq)]
+#[derive(Component, Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub enum RequestState {
     /// Arrived, not yet matched (only within the tick of arrival).
     Waiting,
@@ -241,7 +241,9 @@ pub struct Cell {
 }
 
 /// What the demand stage last observed and forecast in a cell.
-#[derive(Component, Debug, Clone, Copy, PartialEq, Default)]
+#[derive(
+    Component, Debug, Clone, Copy, PartialEq, Default, serde::Serialize, serde::Deserialize,
+)]
 pub struct CellCounts {
     /// Idle vehicles in the cell.
     pub idle: u32,

@@ -124,10 +124,19 @@ pub fn sweep(
             }
             let jobs =
                 jobs.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
-            let (ran, skipped) =
-                sw::run_points(&points, &out, scenario.as_deref(), jobs, &build, &|| {})
-                    .map_err(sweep_err)?;
-            Ok((ran, skipped, notes, dirs))
+            // Python sweeps take no snapshots; a point a CLI sweep left with one resumes.
+            let snap = movi_systems::SnapshotOptions::default();
+            let r = sw::run_points(
+                &points,
+                &out,
+                scenario.as_deref(),
+                jobs,
+                &build,
+                &snap,
+                &|| {},
+            )
+            .map_err(sweep_err)?;
+            Ok((r.ran, r.skipped, notes, dirs))
         })
     })
 }

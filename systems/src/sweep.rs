@@ -17,7 +17,7 @@
 
 use crate::policies::POLICY_NAMES;
 use crate::policies::dqn::network;
-use crate::{BuildInfo, run_to_dir};
+use crate::{BuildInfo, RunEnd, SnapshotOptions, run_to_dir_snapshotted};
 use movi_engine::EngineError;
 use movi_engine::config::SimConfig;
 use movi_engine::scenario::Scenario;
@@ -284,17 +284,73 @@ pub fn is_done(dir: &Path, config: &SimConfig) -> bool {
         && movi_engine::manifest::verify_run_dir(dir, true).is_none()
 }
 
+/// What [`run_points`] did.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct Ran {
+    /// Points run to the end.
+    pub ran: usize,
+    /// Points already complete.
+    pub skipped: usize,
+    /// Points stopped by a signal (with a snapshot) or not started after one.
+    pub stopped: usize,
+}
+
+/// One point: resumed from its snapshot if it has one (a snapshot another configuration
+/// left is set aside with a note: the point starts afresh), else run from the start.
+fn run_point(
+    p: &Point,
+    dir: &Path,
+    scenario_dir: Option<&Path>,
+    build: &BuildInfo,
+    snap: &SnapshotOptions,
+) -> Result<RunEnd, crate::SystemsError> {
+    let scenario = Scenario::for_run(&p.config, scenario_dir)?;
+    let opts = |resume| SnapshotOptions {
+        resume,
+        ..snap.clone()
+    };
+    // Resumes and stops are said on stderr, naming the point: in a cluster's task log they
+    // are how one tells a resumed point from one run again from the start.
+    let said = |end: RunEnd| {
+        if let RunEnd::Stopped { tick, .. } = &end {
+            eprintln!(
+                "movi sweep: point {}: stopped after tick {tick} with a snapshot",
+                p.index
+            );
+        }
+        end
+    };
+    if crate::run::snapshot_path(dir).is_file() && !crate::run::run_is_complete(dir) {
+        eprintln!("movi sweep: point {}: resuming from its snapshot", p.index);
+        match run_to_dir_snapshotted(&p.config, &scenario, dir, build, None, &opts(true), |_| {}) {
+            Ok(end) => return Ok(said(end)),
+            Err(crate::SystemsError::Engine(e @ EngineError::Snapshot { .. })) => {
+                eprintln!(
+                    "movi sweep: point {}: {e}; running it from the start",
+                    p.index
+                );
+            }
+            Err(e) => return Err(e),
+        }
+    }
+    run_to_dir_snapshotted(&p.config, &scenario, dir, build, None, &opts(false), |_| {}).map(said)
+}
+
 /// Runs the given points with `jobs` threads, calling `on_point` after each (a progress
-/// bar); returns (ran, skipped).
+/// bar), with snapshots as `snap` says: a point holding a snapshot resumes from it, and a
+/// set stop flag stops the running points with a snapshot and starts no more.
 pub fn run_points(
     points: &[Point],
     out: &Path,
     scenario_dir: Option<&Path>,
     jobs: usize,
     build: &BuildInfo,
+    snap: &SnapshotOptions,
     on_point: &(dyn Fn() + Sync),
-) -> Result<(usize, usize), SweepError> {
+) -> Result<Ran, SweepError> {
     let skipped = AtomicUsize::new(0);
+    let stopped = AtomicUsize::new(0);
+    let stop_set = || snap.stop.as_ref().is_some_and(|s| s.load(Ordering::SeqCst));
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(jobs.max(1))
         .build()
@@ -309,8 +365,13 @@ pub fn run_points(
                         skipped.fetch_add(1, Ordering::Relaxed);
                         return Ok(());
                     }
-                    let scenario = Scenario::for_run(&p.config, scenario_dir)?;
-                    run_to_dir(&p.config, &scenario, &dir, build, |_| {})?;
+                    if stop_set() {
+                        stopped.fetch_add(1, Ordering::Relaxed);
+                        return Ok(());
+                    }
+                    if let RunEnd::Stopped { .. } = run_point(p, &dir, scenario_dir, build, snap)? {
+                        stopped.fetch_add(1, Ordering::Relaxed);
+                    }
                     Ok(())
                 })();
                 on_point();
@@ -327,7 +388,12 @@ pub fn run_points(
         });
     }
     let skipped = skipped.load(Ordering::Relaxed);
-    Ok((points.len() - skipped, skipped))
+    let stopped = stopped.load(Ordering::Relaxed);
+    Ok(Ran {
+        ran: points.len() - skipped - stopped,
+        skipped,
+        stopped,
+    })
 }
 
 #[cfg(test)]
