@@ -111,7 +111,7 @@ squeue -h -j "$jid" | grep -q . && { echo "slurm: array $jid still queued" >&2; 
 
 echo "== slurm: the same sweep locally, then every point compared"
 "$MOVI" "${SWEEP_ARGS[@]}" --out "$W/local"
-python3 - "$W/local" "$W/cluster" <<'EOF'
+cat > "$W/same_points.py" <<'EOF'
 """Every point the local sweep wrote exists on the cluster with the same outputs: Parquet
 files byte-identical, except the one timing column (rhc_solves.parquet's solve_seconds,
 wall-clock time of each LP), which must match in everything else; manifests complete and
@@ -122,9 +122,9 @@ import polars as pl
 
 TIMING = {"rhc_solves.parquet": ["solve_seconds"]}
 
-local, cluster = Path(sys.argv[1]), Path(sys.argv[2])
+local, cluster, expected = Path(sys.argv[1]), Path(sys.argv[2]), int(sys.argv[3])
 points = sorted(p.parent for p in local.rglob("manifest.json"))
-assert len(points) == 4, f"expected 4 points, found {len(points)}"
+assert len(points) == expected, f"expected {expected} points, found {len(points)}"
 volatile = {"wall_seconds"}
 for p in points:
     rel = p.relative_to(local)
@@ -145,6 +145,57 @@ for p in points:
     assert names(a) == names(b), f"{rel}: manifests list different outputs or row counts"
 print(f"{len(points)} points: outputs byte-identical on the cluster and locally")
 EOF
+python3 "$W/same_points.py" "$W/local" "$W/cluster" 4
 "$MOVI" compare "$W/local" > "$W/local-compare.txt"
 diff "$W/local-compare.txt" "$W/cluster/compare.txt"
-echo "== slurm: passed (array $jid)"
+
+echo "== slurm: a task signalled as Slurm signals before a preemption or its time limit"
+# One longer point (three days of the default city with RHC: about 11 s on the 2-core
+# development machine with the dev-profile binary). Once it runs, its batch shell gets SIGTERM (what
+# --signal=B:TERM@60 and a preemption send): movi must snapshot and exit 75, the script
+# requeue the task, and the requeued task resume the point to the same bytes as a run
+# never interrupted.
+PRE_ARGS=(sweep --quiet --policy rhc --seeds 1 --set sim.duration_min=4320)
+"$MOVI" "${PRE_ARGS[@]}" --out "$W/preempt" --emit-slurm "$W/preempt.sbatch"
+pjid=$(sbatch --parsable "$W/preempt.sbatch")
+task="${pjid}_0"
+# One field of the task's record ('' while scontrol cannot show it); never fails, so that
+# set -e does not end the script inside a $(...).
+job_field() {
+  { scontrol -o show job "$task" 2>/dev/null || true; } |
+    awk -v k="$1=" '{ for (i = 1; i <= NF; i++) if (index($i, k) == 1) { print substr($i, length(k) + 1); exit } }'
+}
+point="$W/preempt/policy=rhc/sim_duration_min=4320/seed=1"
+running=""
+for _ in $(seq 300); do
+  # The run has started once its tables are being spooled.
+  if [[ "$(job_field JobState)" == RUNNING && -d "$point/.movi-snapshot/spool" ]]; then
+    running=1; break
+  fi
+  sleep 0.5
+done
+[[ -n "$running" ]] || { echo "slurm: task $task did not start within 150 s" >&2; exit 1; }
+sleep 1
+scancel --batch --signal=TERM "$task"
+state=""
+for _ in $(seq 900); do
+  state=$(job_field JobState)
+  restarts=$(job_field Restarts)
+  [[ "$state" == COMPLETED && "${restarts:-0}" -ge 1 ]] && break
+  [[ "$state" =~ ^(FAILED|CANCELLED|TIMEOUT|NODE_FAIL|OUT_OF_MEMORY)$ ]] && break
+  sleep 1
+done
+echo "task $task: $state after ${restarts:-0} restart(s)"
+[[ "$state" == COMPLETED && "${restarts:-0}" -ge 1 ]] || {
+  echo "slurm: the signalled task did not requeue and complete (state $state)" >&2
+  scontrol show job "$task" >&2 || true
+  exit 1
+}
+# The task's log (appended to across attempts) shows the stop and the resume.
+grep -q "point 0: stopped after tick" "$W"/preempt/slurm-logs/*.log &&
+  grep -q "point 0: resuming from its snapshot" "$W"/preempt/slurm-logs/*.log || {
+  echo "slurm: the task's log does not show a snapshot stop and a resume:" >&2
+  cat "$W"/preempt/slurm-logs/*.log >&2; exit 1; }
+"$MOVI" "${PRE_ARGS[@]}" --out "$W/preempt-local"
+python3 "$W/same_points.py" "$W/preempt-local" "$W/preempt" 1
+echo "== slurm: passed (array $jid; signalled and requeued task $task)"

@@ -4,16 +4,16 @@
 //! cluster's directory has exactly the layout and bytes of the same sweep run locally (CI
 //! checks this against a real single-node Slurm: `.ci/slurm.sh`). The script pins what a
 //! task needs to find: the absolute path of the movi that wrote it (`MOVI` overrides), the
-//! directory it was written from (`--chdir`), and per-task logs under
-//! `OUT/slurm-logs/`. Resources are estimated per point from what is known before running
-//! (see [`Resources`]); the array asks for the largest point's. A point is atomic — its
-//! directory is cleared and rewritten by a rerun, and a finished one is skipped — so a
-//! task that Slurm requeues (`--requeue`: preemption, node failure) runs its point again.
-//! Within a point, a task resumes from the point's snapshot when it has one (`movi sweep`
-//! resumes a point directory holding a snapshot by itself): Slurm signals the batch
-//! shell 60 s before the time limit (`--signal=B:TERM@60`) and on preemption, the script
-//! passes SIGTERM on to movi, which writes a snapshot and exits with 75, and the script
-//! puts the task back in the queue (`scontrol requeue`) to go on from there.
+//! directory it was written from (`--chdir`), and per-task logs under `OUT/slurm-logs/`
+//! (appended to across requeues, so a log shows every attempt). Resources are estimated per
+//! point from what is known before running (see [`Resources`]); the array asks for the largest
+//! point's. A point is atomic — its directory is cleared and rewritten by a rerun, and a
+//! finished one is skipped — so a task that Slurm requeues (`--requeue`: preemption, node
+//! failure) runs its point again. Within a point, a task resumes from the point's snapshot when
+//! it has one (`movi sweep` resumes a point directory holding a snapshot by itself): Slurm
+//! signals the batch shell 60 s before the time limit (`--signal=B:TERM@60`) and on preemption,
+//! the script passes SIGTERM on to movi, which writes a snapshot and exits with 75, and the
+//! script puts the task back in the queue (`scontrol requeue`) to go on from there.
 
 use crate::sweep::Point;
 use std::path::Path;
@@ -108,7 +108,8 @@ pub fn array_script(
          #SBATCH --requeue\n\
          #SBATCH --signal=B:TERM@60\n\
          #SBATCH --chdir={dir}\n\
-         #SBATCH --output={logs}/%A_%a.log\n",
+         #SBATCH --output={logs}/%A_%a.log\n\
+         #SBATCH --open-mode=append\n",
         last = points.len().saturating_sub(1),
         mem = r.mem_mb,
         time = hhmm(r.time_min),
@@ -133,15 +134,30 @@ pub fn array_script(
          pid=$!\n\
          trap 'kill -TERM \"$pid\" 2>/dev/null' TERM INT\n\
          rc=0; wait \"$pid\" || rc=$?\n\
-         # A trapped signal interrupts wait: wait again until movi has written its snapshot.\n\
-         while kill -0 \"$pid\" 2>/dev/null; do rc=0; wait \"$pid\" || rc=$?; done\n\
-         if [ \"$rc\" -eq 75 ]; then\n\
+         # A trapped signal interrupts wait (status > 128): wait again for movi's own status.\n\
+         # Bash can lose it when movi exits meanwhile (wait then says 127, or even -1), so\n\
+         # whether the point stopped with a snapshot is also read from its directory.\n\
+         while [ \"$rc\" -gt 128 ]; do\n\
+         \x20 last=$rc; rc=0; wait \"$pid\" || rc=$?\n\
+         \x20 if [ \"$rc\" -eq 127 ] || [ \"$rc\" -lt 0 ]; then rc=$last; break; fi\n\
+         done\n\
+         points=(\n{dirs}\n)\n\
+         snapshot=\"${{points[$SLURM_ARRAY_TASK_ID]}}/.movi-snapshot/snapshot.bin\"\n\
+         if [ \"$rc\" -eq 75 ] || {{ [ \"$rc\" -gt 128 ] && [ -f \"$snapshot\" ]; }}; then\n\
          \x20 scontrol requeue \"${{SLURM_ARRAY_JOB_ID}}_${{SLURM_ARRAY_TASK_ID}}\" && exit 0\n\
          fi\n\
          exit \"$rc\"\n",
         n = points.len(),
         movi = shell_quote(&movi.display().to_string()),
-        args = quoted.join(" ")
+        args = quoted.join(" "),
+        dirs = points
+            .iter()
+            .map(|p| format!(
+                "  {}",
+                shell_quote(&out.join(&p.rel_dir).display().to_string())
+            ))
+            .collect::<Vec<_>>()
+            .join("\n"),
     )
 }
 
@@ -305,9 +321,11 @@ mod tests {
             "{s}"
         );
         assert!(
-            s.contains("if [ \"$rc\" -eq 75 ]; then\n  scontrol requeue"),
+            s.contains("if [ \"$rc\" -eq 75 ] || { [ \"$rc\" -gt 128 ] && [ -f \"$snapshot\" ]; }; then\n  scontrol requeue"),
             "{s}"
         );
+        // Each task finds its point's snapshot (the behaviour is tests/sweep.rs's).
+        assert!(s.contains("points=(\n  "), "{s}");
         let c = collect_script(
             Path::new("/data/sw"),
             Path::new("/opt/movi"),

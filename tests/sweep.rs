@@ -286,3 +286,99 @@ fn days_are_separate_simulations_and_compare_averages_each_seed_over_them() {
     assert!(!o.status.success());
     assert!(String::from_utf8_lossy(&o.stderr).contains("day=2016-06-31"));
 }
+
+/// The emitted array script under a signal, without Slurm: a stand-in movi that has written
+/// "a snapshot" into the point's directory and exits 75 the instant it gets SIGTERM, and
+/// a stand-in `scontrol` that records what it was asked. The signal goes to the batch shell
+/// alone (`--signal=B:TERM`, which the script passes on) and to the whole process group
+/// (a preemption signals every process of the job). Regression: the script decided whether
+/// movi was still running with `kill -0` after its trap, so when movi had already exited
+/// its 75 was lost (bash reported the trap's 143, or even -1) and the task was never
+/// requeued: 9 of 20 group signals on this machine (`kill -TERM -- -PGID`).
+#[test]
+fn a_signalled_array_task_passes_sigterm_on_and_requeues_when_movi_stops_with_75() {
+    use std::os::unix::fs::PermissionsExt;
+    let dir = temp_dir("sweep_slurm_signal");
+    let script = dir.join("array.sh");
+    let out = dir.join("out");
+    let o = movi()
+        .args(["sweep", "--policy", "none", "--set", "sim.duration_min=60"])
+        .arg("--out")
+        .arg(&out)
+        .arg("--emit-slurm")
+        .arg(&script)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let snap_dir = out.join("policy=none/sim_duration_min=60/seed=1/.movi-snapshot");
+    let bin = dir.join("bin");
+    std::fs::create_dir_all(&bin).unwrap();
+    let stub = |name: &str, body: &str| {
+        let p = bin.join(name);
+        std::fs::write(&p, format!("#!/bin/bash\n{body}\n")).unwrap();
+        std::fs::set_permissions(&p, std::fs::Permissions::from_mode(0o755)).unwrap();
+        p
+    };
+    let log = dir.join("log");
+    let fake_movi = stub(
+        "movi",
+        &format!(
+            "trap 'echo snapshot >> {log}; exit 75' TERM\n\
+             mkdir -p {snap}\ntouch {snap}/snapshot.bin\necho started >> {log}\n\
+             sleep 30 & wait\nexit 0",
+            snap = snap_dir.display(),
+            log = log.display()
+        ),
+    );
+    stub(
+        "scontrol",
+        &format!("echo \"scontrol $*\" >> {}", log.display()),
+    );
+    for round in 0..10 {
+        let group = round % 5 != 0;
+        std::fs::write(&log, "").unwrap();
+        let _ = std::fs::remove_dir_all(&snap_dir);
+        // setsid: the script leads its own process group, which a group signal reaches.
+        let mut child = Command::new("setsid")
+            .arg("bash")
+            .arg(&script)
+            .env("MOVI", &fake_movi)
+            .env("SLURM_ARRAY_JOB_ID", "41")
+            .env("SLURM_ARRAY_TASK_ID", "0")
+            .env(
+                "PATH",
+                format!("{}:{}", bin.display(), std::env::var("PATH").unwrap()),
+            )
+            .spawn()
+            .unwrap();
+        let t0 = std::time::Instant::now();
+        while !std::fs::read_to_string(&log).unwrap().contains("started") {
+            assert!(
+                t0.elapsed().as_secs() < 20,
+                "the stand-in movi never started"
+            );
+            std::thread::sleep(std::time::Duration::from_millis(20));
+        }
+        let target = if group {
+            format!("-{}", child.id())
+        } else {
+            child.id().to_string()
+        };
+        let killed = Command::new("kill")
+            .args(["-TERM", "--", &target])
+            .status()
+            .unwrap();
+        assert!(killed.success());
+        let status = child.wait().unwrap();
+        let seen = std::fs::read_to_string(&log).unwrap();
+        assert!(
+            seen.contains("snapshot"),
+            "round {round}: movi not signalled: {seen}"
+        );
+        assert!(
+            seen.contains("scontrol requeue 41_0"),
+            "round {round} (group signal: {group}): not requeued (exit {status}): {seen}"
+        );
+        assert!(status.success(), "round {round}: {status}");
+    }
+}
