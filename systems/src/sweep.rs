@@ -9,8 +9,9 @@
 //! percent-encoded where they hold anything but letters, digits and `._+-:`, so that a path
 //! value stays one level). A point whose `manifest.json` is complete, records the same
 //! configuration and whose listed outputs all match their recorded size and SHA-256 is
-//! skipped on a rerun; anything else (a crash, a changed config, a deleted or truncated
-//! file) is run again.
+//! skipped on a rerun; a point whose directory holds a snapshot (a run stopped by a signal,
+//! or killed after a periodic snapshot) resumes from it; anything else (a crash, a changed
+//! config, a deleted or truncated file) is run again.
 //!
 //! The CLI and the Python module both call this code; only the progress display and the
 //! Slurm scripts stay in the CLI.
