@@ -212,47 +212,13 @@ impl SnapshotHeader {
     }
 }
 
-fn flatten(prefix: &str, v: &toml::Value, out: &mut std::collections::BTreeMap<String, String>) {
-    match v {
-        toml::Value::Table(t) => {
-            for (k, v) in t {
-                let key = if prefix.is_empty() {
-                    k.clone()
-                } else {
-                    format!("{prefix}.{k}")
-                };
-                flatten(&key, v, out);
-            }
-        }
-        other => {
-            out.insert(prefix.to_string(), other.to_string());
-        }
-    }
-}
-
-/// The fields two configurations (TOML) disagree on, as `key: snapshot A, this run B`
+/// The fields two configurations (TOML) disagree on, as `key is A in the snapshot, B here`
 /// (at most five, then a count).
 pub fn config_differences(snapshot: &str, here: &str) -> Vec<String> {
-    let parse = |s: &str| {
-        let mut m = std::collections::BTreeMap::new();
-        if let Ok(t) = toml::from_str::<toml::Table>(s) {
-            flatten("", &toml::Value::Table(t), &mut m);
-        }
-        m
-    };
-    let (a, b) = (parse(snapshot), parse(here));
-    let keys: std::collections::BTreeSet<&String> = a.keys().chain(b.keys()).collect();
-    let none = "(unset)".to_string();
-    let diffs: Vec<String> = keys
+    let show = |v: Option<String>| v.unwrap_or_else(|| "(unset)".to_string());
+    let diffs: Vec<String> = crate::config::field_changes(snapshot, here)
         .into_iter()
-        .filter(|k| a.get(*k) != b.get(*k))
-        .map(|k| {
-            format!(
-                "{k} is {} in the snapshot, {} here",
-                a.get(k).unwrap_or(&none),
-                b.get(k).unwrap_or(&none)
-            )
-        })
+        .map(|(k, a, b)| format!("{k} is {} in the snapshot, {} here", show(a), show(b)))
         .collect();
     if diffs.len() > 5 {
         let mut d = diffs[..5].to_vec();

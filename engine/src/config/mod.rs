@@ -10,7 +10,10 @@ use chrono::NaiveDateTime;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
+mod diff;
 mod validate;
+
+pub use diff::{FieldChange, field_changes};
 
 pub use crate::movement::{MovementConfig, MovementModel, StraightPace};
 /// Longest run, minutes: 366 days (a leap year).

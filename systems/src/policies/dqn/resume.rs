@@ -518,44 +518,14 @@ impl TrainingState {
     }
 }
 
-fn flatten(prefix: &str, v: &toml::Value, out: &mut std::collections::BTreeMap<String, String>) {
-    match v {
-        toml::Value::Table(t) => {
-            for (k, v) in t {
-                let key = if prefix.is_empty() {
-                    k.clone()
-                } else {
-                    format!("{prefix}.{k}")
-                };
-                flatten(&key, v, out);
-            }
-        }
-        other => {
-            out.insert(prefix.to_string(), other.to_string());
-        }
-    }
-}
-
 /// The config fields (dotted keys) whose values differ between two `to_toml_string()`
 /// outputs, with both values; `dqn.train_steps` may differ (a resume may train longer).
 pub fn differing_fields(saved: &str, now: &str) -> Vec<String> {
-    let parse = |s: &str| {
-        let mut m = std::collections::BTreeMap::new();
-        if let Ok(t) = s.parse::<toml::Table>() {
-            flatten("", &toml::Value::Table(t), &mut m);
-        }
-        m
-    };
-    let (a, b) = (parse(saved), parse(now));
-    let mut keys: Vec<&String> = a.keys().chain(b.keys()).collect();
-    keys.sort();
-    keys.dedup();
-    keys.into_iter()
-        .filter(|k| k.as_str() != "dqn.train_steps" && a.get(*k) != b.get(*k))
-        .map(|k| {
-            let show = |v: Option<&String>| v.cloned().unwrap_or_else(|| "unset".into());
-            format!("{k} (state: {}, now: {})", show(a.get(k)), show(b.get(k)))
-        })
+    let show = |v: Option<String>| v.unwrap_or_else(|| "unset".into());
+    movi_engine::config::field_changes(saved, now)
+        .into_iter()
+        .filter(|(k, _, _)| k != "dqn.train_steps")
+        .map(|(k, a, b)| format!("{k} (state: {}, now: {})", show(a), show(b)))
         .collect()
 }
 
