@@ -13,8 +13,11 @@ reason printed, when its data are missing):
 1. reject_wait.png: reject rate and mean wait by pickup zone (choropleths; the busiest
    zones are labelled `rejected/requests`).
 2. supply_demand_hHH.png for each --hours HH: mean idle vehicles per zone over that clock
-   hour (from positions.parquet) against the requests made in it, and their difference
-   (idle − requests, diverging): the imbalance dispatch should fix.
+   hour (positions.parquet, else forecast.parquet's update instants) against the demand the
+   policy forecast for it (forecast.parquet, `output.forecast`: requests per hour, the mean
+   of the hour's updates) or, in a run without it, the requests made in it; and their
+   difference (idle − demand, diverging): the imbalance dispatch should fix. The numbers
+   per zone go to supply_demand_hHH.csv (zone, idle, demand_per_hour and their sources).
 3. dispatch_flows.png: dispatch orders between zones (dispatches.parquet) as arrows from
    centroid to centroid, width by count (the --flows largest flows; orders within one zone
    are counted in its colour).
@@ -131,32 +134,88 @@ def map_reject_wait(run: Run, zones: Zones, stats: pl.DataFrame, out: Path) -> d
     return drawn
 
 
-def map_supply_demand(run: Run, zones: Zones, hour: int, out: Path) -> bool:
+def hour_idle(run: Run, zones: Zones, hour: int) -> tuple[dict[int, float], str] | None:
+    """Mean idle vehicles per zone over clock hour `hour`: from positions.parquet (every
+    sample), else from forecast.parquet (the forecast updates), else None."""
     try:
         pos = run.positions()
-    except RunDataError as e:
-        print(f"maps: supply_demand skipped: {e}")
-        return False
-    pos = pos.filter((pl.col("time").dt.hour() == hour) & (pl.col("state") == "idle"))
+    except RunDataError:
+        pos = None
+    if pos is not None:
+        at = pos.filter(pl.col("time").dt.hour() == hour)
+        samples = at["time_s"].n_unique()
+        idle = at.filter(pl.col("state") == "idle")
+        z = zones.assign(idle["lon"].to_numpy(), idle["lat"].to_numpy())
+        source = "positions"
+    else:
+        try:
+            fc = run.forecast()
+        except RunDataError:
+            return None
+        at = fc.filter(pl.col("time").dt.hour() == hour)
+        samples = at["time_s"].n_unique()
+        z = np.repeat(zones.assign(at["lon"].to_numpy(), at["lat"].to_numpy()), at["idle"].to_numpy())
+        source = "forecast updates"
+    if samples == 0:
+        return {}, source
+    return {int(k): c / samples for k, c in zip(*np.unique(z[z > 0], return_counts=True))}, source
+
+
+def hour_demand(run: Run, zones: Zones, hour: int) -> tuple[dict[int, float], str]:
+    """Demand per zone in requests per hour over clock hour `hour`, and what it is: the
+    policy's forecast (forecast.parquet: mean over the hour's updates of each zone's forecast
+    over the horizon, scaled to an hour) when the run wrote it, else the requests made."""
+    try:
+        fc = run.forecast()
+    except RunDataError:
+        fc = None
+    if fc is not None:
+        at = fc.filter(pl.col("time").dt.hour() == hour)
+        updates = at["time_s"].n_unique()
+        if updates == 0:
+            return {}, "forecast"
+        z = zones.assign(at["lon"].to_numpy(), at["lat"].to_numpy())
+        rate = at["forecast"].to_numpy() * 3600.0 / at["horizon_s"].to_numpy()
+        keep = z > 0
+        sums = np.bincount(z[keep], weights=rate[keep])
+        return {int(k): float(sums[k]) / updates for k in np.nonzero(sums)[0]}, "forecast"
     req = run.requests().filter(pl.col("request_time").dt.hour() == hour)
-    if pos.is_empty() and req.is_empty():
+    days = max(req["request_time"].dt.date().n_unique(), 1)
+    rz = zones.assign(req["origin_lon"].to_numpy(), req["origin_lat"].to_numpy())
+    return {int(z): c / days for z, c in zip(*np.unique(rz[rz > 0], return_counts=True))}, "requests made"
+
+
+def map_supply_demand(run: Run, zones: Zones, hour: int, out: Path) -> bool:
+    idle_src = hour_idle(run, zones, hour)
+    if idle_src is None:
+        print("maps: supply_demand skipped: neither positions.parquet nor forecast.parquet in "
+              f"{run.dir}; run with `--set output.positions_every_s=60` or `--set output.forecast=true`")
+        return False
+    idle, idle_from = idle_src
+    dem, dem_from = hour_demand(run, zones, hour)
+    if not idle and not dem:
         print(f"maps: supply_demand_h{hour:02d} skipped: the run has no data at {hour}:00")
         return False
-    samples = max(run.positions().filter(pl.col("time").dt.hour() == hour)["time_s"].n_unique(), 1)
-    days = max(req["request_time"].dt.date().n_unique(), 1)
-    pz = zones.assign(pos["lon"].to_numpy(), pos["lat"].to_numpy())
-    rz = zones.assign(req["origin_lon"].to_numpy(), req["origin_lat"].to_numpy())
-    idle = {int(z): c / samples for z, c in zip(*np.unique(pz[pz > 0], return_counts=True))}
-    dem = {int(z): c / days for z, c in zip(*np.unique(rz[rz > 0], return_counts=True))}
+    if dem_from == "requests made":
+        print(f"maps: supply_demand_h{hour:02d}: demand is the requests made ({run.dir} has no "
+              "forecast.parquet; `--set output.forecast=true` maps the policy's forecast)")
     fig, axes = figure(3)
     top = max(max(idle.values(), default=1), max(dem.values(), default=1))
     choropleth(axes[0], zones, idle, plt.cm.Greens, mcolors.Normalize(0, top), "idle vehicles (mean)")
-    axes[0].set_title(f"Idle supply, {hour:02d}:00-{hour:02d}:59")
+    axes[0].set_title(f"Idle supply, {hour:02d}:00-{hour:02d}:59\n(mean over the {idle_from})")
     choropleth(axes[1], zones, dem, plt.cm.Oranges, mcolors.Normalize(0, top), "requests per hour")
-    axes[1].set_title(f"Demand (requests made), {hour:02d}:00-{hour:02d}:59")
+    what = "forecast (the policy's)" if dem_from == "forecast" else "requests made"
+    axes[1].set_title(f"Demand, {what}, {hour:02d}:00-{hour:02d}:59")
     diff = {z: idle.get(z, 0) - dem.get(z, 0) for z in set(idle) | set(dem)}
+    ids = sorted(diff)
+    pl.DataFrame({
+        "zone": ids, "idle": [idle.get(z, 0.0) for z in ids],
+        "demand_per_hour": [dem.get(z, 0.0) for z in ids],
+        "idle_from": [idle_from] * len(ids), "demand_from": [dem_from] * len(ids),
+    }, schema_overrides={"zone": pl.Int64, "idle": pl.Float64, "demand_per_hour": pl.Float64}) \
+        .write_csv(out.with_suffix(".csv"))
     m = max((abs(v) for v in diff.values()), default=1) or 1
-    choropleth(axes[2], zones, diff, plt.cm.RdBu, mcolors.TwoSlopeNorm(0, -m, m), "idle − requests")
+    choropleth(axes[2], zones, diff, plt.cm.RdBu, mcolors.TwoSlopeNorm(0, -m, m), "idle − requests per hour")
     axes[2].set_title("Imbalance (red: demand exceeds idle supply)")
     fig.suptitle(run.label)
     fig.tight_layout()

@@ -1,8 +1,8 @@
 """Reading one movi run for the spatial tools (maps.py, animate.py, viewer/build.py).
 
 A run directory holds manifest.json, summary.parquet, requests.parquet and, when asked
-for, positions.parquet (`output.positions_every_s`) and dispatches.parquet
-(`output.dispatches`). The areas a map is drawn in ("zones") are:
+for, positions.parquet (`output.positions_every_s`), dispatches.parquet
+(`output.dispatches`) and forecast.parquet (`output.forecast`). The areas a map is drawn in ("zones") are:
 - on a prepared NYC scenario, the TLC taxi zones: polygons from the taxi_zones.geojson
   the scenario was prepared from (the manifest lists it among its inputs; `--zones`
   overrides it); a point's zone is the polygon containing it;
@@ -118,6 +118,9 @@ class Run:
 
     def dispatches(self) -> pl.DataFrame:
         return self.table("dispatches.parquet", "output.dispatches=true")
+
+    def forecast(self) -> pl.DataFrame:
+        return self.table("forecast.parquet", "output.forecast=true")
 
 
 def load_run(path: str | Path) -> Run:

@@ -36,6 +36,8 @@ fn base(policy: &str, seed: u64) -> Vec<String> {
         "output.positions_every_s=120",
         "--set",
         "output.dispatches=true",
+        "--set",
+        "output.forecast=true",
     ]
     .iter()
     .map(|s| s.to_string())

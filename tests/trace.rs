@@ -1,6 +1,6 @@
 //! The trace tables: `positions.parquet` (`output.positions_every_s`, optionally only
-//! `output.positions_vehicles`) and `dispatches.parquet` (`output.dispatches`): row
-//! counts, valid states and coordinates, agreement with the summary, the manifest listing
+//! `output.positions_vehicles`), `dispatches.parquet` (`output.dispatches`) and
+//! `forecast.parquet` (`output.forecast`): row counts, valid states and coordinates, agreement with the summary, the manifest listing
 //! them (so stale-output checks cover them), byte-identical reruns, and bad settings.
 
 mod common;
@@ -12,6 +12,7 @@ use movi_engine::config::SimConfig;
 use movi_engine::manifest::file_sha256;
 use movi_engine::scenario::Scenario;
 use movi_systems::{BuildInfo, RunReport, run_to_dir};
+use std::collections::BTreeMap;
 use std::collections::BTreeSet;
 use std::path::Path;
 
@@ -175,6 +176,65 @@ fn dispatch_rows_match_the_summary_and_reruns_are_byte_identical() {
             "{f} differs between two runs of one seed"
         );
     }
+}
+
+#[test]
+fn forecast_rows_at_every_update_agree_with_the_requests_and_the_fleet() {
+    let mut c = morning("rhc");
+    c.output.forecast = true;
+    let (dir, report) = run("trace_forecast", &c);
+    let path = dir.join("forecast.parquet");
+    assert_eq!(
+        listed(&report, "forecast.parquet"),
+        Some(rows(&path) as u64)
+    );
+    // Per update instant: Σ forecast, Σ recent, Σ idle.
+    let mut at: BTreeMap<i64, (f64, u64, u64)> = BTreeMap::new();
+    for b in read_parquet(&path) {
+        let col = |n: &str| b.column_by_name(n).unwrap().clone();
+        let t = col("time_s");
+        let t = t.as_primitive::<Int64Type>();
+        let f = col("forecast");
+        let f = f.as_primitive::<Float64Type>();
+        let h = col("horizon_s");
+        let h = h.as_primitive::<Int64Type>();
+        let recent = col("recent");
+        let recent = recent.as_primitive::<UInt32Type>();
+        let idle = col("idle");
+        let idle = idle.as_primitive::<UInt32Type>();
+        let lon = col("lon");
+        let lon = lon.as_primitive::<Float64Type>();
+        for i in 0..b.num_rows() {
+            assert_eq!(h.value(i), 30 * 60, "demand.horizon_min");
+            assert!(f.value(i).is_finite() && f.value(i) >= 0.0);
+            assert!(f.value(i) > 0.0 || recent.value(i) > 0 || idle.value(i) > 0);
+            assert!((-74.03..-73.9).contains(&lon.value(i)), "{}", lon.value(i));
+            let e = at.entry(t.value(i)).or_default();
+            e.0 += f.value(i);
+            e.1 += recent.value(i) as u64;
+            e.2 += idle.value(i) as u64;
+        }
+        assert_eq!(b.column_by_name("zone").unwrap().null_count(), b.num_rows());
+    }
+    // The first tick, then every demand.update_min (15) to the end.
+    let times: Vec<i64> = at.keys().copied().collect();
+    let expected: Vec<i64> = std::iter::once(60)
+        .chain((1..=8).map(|k| k * 900))
+        .collect();
+    assert_eq!(times, expected);
+    // `recent` is the requests made in the last 30 minutes: [t − 1800, t).
+    let mut made = Vec::new();
+    for b in read_parquet(&dir.join("requests.parquet")) {
+        let r = b.column_by_name("request_s").unwrap().clone();
+        made.extend(r.as_primitive::<Int64Type>().values().iter().copied());
+    }
+    for (&t, &(forecast, recent, idle)) in &at {
+        let expected = made.iter().filter(|&&s| s >= t - 1800 && s < t).count() as u64;
+        assert_eq!(recent, expected, "recent requests at {t}");
+        assert!(forecast > 0.0, "a morning forecasts demand at {t}");
+        assert!(idle <= c.fleet.size as u64, "idle at {t}");
+    }
+    assert!(at[&60].2 > 0, "the fleet starts idle");
 }
 
 #[test]

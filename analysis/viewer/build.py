@@ -8,7 +8,9 @@ Usage:
 The page inlines analysis/viewer/dist/viewer.js (built from src/ by `npm ci && npm run
 build` in analysis/viewer; the built file is committed, so building a page needs only
 Python) and the run's data as JSON: the zones (simplified outlines, with reject rate, mean
-wait and requests by pickup zone for the choropleth layers), the summary metrics, the
+wait and requests by pickup zone for the choropleth layers; with forecast.parquet
+(`output.forecast`) also the policy's forecast, the idle vehicles and their difference per
+zone at every forecast update, shown at the update before each frame), the summary metrics, the
 requests (time, pickup, rejected) and, when the run wrote positions.parquet
 (`output.positions_every_s`), every sampled vehicle position as 16-bit offsets (~1 m) from
 the map's corner, base64. A run without positions gets a page of zones and requests and a
@@ -134,6 +136,10 @@ def build(run_dir: str, out: Path, zones_path: str | None, max_points: int, max_
                      " `--set output.positions_every_s=60` to see them")
         data["times"] = list(range(0, run.summary["duration_min"] * 60 + 1, 600))
         data["every_s"] = 600
+    data["forecast"] = forecast_layers(run, zones, {r["id"] for r in zone_rows})
+    if data["forecast"] is None:
+        notes.append(f"{run.dir / 'forecast.parquet'} missing: no forecast layers; rerun with"
+                     " `--set output.forecast=true` to see the policy's demand forecast")
     data["notes"] = notes
     for n in notes:
         print(f"viewer: note: {n}")
@@ -150,6 +156,33 @@ def build(run_dir: str, out: Path, zones_path: str | None, max_points: int, max_
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(page)
     print(f"viewer: {out} ({out.stat().st_size / 1e6:.1f} MB, {len(data['times'])} frames)")
+
+
+def forecast_layers(run, zones, shown: set[int]) -> dict | None:
+    """The time-varying zone layers from forecast.parquet (None without it): at each
+    forecast update, per zone, the forecast in requests per hour and the idle vehicles, and
+    their difference (idle − forecast). The page shows the latest update at or before the
+    frame's time."""
+    path = run.dir / "forecast.parquet"
+    if not path.is_file():
+        return None
+    fc = pl.read_parquet(path, columns=["time_s", "lon", "lat", "forecast", "horizon_s", "idle"])
+    z = zones.assign(fc["lon"].to_numpy(), fc["lat"].to_numpy())
+    ids = sorted(shown)
+    col = {zid: k for k, zid in enumerate(ids)}
+    times = np.unique(fc["time_s"].to_numpy())
+    row = np.searchsorted(times, fc["time_s"].to_numpy())
+    keep = np.array([int(v) in col for v in z], dtype=bool)
+    zc = np.array([col.get(int(v), 0) for v in z], dtype=np.int64)
+    rate = np.zeros((len(times), len(ids)))
+    idle = np.zeros((len(times), len(ids)))
+    per_hour = fc["forecast"].to_numpy() * 3600.0 / fc["horizon_s"].to_numpy()
+    np.add.at(rate, (row[keep], zc[keep]), per_hour[keep])
+    np.add.at(idle, (row[keep], zc[keep]), fc["idle"].to_numpy()[keep])
+    return {
+        "times": times.tolist(), "zones": ids,
+        "rate": np.round(rate, 2).tolist(), "idle": idle.astype(int).tolist(),
+    }
 
 
 def fmt(v) -> str:

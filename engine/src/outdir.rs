@@ -48,6 +48,7 @@ pub const RUN_FILES: &[&str] = &[
     "vehicles.parquet",
     "positions.parquet",
     "dispatches.parquet",
+    "forecast.parquet",
     "rhc_solves.parquet",
 ];
 

@@ -5,7 +5,8 @@
 //! - `timeseries.parquet`: one row per time bin ([`TimeseriesRow`]);
 //! - `requests.parquet`: one row per request ([`RequestRow`]);
 //! - `vehicles.parquet`: one row per vehicle ([`VehicleRow`]);
-//! - optionally `positions.parquet` and `dispatches.parquet` (see [`trace`]);
+//! - optionally `positions.parquet`, `dispatches.parquet` and `forecast.parquet` (see
+//!   [`trace`]);
 //! - `manifest.json` (see [`crate::manifest`]).
 //!
 //! Units are in the column names (`_s` seconds, `_m` metres); times of day are local
@@ -688,4 +689,4 @@ pub fn column<T: arrow_array::ArrowPrimitiveType>(
 pub mod spool;
 pub mod trace;
 pub use spool::SpoolMark;
-pub use trace::{DispatchRow, PositionRow};
+pub use trace::{DispatchRow, ForecastRow, PositionRow};

@@ -24,6 +24,7 @@ use movi_engine::Result;
 use movi_engine::clock::SimClock;
 use movi_engine::components::{Position, RequestId, VehicleStatus};
 use movi_engine::config::{OutputConfig, VehicleStateKind};
+use movi_engine::demand::DemandMaps;
 use movi_engine::events::{
     DispatchCommandsDropped, PassengerDroppedOff, PassengerPickedUp, RejectReason, RequestArrived,
     RequestAssigned, RequestRejected, VehicleDispatched, VehicleStateChanged,
@@ -63,12 +64,13 @@ impl Writers {
     /// Makes every row so far durable and says where each table is (spooled writers
     /// only; see [`OutputMode`]).
     pub fn checkpoint(&mut self) -> Result<WritersMark> {
-        let (positions, dispatches) = self.trace.checkpoint()?;
+        let [positions, dispatches, forecast] = self.trace.checkpoint()?;
         Ok(WritersMark {
             timeseries: self.timeseries.checkpoint()?,
             requests: self.requests.as_mut().map(|w| w.checkpoint()).transpose()?,
             positions,
             dispatches,
+            forecast,
         })
     }
 }
@@ -300,6 +302,7 @@ pub fn record(
     mut readers: EventReaders,
     ids: Res<VehicleEntities>,
     vehicles: Query<(&Position, &VehicleStatus)>,
+    maps: Res<DemandMaps>,
 ) {
     let events = readers.drain();
     let rec = &mut *recorder;
@@ -427,6 +430,11 @@ pub fn record(
             written = w
                 .trace
                 .write_positions(t_end, start_ms, &space, &ids, &vehicles);
+        }
+        if written.is_ok() {
+            written = w
+                .trace
+                .write_forecast(clock.tick_end(), start_ms, &space, &maps);
         }
         if let Err(e) = written {
             fault.raise(e);

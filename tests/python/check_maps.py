@@ -2,15 +2,20 @@
 
 Usage: check_maps.py RUN OUT_DIR
 
-RUN is a synthetic-city `movi run` with positions.parquet and dispatches.parquet
-(`--set output.positions_every_s=60 --set output.dispatches=true`, a policy that
-dispatches). Checks:
+RUN is a synthetic-city `movi run` with positions.parquet, dispatches.parquet and
+forecast.parquet (`--set output.positions_every_s=60 --set output.dispatches=true --set
+output.forecast=true`, a policy that dispatches). Checks:
 1. maps of RUN: every map is a valid, non-trivial PNG (tests/python/check_figures.py's
    test, plus more than a few colours);
 2. known rejects: a copy of RUN whose requests are rejected exactly when their pickup lies
    in one dispatch region: zone_stats.csv gives that region reject rate 1 and every other
    0, and the darkest red of the map is drawn, where that region lies, and nowhere else;
 3. the difference map of RUN and the copy is written;
+3b. supply against forecast demand: RUN's supply_demand_h08.csv takes its demand from the
+   forecast and equals, summed, the mean over the 8 o'clock updates of Σ forecast per hour
+   computed here from forecast.parquet; a copy whose forecast lies all in one region gets
+   demand there only; the copy without forecast.parquet falls back to the requests made
+   with a note naming output.forecast;
 4. animate.py writes a GIF of the first hour: one frame per minute, not one colour; and an
    MP4 of the first half hour that decodes (imageio-ffmpeg) to the same frame count, with
    frames that change;
@@ -101,6 +106,30 @@ def main(argv: list[str]) -> int:
     cold = stats.filter(pl.col("zone") != hot)["reject_colour"].unique().to_list()
     check(colour not in cold, f"no other region is drawn in {colour}")
     png_ok(out / "hot" / "diff_reject_wait.png")
+
+    # 3b. Supply against forecast demand.
+    sd = pl.read_csv(out / "maps" / "supply_demand_h08.csv")
+    check(sd["demand_from"].unique().to_list() == ["forecast"], f"RUN's demand is the forecast: {sd['demand_from'].unique().to_list()}")
+    fc = pl.read_parquet(run_dir / "forecast.parquet").filter(pl.col("time").dt.hour() == 8)
+    per_update = fc.group_by("time_s").agg((pl.col("forecast") * 3600 / pl.col("horizon_s")).sum())
+    expected = float(per_update["forecast"].sum()) / max(fc["time_s"].n_unique(), 1)
+    got = float(sd["demand_per_hour"].sum())
+    check(expected > 0 and abs(got - expected) <= 1e-6 * expected + 1e-9,
+          f"forecast demand at 8:00 sums to {got:.3f}/h, forecast.parquet says {expected:.3f}/h")
+    hot_fc = out / "hot-forecast"
+    shutil.copytree(hot_dir, hot_fc)
+    fz = zones.assign(fc["lon"].to_numpy(), fc["lat"].to_numpy())
+    fc.with_columns(pl.when(pl.Series(fz == hot)).then(pl.col("forecast")).otherwise(0.0).alias("forecast")) \
+        .write_parquet(hot_fc / "forecast.parquet")
+    r = py(str(ROOT / "analysis/maps.py"), str(hot_fc), "--hours", "8", "--out", str(out / "hot-forecast-maps"))
+    check(r.returncode == 0, f"maps.py HOT-FORECAST: {r.stderr.strip()[-300:]}")
+    sd = pl.read_csv(out / "hot-forecast-maps" / "supply_demand_h08.csv")
+    with_demand = sd.filter(pl.col("demand_per_hour") > 0)["zone"].to_list()
+    check(with_demand == [hot], f"forecast all in region {hot - 1}: demand drawn in {with_demand}")
+    sd = pl.read_csv(out / "hot-only" / "supply_demand_h08.csv")
+    r = py(str(ROOT / "analysis/maps.py"), str(hot_dir), "--hours", "8", "--out", str(out / "hot-only"))
+    check(sd["demand_from"].unique().to_list() == ["requests made"] and "output.forecast" in r.stdout,
+          f"without forecast.parquet: the requests made, with a note: {r.stdout.strip()[:200]}")
 
     # 4. Animation of the first hour.
     gif = out / "first-hour.gif"

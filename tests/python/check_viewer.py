@@ -13,7 +13,10 @@ analysis/viewer/build.py, then:
    valid PNGs, not one colour, and different from each other; kept as
    OUT_DIR/viewer_t0.png and OUT_DIR/viewer_tmid.png (CI artefacts);
 4. Chromium's console log (--enable-logging=stderr) has no `Uncaught` error;
-5. --max-points 5000: the page is thinned with a printed note.
+5. the forecast layers (RUN with forecast.parquet, `output.forecast`): the page embeds
+   the forecast updates, opens with `#layer=forecast` and `#layer=imbalance` without
+   errors, and draws the zones differently from `#layer=none` at the same time;
+6. --max-points 5000: the page is thinned with a printed note.
 Chromium runs with --no-sandbox (CI containers run as root) and a throw-away profile.
 Exits non-zero naming each failure.
 """
@@ -92,6 +95,25 @@ def main(argv: list[str]) -> int:
     if len(shots) == 2:
         diff = ImageChops.difference(*shots).getbbox()
         check(diff is not None, f"the two times differ on screen (box {diff})")
+
+    data = json.loads(re.search(r'<script id="movi-data"[^>]*>(.*?)</script>', text, re.S)
+                      .group(1).replace("<\\/", "</"))
+    fc = data.get("forecast") or {}
+    check(len(fc.get("times", [])) > 1 and any(any(v > 0 for v in row) for row in fc.get("rate", [])),
+          f"forecast layers embedded ({len(fc.get('times', []))} updates)")
+    mid = frames // 2
+    layer_shots = {}
+    for layer in ("none", "forecast", "imbalance"):
+        path = out / f"viewer_{layer}.png"
+        r = browse(page, f"layer={layer}&t={mid}", f"--screenshot={path}")
+        console = [ln for ln in r.stderr.splitlines() if "CONSOLE" in ln and "Uncaught" in ln]
+        check(not console and path.is_file(), f"layer {layer}: drawn, no console errors {console[:2]}")
+        if path.is_file():
+            layer_shots[layer] = Image.open(path).convert("RGB")
+    for layer in ("forecast", "imbalance"):
+        if layer in layer_shots and "none" in layer_shots:
+            box = ImageChops.difference(layer_shots["none"], layer_shots[layer]).getbbox()
+            check(box is not None, f"layer {layer} colours the zones (differs from none: {box})")
 
     r = subprocess.run([sys.executable, str(ROOT / "analysis/viewer/build.py"), str(run_dir),
                         "--out", str(out / "thin.html"), "--max-points", "5000"],

@@ -1,13 +1,17 @@
 // movi's offline viewer: draws one run's day on a canvas from the JSON that
 // analysis/viewer/build.py embeds in the page (<script id="movi-data">). No network: the
 // page is one file, this bundle inlined. Layers: zone choropleth (reject rate, mean wait,
-// requests), zone outlines, vehicles by state, requests made since the previous frame and
+// requests; with a forecast table the policy's forecast, the idle vehicles and their
+// difference at the latest forecast update before the frame), zone outlines, vehicles by state, requests made since the previous frame and
 // rejects. A time slider and a play button move through the sampled minutes.
 //
 // Test hooks (tests/python/check_viewer.py): `#t=I` opens at frame I; `#selftest` draws
 // two frames, compares their pixels and writes the result into <body data-selftest=...>;
 // every error is counted in <body data-errors>.
-import { interpolateReds, interpolateViridis, interpolateBlues } from "d3-scale-chromatic";
+import {
+  interpolateReds, interpolateViridis, interpolateBlues, interpolateOranges, interpolateGreens,
+  interpolateRdBu,
+} from "d3-scale-chromatic";
 
 const STATES = ["idle", "dispatched", "en_route", "occupied"];
 const STATE_COLOURS = ["#2ca02c", "#1f77b4", "#ff7f0e", "#9467bd"];
@@ -16,6 +20,10 @@ const LAYERS = {
   reject_rate: { label: "reject rate", scale: interpolateReds },
   mean_wait_min: { label: "mean wait, min", scale: interpolateViridis },
   requests: { label: "requests", scale: interpolateBlues },
+  // Time-varying (data.forecast): one value per zone at each forecast update.
+  forecast: { label: "forecast, requests/h", scale: interpolateOranges, timed: "rate" },
+  idle: { label: "idle vehicles", scale: interpolateGreens, timed: "idle" },
+  imbalance: { label: "idle − forecast/h", scale: interpolateRdBu, timed: "diff" },
 };
 
 let errors = 0;
@@ -63,10 +71,45 @@ function main() {
   const counts = document.getElementById("counts");
   slider.max = String(Math.max(times.length - 1, 0));
 
-  function drawZones(layer) {
-    const spec = LAYERS[layer];
+  // The timed layers' values per zone id at update k, and one scale for the whole day
+  // (so colours compare across times).
+  const fc = data.forecast;
+  function timedValues(kind, k) {
+    const out = new Map();
+    fc.zones.forEach((id, j) => {
+      const v = kind === "diff" ? fc.idle[k][j] - fc.rate[k][j] : fc[kind][k][j];
+      out.set(id, v);
+    });
+    return out;
+  }
+  const timedMax = {};
+  if (fc) for (const kind of ["rate", "idle", "diff"]) {
+    let m = 0;
+    for (let k = 0; k < fc.times.length; k++) for (const v of timedValues(kind, k).values()) m = Math.max(m, Math.abs(v));
+    timedMax[kind] = m;
+  }
+  function updateAt(t) {
+    let k = 0;
+    while (k + 1 < fc.times.length && fc.times[k + 1] <= t) k++;
+    return k;
+  }
+
+  function drawZones(layer, t) {
+    let spec = LAYERS[layer];
+    if (spec && spec.timed && !fc) spec = null;
     let vmax = 0;
-    if (spec) for (const z of data.zones) if (z[layer] != null) vmax = Math.max(vmax, z[layer]);
+    let value = (z) => z[layer];
+    let colour = (v) => spec.scale(vmax > 0 ? 0.1 + 0.9 * v / vmax : 0.1);
+    if (spec && spec.timed) {
+      const k = updateAt(t);
+      const vals = timedValues(spec.timed, k);
+      value = (z) => (vals.has(z.id) ? vals.get(z.id) : null);
+      vmax = timedMax[spec.timed];
+      // Diverging: red where the forecast exceeds the idle vehicles, blue where idle exceed it.
+      if (spec.timed === "diff") colour = (v) => spec.scale(vmax > 0 ? 0.5 + 0.5 * v / vmax : 0.5);
+    } else if (spec) {
+      for (const z of data.zones) if (z[layer] != null) vmax = Math.max(vmax, z[layer]);
+    }
     for (const z of data.zones) {
       ctx.beginPath();
       for (const ring of z.rings) {
@@ -76,23 +119,29 @@ function main() {
         }
         ctx.closePath();
       }
-      if (spec && z[layer] != null) {
-        ctx.fillStyle = spec.scale(vmax > 0 ? 0.1 + 0.9 * z[layer] / vmax : 0.1);
+      const v = spec ? value(z) : null;
+      if (v != null) {
+        ctx.fillStyle = colour(v);
         ctx.fill();
       }
       ctx.strokeStyle = "#999";
       ctx.lineWidth = 0.5;
       ctx.stroke();
     }
-    document.getElementById("legend-layer").textContent =
-      spec ? `${spec.label}: 0 … ${vmax.toFixed(layer === "requests" ? 0 : 2)}` : "";
+    const lo = spec && spec.timed === "diff" ? -vmax : 0;
+    const when = spec && spec.timed
+      ? ` (forecast of ${new Date(data.start_ms + fc.times[updateAt(t)] * 1000).toISOString().slice(11, 16)})`
+      : "";
+    document.getElementById("legend-layer").textContent = spec
+      ? `${spec.label}: ${lo.toFixed(1)} … ${vmax.toFixed(layer === "requests" ? 0 : 2)}${when}`
+      : (LAYERS[layer] ? "no forecast in this run (output.forecast = true)" : "");
   }
 
   function draw(i) {
     ctx.fillStyle = "#ffffff";
     ctx.fillRect(0, 0, W, H);
-    drawZones(layerSel.value);
     const t = times[i] ?? 0;
+    drawZones(layerSel.value, t);
     const a = offsets[i] ?? 0, b = offsets[i + 1] ?? a;
     const n = [0, 0, 0, 0];
     for (let k = a; k < b; k++) {

@@ -411,6 +411,10 @@ pub struct OutputConfig {
     pub positions_vehicles: Vec<u32>,
     /// Write `dispatches.parquet`, one row per dispatch order carried out (default false).
     pub dispatches: bool,
+    /// Write `forecast.parquet`: at every demand-forecast update (`demand.update_min`),
+    /// each cell's forecast requests over `demand.horizon_min` beside its recent requests
+    /// and idle vehicles (default false).
+    pub forecast: bool,
 }
 
 impl Default for SimConfig {
@@ -532,6 +536,7 @@ impl Default for OutputConfig {
             positions_every_s: 0,
             positions_vehicles: Vec::new(),
             dispatches: false,
+            forecast: false,
         }
     }
 }

@@ -2,9 +2,13 @@
 //! - `positions.parquet` ([`PositionRow`], `output.positions_every_s`): every (or each
 //!   listed) vehicle's position and state at every N-th second of the run;
 //! - `dispatches.parquet` ([`DispatchRow`], `output.dispatches`): one row per dispatch
-//!   order carried out.
+//!   order carried out;
+//! - `forecast.parquet` ([`ForecastRow`], `output.forecast`): at every demand-forecast
+//!   update, each cell's forecast requests beside its recent requests and idle vehicles —
+//!   the maps the policies plan with, so a map can set idle supply against the demand the
+//!   policy expected rather than the demand that came.
 //!
-//! Both stream through [`super::TableWriter`] like the request log, so a paper-scale day
+//! All three stream through [`super::TableWriter`] like the request log, so a paper-scale day
 //! of positions (8000 vehicles × 1440 minutes = 11.5 M rows) never sits in memory.
 
 use super::*;
@@ -127,6 +131,75 @@ impl Table for DispatchRow {
                 col!(UInt32Builder, rows, |r| r.to_zone),
                 col!(Float64Builder, rows, |r| Some(r.arrive_s)),
                 str_col!(rows, |r| Some(r.policy.as_str())),
+            ],
+        )
+    }
+}
+
+/// One cell of the demand maps at a forecast update (every `demand.update_min`, from the
+/// first tick): written for every cell where the forecast, the recent requests or the idle
+/// vehicles are not zero, in cell order.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ForecastRow {
+    /// The update's instant (the end of its tick), seconds since the run's start.
+    pub time_s: i64,
+    /// Local time, ms.
+    pub time_ms: i64,
+    /// Grid cell (row-major from the south-west corner).
+    pub cell: u32,
+    /// Longitude of the cell's centre.
+    pub lon: f64,
+    /// Latitude of the cell's centre.
+    pub lat: f64,
+    /// Dispatch region of the cell.
+    pub region: u32,
+    /// Taxi zone of the cell (scenarios with zones; null elsewhere or off-zone).
+    pub zone: Option<u32>,
+    /// Forecast requests in the cell over the next `horizon_s`.
+    pub forecast: f64,
+    /// The forecast's horizon, seconds (`demand.horizon_min`).
+    pub horizon_s: i64,
+    /// Requests made in the cell over the last `horizon_s`.
+    pub recent: u32,
+    /// Idle vehicles in the cell.
+    pub idle: u32,
+}
+
+impl Table for ForecastRow {
+    const FILE: &'static str = "forecast.parquet";
+
+    fn schema() -> SchemaRef {
+        use DataType::*;
+        Arc::new(Schema::new(vec![
+            field("time_s", Int64, false),
+            field("time", ts(), false),
+            field("cell", UInt32, false),
+            field("lon", Float64, false),
+            field("lat", Float64, false),
+            field("region", UInt32, false),
+            field("zone", UInt32, true),
+            field("forecast", Float64, false),
+            field("horizon_s", Int64, false),
+            field("recent", UInt32, false),
+            field("idle", UInt32, false),
+        ]))
+    }
+
+    fn to_batch(rows: &[Self]) -> RecordBatch {
+        batch(
+            Self::schema(),
+            vec![
+                col!(Int64Builder, rows, |r| Some(r.time_s)),
+                col!(TimestampMillisecondBuilder, rows, |r| Some(r.time_ms)),
+                col!(UInt32Builder, rows, |r| Some(r.cell)),
+                col!(Float64Builder, rows, |r| Some(r.lon)),
+                col!(Float64Builder, rows, |r| Some(r.lat)),
+                col!(UInt32Builder, rows, |r| Some(r.region)),
+                col!(UInt32Builder, rows, |r| r.zone),
+                col!(Float64Builder, rows, |r| Some(r.forecast)),
+                col!(Int64Builder, rows, |r| Some(r.horizon_s)),
+                col!(UInt32Builder, rows, |r| Some(r.recent)),
+                col!(UInt32Builder, rows, |r| Some(r.idle)),
             ],
         )
     }

@@ -63,6 +63,9 @@ pub struct WritersMark {
     pub positions: Option<SpoolMark>,
     /// `dispatches.parquet`, if written.
     pub dispatches: Option<SpoolMark>,
+    /// `forecast.parquet`, if written (absent from snapshots older than the table).
+    #[serde(default)]
+    pub forecast: Option<SpoolMark>,
 }
 
 /// A request row still open (its passenger not yet dropped off), with its labels as
