@@ -99,7 +99,8 @@ impl BucketIndex {
             + 1;
         let mut best: Option<(u32, f32)> = None;
         for ring in 0..=max_ring {
-            let lower = self.ring_lower_bound(q, cx, cy, ring);
+            // Every point in ring r lies at least (r - 1) buckets away from q's bucket edge.
+            let lower = (ring - 1).max(0) as f32 * self.bucket_m;
             if lower > radius {
                 break;
             }
@@ -129,35 +130,6 @@ impl BucketIndex {
             for_each_ring_cell(cx, cy, ring, visit);
         }
         best
-    }
-
-    /// A distance no point stored in ring `ring` around bucket `(cx, cy)` is nearer to `q`
-    /// than. With `q` inside the rectangle: its distance to the edge of the square of
-    /// buckets within `ring − 1` of its own (a point's bucket is its true one clamped
-    /// towards the rectangle, so never farther out than the point), less a margin for
-    /// float rounding — in a dense city the nearest vehicle is usually found in `q`'s own
-    /// bucket nearer than that edge, and the eight around it are not scanned. Otherwise
-    /// (`q` outside) the coarser `ring − 1` bucket widths.
-    fn ring_lower_bound(&self, q: Vec2, cx: i32, cy: i32, ring: i32) -> f32 {
-        if ring == 0 {
-            return 0.0;
-        }
-        let b = self.bucket_m;
-        let max = self.min + Vec2::new(self.cols as f32, self.rows as f32) * b;
-        let inside = q.x >= self.min.x && q.y >= self.min.y && q.x < max.x && q.y < max.y;
-        if !inside {
-            return (ring - 1) as f32 * b;
-        }
-        let left = self.min.x + (cx - ring + 1) as f32 * b;
-        let right = self.min.x + (cx + ring) as f32 * b;
-        let bottom = self.min.y + (cy - ring + 1) as f32 * b;
-        let top = self.min.y + (cy + ring) as f32 * b;
-        let edge = (q.x - left)
-            .min(right - q.x)
-            .min(q.y - bottom)
-            .min(top - q.y);
-        // f32 coordinates of a city (≤ 10⁵ m) round by under a centimetre.
-        (edge - 0.05).max((ring - 1) as f32 * b)
     }
 }
 
@@ -197,8 +169,8 @@ mod tests {
     #[test]
     fn agrees_with_a_brute_force_scan_when_dense_and_at_bucket_edges() {
         // Many points per bucket, points and queries on bucket boundaries (exact ties in
-        // distance included) and queries outside the rectangle: the ring bound that lets
-        // a search stop in the first bucket must never skip a nearer or tied point.
+        // distance included) and queries outside the rectangle: the ring bound must never
+        // stop a search before a nearer or tied point.
         let mut idx = BucketIndex::new(Vec2::ZERO, Vec2::splat(2_000.0), 250.0);
         let mut pts = Vec::new();
         for i in 0..3000u32 {
