@@ -113,7 +113,9 @@ impl ServiceGrid {
 
     /// The cell containing a point, clamped to the grid's edge for points just outside.
     pub fn cell_of_clamped(&self, p: Vec2) -> CellId {
-        let q = ((p - self.min) / self.cell_size()).floor();
+        // Truncation, not `floor` (a libm call on baseline x86-64): they differ only on
+        // (-1, 0), which `max(0.0)` maps to 0 either way.
+        let q = (p - self.min) / self.cell_size();
         let c = (q.x.max(0.0) as u32).min(self.cols - 1);
         let r = (q.y.max(0.0) as u32).min(self.rows - 1);
         r * self.cols + c

@@ -58,7 +58,9 @@ impl BucketIndex {
     }
 
     fn bucket_xy(&self, p: Vec2) -> (i32, i32) {
-        let q = ((p - self.min) / self.bucket_m).floor();
+        // Truncation, not `floor` (a libm call on baseline x86-64, once per vehicle per
+        // tick): they differ only on (-1, 0), which the clamp maps to 0 either way.
+        let q = (p - self.min) / self.bucket_m;
         (
             (q.x as i32).clamp(0, self.cols - 1),
             (q.y as i32).clamp(0, self.rows - 1),

@@ -77,7 +77,8 @@ impl NodeGrid {
     }
 
     fn bucket_xy(&self, p: Vec2) -> (i32, i32) {
-        let q = ((p - self.min) * self.inv_bucket).floor();
+        // Truncation, not `floor`: they differ only on (-1, 0), clamped to 0 either way.
+        let q = (p - self.min) * self.inv_bucket;
         (
             (q.x as i32).clamp(0, self.cols - 1),
             (q.y as i32).clamp(0, self.rows - 1),
