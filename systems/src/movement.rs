@@ -5,23 +5,54 @@
 //! network, lasting the trip's recorded duration); reaching a drop-off or a dispatch
 //! target leaves the vehicle idle there. Several legs can end in one tick (a short pickup
 //! followed by a short ride); they are processed in order.
+//!
+//! A moving vehicle's [`Position`] is interpolated only when something reads it (see
+//! [`PositionReaders`]): a vehicle in a matchable state every tick (the next Match searches
+//! from it), every vehicle on a decision tick (the policy sees the whole fleet) and at a
+//! `positions.parquet` instant. Between those, an occupied or en-route vehicle keeps the
+//! position it last had (its trajectory, not the position, is the state: a later
+//! interpolation gives the same point whatever was skipped). Interpolating every moving
+//! vehicle every tick was 7 % of a paper-scale day without dispatch and 14 % of New York at
+//! ten times the paper's fleet (perf samples). [`crate::Simulation::observe`] brings every
+//! position up to date before it shows the fleet.
 
-use crate::resources::Routing;
+use crate::dispatch::decision_due;
+use crate::resources::{Routing, Settings};
 use bevy_ecs::prelude::*;
 use glam::Vec2;
 use movi_engine::clock::SimClock;
 use movi_engine::components::{Motion, Position, RequestState, Trajectory, Vehicle, VehicleStatus};
 use movi_engine::config::VehicleStateKind;
 use movi_engine::events::{PassengerDroppedOff, PassengerPickedUp, VehicleStateChanged};
+use movi_engine::policy::Policy;
 use movi_engine::road::Route;
 use rayon::prelude::*;
 use std::collections::BTreeMap;
+
+/// Who reads the position of a vehicle that is neither matchable nor idle.
+#[derive(Resource, Debug, Clone, Copy)]
+pub struct PositionReaders {
+    /// `output.positions_every_s` (0: no positions output).
+    pub positions_every_s: i64,
+}
+
+impl PositionReaders {
+    /// Whether every vehicle's position is read after Move at `t_end`: a positions
+    /// output instant, or a tick whose Dispatch stage asks the policy.
+    fn all_read(&self, clock: &SimClock, policy: &Policy, t_end: i64) -> bool {
+        (self.positions_every_s > 0 && t_end > 0 && t_end % self.positions_every_s == 0)
+            || decision_due(clock, policy.0.as_ref())
+    }
+}
 
 /// Moves every vehicle to the end of the tick.
 #[allow(clippy::too_many_arguments)]
 pub fn move_vehicles(
     clock: Res<SimClock>,
     routing: Res<Routing>,
+    settings: Res<Settings>,
+    policy: Res<Policy>,
+    readers: Res<PositionReaders>,
     mut vehicles: Query<(&Vehicle, &mut Position, &mut VehicleStatus, &mut Motion)>,
     mut requests: Query<&mut RequestState>,
     mut commands: Commands,
@@ -30,6 +61,8 @@ pub fn move_vehicles(
     mut changed: MessageWriter<VehicleStateChanged>,
 ) {
     let t_end = clock.tick_end() as f64;
+    // Record's positions instant is the tick's end clamped to the run's end.
+    let all_read = readers.all_read(&clock, &policy, clock.tick_end().min(clock.end));
     // Rides that start this tick: a vehicle reaches at most one pickup per tick (after a
     // drop-off it is idle until the next Match). Their routes are computed in parallel
     // first (pure functions of their ends, collected in a fixed order), then applied.
@@ -56,7 +89,9 @@ pub fn move_vehicles(
     for (vehicle, mut pos, mut status, mut motion) in vehicles.iter_mut() {
         while let Some(traj) = motion.0.as_mut() {
             if traj.arrive_s() > t_end {
-                pos.0 = traj.position_at(t_end);
+                if all_read || settings.matchable.contains(&status.state) {
+                    pos.0 = traj.position_at(t_end);
+                }
                 break;
             }
             let at = traj.arrive_s();
@@ -127,6 +162,19 @@ pub fn move_vehicles(
                 from,
                 to: status.state,
             });
+        }
+    }
+}
+
+/// Interpolates every moving vehicle to `t`, the instant Move last moved the fleet to:
+/// what [`move_vehicles`] would have written had every position been read.
+pub fn refresh_positions(world: &mut World, t: f64) {
+    let mut q = world.query::<(&mut Position, &mut Motion)>();
+    for (mut pos, mut motion) in q.iter_mut(world) {
+        if let Some(traj) = motion.0.as_mut()
+            && traj.arrive_s() > t
+        {
+            pos.0 = traj.position_at(t);
         }
     }
 }

@@ -294,6 +294,7 @@ impl EventReaders<'_, '_> {
 }
 
 /// Applies the tick's messages to the metrics and writes finished rows.
+#[allow(clippy::too_many_arguments)]
 pub fn record(
     clock: Res<SimClock>,
     space: Res<Space>,

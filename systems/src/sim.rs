@@ -13,7 +13,7 @@ use crate::error::SystemsError;
 use crate::infer_demand::{ForecastCadence, infer_demand};
 use crate::load_requests::load_requests;
 use crate::matching::match_requests;
-use crate::movement::move_vehicles;
+use crate::movement::{PositionReaders, move_vehicles};
 use crate::record::{OutputMode, RecordOutcome, Recorder, RunLabels, Writers, record};
 use crate::resources::{MatchIndex, Routing, RunFault, Settings, Space, TripFeed, VehicleEntities};
 use bevy_ecs::message::{MessageRegistry, message_update_system};
@@ -278,6 +278,9 @@ impl<'a> SimulationBuilder<'a> {
         ));
         world.insert_resource(ForecastCadence {
             update_s: config.demand.update_min as i64 * 60,
+        });
+        world.insert_resource(PositionReaders {
+            positions_every_s: config.output.positions_every_s as i64,
         });
         world.insert_resource(clock);
         world.insert_resource(root);

@@ -59,6 +59,15 @@ impl Simulation {
     /// Calls `f` with the observation the policy sees at the current decision point (or,
     /// when not paused, with the state after the last completed tick).
     pub fn observe<R>(&mut self, f: impl FnOnce(&FleetObservation<'_>) -> R) -> R {
+        // Move interpolates only the positions its tick's stages read; bring the rest up
+        // to where Move last took the fleet (this tick when paused, else the last one).
+        let clock = self.world.resource::<SimClock>();
+        let moved_to = if self.paused {
+            clock.tick_end()
+        } else {
+            clock.now
+        };
+        crate::movement::refresh_positions(&mut self.world, moved_to as f64);
         let mut query = self.world.query::<(&Vehicle, &Position, &VehicleStatus)>();
         let world = &self.world;
         let space = world.resource::<Space>();
