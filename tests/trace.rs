@@ -9,9 +9,10 @@ use arrow_array::cast::AsArray;
 use arrow_array::types::{Float64Type, Int64Type, UInt32Type};
 use common::*;
 use movi_engine::config::SimConfig;
+use movi_engine::config::VehicleStateKind;
 use movi_engine::manifest::file_sha256;
 use movi_engine::scenario::Scenario;
-use movi_systems::{BuildInfo, RunReport, run_to_dir};
+use movi_systems::{BuildInfo, RunReport, SimulationBuilder, run_to_dir};
 use std::collections::BTreeMap;
 use std::collections::BTreeSet;
 use std::path::Path;
@@ -235,6 +236,39 @@ fn forecast_rows_at_every_update_agree_with_the_requests_and_the_fleet() {
         assert!(idle <= c.fleet.size as u64, "idle at {t}");
     }
     assert!(at[&60].2 > 0, "the fleet starts idle");
+}
+
+#[test]
+fn positions_move_skips_are_exact_wherever_they_are_read() {
+    // Move interpolates occupied and en-route vehicles only on ticks that read every
+    // position. A simulation that reads them every tick (positions every 60 s) and one
+    // that reads them never must show the same fleet to an observer at any tick.
+    let mut lazy = morning("none");
+    lazy.sim.duration_min = 60;
+    let mut eager = lazy.clone();
+    eager.output.positions_every_s = 60;
+    let scenario = Scenario::synthetic(&lazy).unwrap();
+    let mut a = SimulationBuilder::new(&lazy, &scenario).build().unwrap();
+    let mut b = SimulationBuilder::new(&eager, &scenario).build().unwrap();
+    let mut moving = 0;
+    for tick in 1..=60 {
+        a.step().unwrap();
+        b.step().unwrap();
+        if tick % 7 != 0 {
+            continue;
+        }
+        let (va, states) = a.observe(|o| {
+            let states: Vec<VehicleStateKind> = o.vehicles.iter().map(|v| v.state).collect();
+            (format!("{:?}", o.vehicles), states)
+        });
+        let vb = b.observe(|o| format!("{:?}", o.vehicles));
+        assert_eq!(va, vb, "the fleet observed after tick {tick}");
+        moving += states
+            .iter()
+            .filter(|s| matches!(s, VehicleStateKind::Occupied | VehicleStateKind::EnRoute))
+            .count();
+    }
+    assert!(moving > 100, "only {moving} moving vehicles observed");
 }
 
 #[test]
