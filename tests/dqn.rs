@@ -190,14 +190,10 @@ fn under_alpha_a_vehicle_that_sits_out_stays_for_its_action_cycle() {
 #[test]
 fn lambda_and_feature_scale_belong_to_the_network() {
     let mut c = short_day(60);
-    // The shipped network records λ = 10 and predates recorded feature scales.
+    // The shipped network records λ = 10 and its fixed feature scale: it loads silently.
     c.dispatch.lambda = 10.0;
     let (_, warnings) = dqn::network::load_checked(&c, None).unwrap();
-    assert_eq!(warnings.len(), 1, "{warnings:?}");
-    assert!(
-        warnings[0].contains("dqn-synthetic") && warnings[0].contains("mean normalisation"),
-        "{warnings:?}"
-    );
+    assert!(warnings.is_empty(), "{warnings:?}");
     c.dispatch.lambda = 20.0;
     let e = dqn::network::load_checked(&c, None)
         .unwrap_err()
@@ -235,6 +231,18 @@ fn lambda_and_feature_scale_belong_to_the_network() {
     assert!(
         w.iter()
             .any(|w| w.contains("old.safetensors") && w.contains("no training λ")),
+        "{w:?}"
+    );
+    // One with λ but from before recorded feature scales runs with the mean normalisation
+    // it was trained with, and says so naming its file.
+    old.sidecar.training = serde_json::json!({"seed": 1, "lambda": c.dispatch.lambda});
+    let mean_path = dir.join("unscaled.safetensors");
+    old.save(&mean_path).unwrap();
+    c.models.dqn = mean_path.display().to_string();
+    c.dqn.feature_scale = movi_engine::config::FeatureScale::Fixed;
+    let (_, w) = dqn::network::load_checked(&c, None).unwrap();
+    assert!(
+        w.len() == 1 && w[0].contains("unscaled.safetensors") && w[0].contains("mean normalisation"),
         "{w:?}"
     );
 }
@@ -289,10 +297,8 @@ fn the_cli_runs_a_dqn_at_its_networks_lambda_and_refuses_another() {
     );
     assert!(out.status.success(), "{stderr}");
     assert!(stderr.contains("λ = 10"), "{stderr}");
-    assert!(
-        stderr.contains("warning") && stderr.contains("dqn-synthetic"),
-        "{stderr}"
-    );
+    // The shipped network is current: no warning on an ordinary run.
+    assert!(!stderr.contains("warning"), "{stderr}");
     assert!(
         stdout.contains("lambda") && stdout.contains("10"),
         "{stdout}"

@@ -73,7 +73,6 @@ fn bounds_decide_as_a_window_pass_per_move_with_the_shipped_network() {
     c.output.requests = false;
     c.fleet.size = 300;
     c.dispatch.lambda = 10.0;
-    c.dqn.feature_scale = movi_engine::config::FeatureScale::Mean;
     compare(&c, |s| dqn::load_model(&c, s).unwrap());
 }
 
@@ -96,11 +95,11 @@ fn sequential_agents_env_with_greedy_picks_orders_what_dqn_orders() {
     use movi_models::qnet::{ACTIONS, WindowNet};
     use movi_systems::env::agents::VehicleAgents;
     let mut c = SimConfig::default();
-    c.sim.duration_min = 120;
+    // Four hours from midnight: the shipped network moves little at night.
+    c.sim.duration_min = 240;
     c.output.requests = false;
     c.fleet.size = 200;
     c.dispatch.lambda = 10.0;
-    c.dqn.feature_scale = movi_engine::config::FeatureScale::Mean;
     let s = Scenario::synthetic(&c).unwrap();
     let model = dqn::load_model(&c, &s).unwrap();
     // The env runs the config's move limit; the policy the network's.
