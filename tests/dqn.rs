@@ -242,7 +242,9 @@ fn lambda_and_feature_scale_belong_to_the_network() {
     c.dqn.feature_scale = movi_engine::config::FeatureScale::Fixed;
     let (_, w) = dqn::network::load_checked(&c, None).unwrap();
     assert!(
-        w.len() == 1 && w[0].contains("unscaled.safetensors") && w[0].contains("mean normalisation"),
+        w.len() == 1
+            && w[0].contains("unscaled.safetensors")
+            && w[0].contains("mean normalisation"),
         "{w:?}"
     );
 }
