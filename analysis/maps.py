@@ -134,6 +134,11 @@ def map_reject_wait(run: Run, zones: Zones, stats: pl.DataFrame, out: Path) -> d
     return drawn
 
 
+def per_zone(z: np.ndarray, divisor: float) -> dict[int, float]:
+    """Points per zone id (0, no zone, left out), divided by `divisor`."""
+    return {int(k): c / divisor for k, c in zip(*np.unique(z[z > 0], return_counts=True))}
+
+
 def hour_idle(run: Run, zones: Zones, hour: int) -> tuple[dict[int, float], str] | None:
     """Mean idle vehicles per zone over clock hour `hour`: from positions.parquet (every
     sample), else from forecast.parquet (the forecast updates), else None."""
@@ -158,7 +163,7 @@ def hour_idle(run: Run, zones: Zones, hour: int) -> tuple[dict[int, float], str]
         source = "forecast updates"
     if samples == 0:
         return {}, source
-    return {int(k): c / samples for k, c in zip(*np.unique(z[z > 0], return_counts=True))}, source
+    return per_zone(z, samples), source
 
 
 def hour_demand(run: Run, zones: Zones, hour: int) -> tuple[dict[int, float], str]:
@@ -182,7 +187,7 @@ def hour_demand(run: Run, zones: Zones, hour: int) -> tuple[dict[int, float], st
     req = run.requests().filter(pl.col("request_time").dt.hour() == hour)
     days = max(req["request_time"].dt.date().n_unique(), 1)
     rz = zones.assign(req["origin_lon"].to_numpy(), req["origin_lat"].to_numpy())
-    return {int(z): c / days for z, c in zip(*np.unique(rz[rz > 0], return_counts=True))}, "requests made"
+    return per_zone(rz, days), "requests made"
 
 
 def map_supply_demand(run: Run, zones: Zones, hour: int, out: Path) -> bool:

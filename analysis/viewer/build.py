@@ -168,19 +168,18 @@ def forecast_layers(run, zones, shown: set[int]) -> dict | None:
         return None
     fc = pl.read_parquet(path, columns=["time_s", "lon", "lat", "forecast", "horizon_s", "idle"])
     z = zones.assign(fc["lon"].to_numpy(), fc["lat"].to_numpy())
-    ids = sorted(shown)
-    col = {zid: k for k, zid in enumerate(ids)}
+    ids = np.array(sorted(shown), dtype=np.int64)
     times = np.unique(fc["time_s"].to_numpy())
     row = np.searchsorted(times, fc["time_s"].to_numpy())
-    keep = np.array([int(v) in col for v in z], dtype=bool)
-    zc = np.array([col.get(int(v), 0) for v in z], dtype=np.int64)
+    keep = np.isin(z, ids)
+    zc = np.searchsorted(ids, z)  # the column of each kept row's zone
     rate = np.zeros((len(times), len(ids)))
     idle = np.zeros((len(times), len(ids)))
     per_hour = fc["forecast"].to_numpy() * 3600.0 / fc["horizon_s"].to_numpy()
     np.add.at(rate, (row[keep], zc[keep]), per_hour[keep])
     np.add.at(idle, (row[keep], zc[keep]), fc["idle"].to_numpy()[keep])
     return {
-        "times": times.tolist(), "zones": ids,
+        "times": times.tolist(), "zones": ids.tolist(),
         "rate": np.round(rate, 2).tolist(), "idle": idle.astype(int).tolist(),
     }
 

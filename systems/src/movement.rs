@@ -34,6 +34,10 @@ use std::collections::BTreeMap;
 pub struct PositionReaders {
     /// `output.positions_every_s` (0: no positions output).
     pub positions_every_s: i64,
+    /// Whether some moving vehicle's position may be behind its trajectory: set when Move
+    /// skips interpolations, cleared by [`refresh_positions`] (true when built, as a
+    /// restored snapshot may hold such positions).
+    pub stale: bool,
 }
 
 impl PositionReaders {
@@ -52,7 +56,7 @@ pub fn move_vehicles(
     routing: Res<Routing>,
     settings: Res<Settings>,
     policy: Res<Policy>,
-    readers: Res<PositionReaders>,
+    mut readers: ResMut<PositionReaders>,
     mut vehicles: Query<(&Vehicle, &mut Position, &mut VehicleStatus, &mut Motion)>,
     mut requests: Query<&mut RequestState>,
     mut commands: Commands,
@@ -63,6 +67,9 @@ pub fn move_vehicles(
     let t_end = clock.tick_end() as f64;
     // Record's positions instant is the tick's end clamped to the run's end.
     let all_read = readers.all_read(&clock, &policy, clock.tick_end().min(clock.end));
+    if !all_read {
+        readers.stale = true;
+    }
     // Rides that start this tick: a vehicle reaches at most one pickup per tick (after a
     // drop-off it is idle until the next Match). Their routes are computed in parallel
     // first (pure functions of their ends, collected in a fixed order), then applied.
@@ -167,8 +174,14 @@ pub fn move_vehicles(
 }
 
 /// Interpolates every moving vehicle to `t`, the instant Move last moved the fleet to:
-/// what [`move_vehicles`] would have written had every position been read.
+/// what [`move_vehicles`] would have written had every position been read. Does nothing
+/// when no interpolation was skipped since the last refresh (a decision point: Move read
+/// them all), so an observer stepping decision by decision pays nothing for it.
 pub fn refresh_positions(world: &mut World, t: f64) {
+    let mut readers = world.resource_mut::<PositionReaders>();
+    if !std::mem::replace(&mut readers.stale, false) {
+        return;
+    }
     let mut q = world.query::<(&mut Position, &mut Motion)>();
     for (mut pos, mut motion) in q.iter_mut(world) {
         if let Some(traj) = motion.0.as_mut()

@@ -281,6 +281,7 @@ impl<'a> SimulationBuilder<'a> {
         });
         world.insert_resource(PositionReaders {
             positions_every_s: config.output.positions_every_s as i64,
+            stale: true,
         });
         world.insert_resource(clock);
         world.insert_resource(root);
