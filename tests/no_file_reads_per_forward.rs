@@ -25,7 +25,17 @@ fn eta_forward_passes_read_no_files_after_the_first() {
     let rows: Vec<[f32; 9]> = (0..200)
         .map(|i| {
             let f = i as f32 / 200.0;
-            [0.0, 1.0, f, 1.0 - f, 40.75, -73.98, 40.76 + f / 100.0, -73.97, 1.0 + f]
+            [
+                0.0,
+                1.0,
+                f,
+                1.0 - f,
+                40.75,
+                -73.98,
+                40.76 + f / 100.0,
+                -73.97,
+                1.0 + f,
+            ]
         })
         .collect();
     // The first pass may read whatever it reads once (the core count, candle's pool).
