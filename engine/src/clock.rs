@@ -83,7 +83,7 @@ impl SimClock {
 
     /// Calendar features of a simulation second.
     pub fn calendar(&self, t: SimSeconds) -> Calendar {
-        Calendar::of(self.datetime(t))
+        Calendar::after(self.start, t)
     }
 }
 
@@ -105,6 +105,23 @@ impl Calendar {
         }
     }
 
+    /// [`Calendar::of`]`(start + t seconds)`, the same values by integer arithmetic on the
+    /// second of the day (chrono's date arithmetic was a tenth of generating a synthetic
+    /// trip). A `start` with a fractional second (or a leap second) goes through chrono.
+    pub fn after(start: NaiveDateTime, t: SimSeconds) -> Self {
+        if start.nanosecond() != 0 {
+            return Calendar::of(start + Duration::seconds(t));
+        }
+        let s = start.num_seconds_from_midnight() as i64 + t;
+        let (day, second) = (s.div_euclid(86_400), s.rem_euclid(86_400));
+        let weekday = (start.weekday().num_days_from_monday() as i64 + day).rem_euclid(7) as u32;
+        let (h, m, sec) = (second / 3600, second % 3600 / 60, second % 60);
+        Calendar {
+            weekday,
+            hour: h as f32 + m as f32 / 60.0 + sec as f32 / 3600.0,
+        }
+    }
+
     /// Hour of the week, 0..168.
     pub fn hour_of_week(&self) -> usize {
         (self.weekday as usize * 24 + self.hour as usize).min(167)
@@ -122,6 +139,36 @@ impl Calendar {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn calendar_after_is_chronos_calendar_to_the_bit() {
+        for start in [
+            "2016-06-06T04:00:00",
+            "2016-02-28T23:59:59",
+            "2015-12-31T00:00:01",
+        ] {
+            let start = NaiveDateTime::parse_from_str(start, "%Y-%m-%dT%H:%M:%S").unwrap();
+            // Eight days back (a synthetic history) to two days ahead, every 7 s and at
+            // midnights.
+            for t in (-8 * 86_400..2 * 86_400)
+                .step_by(7)
+                .chain([-86_400, 0, 86_400, 86_399])
+            {
+                let (fast, slow) = (
+                    Calendar::after(start, t),
+                    Calendar::of(start + Duration::seconds(t)),
+                );
+                assert_eq!(fast.weekday, slow.weekday, "{start} + {t} s");
+                assert_eq!(fast.hour.to_bits(), slow.hour.to_bits(), "{start} + {t} s");
+            }
+        }
+        let odd =
+            NaiveDateTime::parse_from_str("2016-06-06T04:00:00.5", "%Y-%m-%dT%H:%M:%S%.f").unwrap();
+        assert_eq!(
+            Calendar::after(odd, 3600),
+            Calendar::of(odd + Duration::seconds(3600))
+        );
+    }
 
     #[test]
     fn calendar_of_the_papers_monday() {

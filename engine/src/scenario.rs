@@ -117,25 +117,28 @@ impl Scenario {
         let start = config.start_time()?;
         let end: SimSeconds = config.sim.duration_min as SimSeconds * 60;
         let root = SimRng::new(config.seed);
-        let mut trips = city.generate_trips(start, 0, end, 0, &mut root.stream("synthetic.demand"));
-        trips::sort_for_replay(&mut trips);
         let history_s = config.demand.history_days as SimSeconds * 86_400;
-        let mut history = city.generate_trips(
-            start,
-            -history_s,
-            0,
-            1 << 40,
-            &mut root.stream("synthetic.history"),
+        // The run's requests and the history come from streams of their own, so they are
+        // drawn side by side (the history, seven days by default, is most of the work).
+        let generate = |from_s, to_s, first_id, stream: &str| {
+            let mut t =
+                city.generate_trips(start, from_s, to_s, first_id, &mut root.stream(stream));
+            trips::sort_for_replay(&mut t);
+            let sha256 = trips::checksum(&t);
+            (t, sha256)
+        };
+        let ((trips, trips_sha256), (history, history_sha256)) = rayon::join(
+            || generate(0, end, 0, "synthetic.demand"),
+            || generate(-history_s, 0, 1 << 40, "synthetic.history"),
         );
-        trips::sort_for_replay(&mut history);
         let inputs = vec![
             InputChecksum {
                 name: "synthetic.trips".into(),
-                sha256: trips::checksum(&trips),
+                sha256: trips_sha256,
             },
             InputChecksum {
                 name: "synthetic.history".into(),
-                sha256: trips::checksum(&history),
+                sha256: history_sha256,
             },
         ];
         Ok(Scenario {

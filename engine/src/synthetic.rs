@@ -114,6 +114,12 @@ impl Hotspot {
     }
 }
 
+/// Distributions every generated trip draws from, built once per batch of trips.
+struct TripDistributions {
+    length: LogNormal<f32>,
+    noise: LogNormal<f32>,
+}
+
 /// The synthetic city: its layout and its generators.
 #[derive(Debug, Clone)]
 pub struct SyntheticCity {
@@ -259,16 +265,14 @@ impl SyntheticCity {
     }
 
     fn hotspot_point(&self, hour: f32, as_origin: bool, rng: &mut ChaCha8Rng) -> Vec2 {
-        let weights: Vec<f32> = self
-            .hotspots
-            .iter()
-            .map(|h| h.pull(hour, as_origin))
-            .collect();
-        let total: f32 = weights.iter().sum();
+        // The pulls are computed twice rather than collected: a vector per trip end was a
+        // tenth of generating the history (the values, and so the draws, are the same).
+        let total: f32 = self.hotspots.iter().map(|h| h.pull(hour, as_origin)).sum();
         let mut pick = rng.random_range(0.0..total);
         let mut chosen = self.hotspots[self.hotspots.len() - 1];
-        for (h, w) in self.hotspots.iter().zip(&weights) {
-            if pick < *w {
+        for h in &self.hotspots {
+            let w = h.pull(hour, as_origin);
+            if pick < w {
                 chosen = *h;
                 break;
             }
@@ -292,12 +296,27 @@ impl SyntheticCity {
         }
     }
 
+    /// The trip-length and ride-time noise distributions (the same for every trip).
+    fn trip_distributions(&self) -> TripDistributions {
+        TripDistributions {
+            length: LogNormal::new((self.config.median_trip_km * 1000.0).ln(), 0.65)
+                .expect("median is positive"),
+            noise: LogNormal::new(0.0, 0.25).expect("valid"),
+        }
+    }
+
     /// One trip requested at `request_s` with calendar `cal`.
-    fn trip(&self, id: u64, request_s: SimSeconds, cal: Calendar, rng: &mut ChaCha8Rng) -> Trip {
+    fn trip(
+        &self,
+        id: u64,
+        request_s: SimSeconds,
+        cal: Calendar,
+        dist: &TripDistributions,
+        rng: &mut ChaCha8Rng,
+    ) -> Trip {
         let hour = cal.hour;
         let origin = self.trip_end(hour, true, rng);
-        let length = LogNormal::new((self.config.median_trip_km * 1000.0).ln(), 0.65)
-            .expect("median is positive");
+        let length = &dist.length;
         let mut dest = origin;
         for _ in 0..32 {
             let candidate = if rng.random::<f32>() < 0.3 {
@@ -324,7 +343,7 @@ impl SyntheticCity {
         // Street-grid (L1) distance: rides follow the grid.
         let distance_m = (dest - origin).abs().element_sum();
         let speed = RIDE_FREE_FLOW_KMH / 3.6 / interpolate_hourly(&CONGESTION, hour);
-        let noise: f32 = LogNormal::new(0.0, 0.25).expect("valid").sample(rng);
+        let noise: f32 = dist.noise.sample(rng);
         let duration_s = RIDE_OVERHEAD_S + distance_m / speed * noise;
         Trip {
             id,
@@ -347,6 +366,7 @@ impl SyntheticCity {
         rng: &mut ChaCha8Rng,
     ) -> Vec<Trip> {
         let mut trips = Vec::new();
+        let dist = self.trip_distributions();
         let mut id = first_id;
         let mut minute = from_s.div_euclid(60) * 60;
         while minute < to_s {
@@ -364,8 +384,8 @@ impl SyntheticCity {
             times.sort_unstable();
             for t in times {
                 if t >= from_s && t < to_s {
-                    let cal = Calendar::of(start + Duration::seconds(t));
-                    trips.push(self.trip(id, t, cal, rng));
+                    let cal = Calendar::after(start, t);
+                    trips.push(self.trip(id, t, cal, &dist, rng));
                     id += 1;
                 }
             }

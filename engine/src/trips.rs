@@ -33,20 +33,28 @@ pub fn sort_for_replay(trips: &mut [Trip]) {
 /// SHA-256 over every field of every trip, in order: the checksum a manifest records for
 /// generated or prepared requests.
 pub fn checksum(trips: &[Trip]) -> String {
+    // The same bytes as hashing field by field, handed over a block at a time: eight
+    // small updates per trip made hashing a synthetic history cost as much as drawing it.
+    const TRIP_BYTES: usize = 8 + 8 + 6 * 4;
     let mut h = Sha256::new();
-    for t in trips {
-        h.update(t.id.to_le_bytes());
-        h.update(t.request_s.to_le_bytes());
-        for v in [
-            t.origin.x,
-            t.origin.y,
-            t.dest.x,
-            t.dest.y,
-            t.duration_s,
-            t.distance_m,
-        ] {
-            h.update(v.to_le_bytes());
+    let mut block = Vec::with_capacity(TRIP_BYTES * 1024);
+    for chunk in trips.chunks(1024) {
+        block.clear();
+        for t in chunk {
+            block.extend_from_slice(&t.id.to_le_bytes());
+            block.extend_from_slice(&t.request_s.to_le_bytes());
+            for v in [
+                t.origin.x,
+                t.origin.y,
+                t.dest.x,
+                t.dest.y,
+                t.duration_s,
+                t.distance_m,
+            ] {
+                block.extend_from_slice(&v.to_le_bytes());
+            }
         }
+        h.update(&block);
     }
     format!("{:x}", h.finalize())
 }
