@@ -145,6 +145,25 @@ fn response(net: &WindowNet, f: usize) -> Vec<f64> {
     t
 }
 
+/// A rectangle of target regions (rows, columns; ends exclusive).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Targets {
+    rows: (usize, usize),
+    cols: (usize, usize),
+}
+
+impl Targets {
+    /// The canvas rows and columns an exact pass over these targets reads: each target's
+    /// output element and the receptive field below and right of it.
+    pub fn canvas_rect(&self) -> ((usize, usize), (usize, usize)) {
+        let m = RECEPTIVE - 1;
+        (
+            (self.rows.0 + OFF, self.rows.1 + OFF + m),
+            (self.cols.0 + OFF, self.cols.1 + OFF + m),
+        )
+    }
+}
+
 /// One tick's bounds, from its first move on.
 #[derive(Debug, Clone)]
 pub struct Tracker {
@@ -280,16 +299,15 @@ impl Tracker {
         legal.iter().all(|&a| a == b || hi[a] < lo[b]).then_some(b)
     }
 
-    /// Recomputes exactly every non-exact target the `legal` moves from `region` read, on
-    /// the current `canvas`.
-    pub fn refresh(
-        &mut self,
-        cert: &Certifier,
+    /// The targets an exact pass for the `legal` moves from `region` recomputes (every
+    /// non-exact one they read, or the whole map where that costs little more), or `None`
+    /// when all are exact.
+    pub fn stale_targets(
+        &self,
         layout: &RegionLayout,
-        canvas: &Canvas,
         region: usize,
         legal: &[usize],
-    ) {
+    ) -> Option<Targets> {
         let (mut r0, mut r1, mut c0, mut c1) = (usize::MAX, 0, usize::MAX, 0);
         for &a in legal {
             let t = layout
@@ -301,7 +319,7 @@ impl Tracker {
             }
         }
         if r0 >= r1 {
-            return;
+            return None;
         }
         // On a small map the whole of it costs little more than the box, and spares the
         // passes of the decisions until the next move.
@@ -309,6 +327,16 @@ impl Tracker {
         if 4 * cost(self.rows, self.cols) <= 5 * cost(r1 - r0, c1 - c0) {
             (r0, r1, c0, c1) = (0, self.rows, 0, self.cols);
         }
+        Some(Targets {
+            rows: (r0, r1),
+            cols: (c0, c1),
+        })
+    }
+
+    /// Recomputes `targets` exactly on `canvas`, which must be current inside
+    /// [`Targets::canvas_rect`].
+    pub fn refresh(&mut self, cert: &Certifier, canvas: &Canvas, targets: Targets) {
+        let ((r0, r1), (c0, c1)) = (targets.rows, targets.cols);
         self.passes += 1;
         let q = cert.net.patch(
             &canvas.data,

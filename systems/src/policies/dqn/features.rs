@@ -278,21 +278,35 @@ impl Canvas {
     /// same values [`Canvas::build`] gives, bit for bit.
     pub fn refill(&mut self, maps: &RegionMaps, rows: usize, cols: usize, f: usize) {
         let (h, w) = (self.h, self.w);
+        self.refill_rect(maps, rows, cols, f, (0, h), (0, w));
+    }
+
+    /// [`Canvas::refill`] of the averages inside canvas rows `ys` and columns `xs` only
+    /// (the crop plane is copied whole); outside the rectangle the averages keep their old
+    /// values. The exact DQN reads a rectangle of the canvas after a move: refilling the
+    /// whole canvas for it was a fifth of an exact-mode day, mostly its divisions.
+    pub fn refill_rect(
+        &mut self,
+        maps: &RegionMaps,
+        rows: usize,
+        cols: usize,
+        f: usize,
+        (y0, y1): (usize, usize),
+        (x0, x1): (usize, usize),
+    ) {
+        let (h, w) = (self.h, self.w);
+        debug_assert!(y0 <= y1 && y1 <= h && x0 <= x1 && x1 <= w);
         let plane = h * w;
         let m = &maps.maps[f];
         let sat = Sat::new(m, rows, cols);
         // A box's clamped bounds depend on its row alone and its column alone.
-        let span = |n: usize, len: usize, before: i64, after: i64| -> Vec<(usize, usize)> {
-            (0..n)
-                .map(|y| {
-                    let r = y as i64 - PAD as i64;
-                    let clamp = |v: i64| v.clamp(0, len as i64) as usize;
-                    (clamp(r - before), clamp(r + after))
-                })
-                .collect()
+        let clamp = |v: i64, len: usize| v.clamp(0, len as i64) as usize;
+        let span = |y: usize, len: usize, before: i64, after: i64| -> (usize, usize) {
+            let r = y as i64 - PAD as i64;
+            (clamp(r - before, len), clamp(r + after, len))
         };
-        let (rows15, cols15) = (span(h, rows, 7, 8), span(w, cols, 7, 8));
-        let (rows30, cols30) = (span(h, rows, 15, 15), span(w, cols, 15, 15));
+        let cols15: Vec<(usize, usize)> = (x0..x1).map(|x| span(x, cols, 7, 8)).collect();
+        let cols30: Vec<(usize, usize)> = (x0..x1).map(|x| span(x, cols, 15, 15)).collect();
         let at = |r: usize, c: usize| sat.sums[r * sat.w + c];
         let boxed = |(r0, r1): (usize, usize), (c0, c1): (usize, usize)| -> f64 {
             if r0 >= r1 || c0 >= c1 {
@@ -310,11 +324,12 @@ impl Canvas {
                 &mut c[f * plane..(f + 1) * plane],
             )
         };
-        for y in 0..h {
-            for x in 0..w {
-                let i = y * w + x;
-                avg15[i] = (boxed(rows15[y], cols15[x]) / 225.0) as f32;
-                avg30[i] = (boxed(rows30[y], cols30[x]) / 900.0) as f32;
+        for y in y0..y1 {
+            let (row15, row30) = (span(y, rows, 7, 8), span(y, rows, 15, 15));
+            let i0 = y * w + x0;
+            for (k, (c15, c30)) in cols15.iter().zip(&cols30).enumerate() {
+                avg15[i0 + k] = (boxed(row15, *c15) / 225.0) as f32;
+                avg30[i0 + k] = (boxed(row30, *c30) / 900.0) as f32;
             }
         }
         for r in 0..rows {
@@ -471,6 +486,36 @@ mod tests {
             bits(&canvas.data),
             bits(&build_per_position(&maps, rows, cols))
         );
+        // A rectangle's refill: the full build's values inside it, the old ones outside.
+        let old = canvas.clone();
+        maps.add(SUPPLY_15, 100, 1.0);
+        let full = build_per_position(&maps, rows, cols);
+        let (ys, xs) = ((9, 40), (3, 21));
+        canvas.refill_rect(&maps, rows, cols, SUPPLY_15, ys, xs);
+        let (h, w) = (canvas.h, canvas.w);
+        let mut inside_changed = 0;
+        for p in 0..MAIN_PLANES.len() {
+            for y in 0..h {
+                for x in 0..w {
+                    let i = p * h * w + y * w + x;
+                    let averages_of_f = p != SUPPLY_15 && p % MAIN_FEATURES == SUPPLY_15;
+                    let inside = (ys.0..ys.1).contains(&y) && (xs.0..xs.1).contains(&x);
+                    let want = if averages_of_f && !inside {
+                        old.data[i]
+                    } else {
+                        full[i]
+                    };
+                    assert_eq!(
+                        canvas.data[i].to_bits(),
+                        want.to_bits(),
+                        "plane {p} ({y}, {x})"
+                    );
+                    inside_changed +=
+                        usize::from(inside && averages_of_f && old.data[i] != full[i]);
+                }
+            }
+        }
+        assert!(inside_changed > 0, "the change reached no refilled average");
     }
 
     #[test]

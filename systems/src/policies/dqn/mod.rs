@@ -46,7 +46,7 @@ use movi_engine::policy::{DispatchCommand, DispatchPolicy, FleetObservation, Pol
 use movi_engine::scenario::Scenario;
 use movi_engine::travel_time::CongestedRoadTimes;
 use movi_models::dqn::State;
-use movi_models::qnet::{ACTIONS, AUX_PLANES, QModel, STAY, WindowNet};
+use movi_models::qnet::{ACTIONS, AUX_PLANES, MAIN_SIDE, QModel, STAY, WindowNet};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use resume::PolicySnapshot;
@@ -453,19 +453,28 @@ impl Dqn {
             (true, _, _) => Some(exact::Certifier::new(&model.net).map_err(|e| fail(e.into()))?),
         };
         let mut tracker: Option<exact::Tracker> = None;
-        // Under the bounds the canvas is rebuilt only when something reads it.
-        let mut canvas_stale = false;
+        // Under the bounds the canvas is refilled only where something reads it: `None`
+        // while all of it is current, else the rectangle (canvas rows, columns) whose
+        // averages are (the crop planes are always current).
+        type Rect = ((usize, usize), (usize, usize));
+        let mut canvas_current: Option<Rect> = None;
+        let within =
+            |a: Rect, b: Rect| b.0.0 <= a.0.0 && a.0.1 <= b.0.1 && b.1.0 <= a.1.0 && a.1.1 <= b.1.1;
         macro_rules! current_canvas {
-            () => {
-                if canvas_stale {
+            ($rect:expr) => {
+                let rect: Rect = $rect;
+                if canvas_current.is_some_and(|c| !within(rect, c)) {
                     // Moves change the supply and idle maps, never the forecast.
                     for f in features::MOVED_FEATURES {
-                        canvas.refill(&maps, layout.rows, layout.cols, f);
+                        canvas.refill_rect(&maps, layout.rows, layout.cols, f, rect.0, rect.1);
                     }
-                    canvas_stale = false;
+                    canvas_current = Some(rect);
                 }
             };
         }
+        // A vehicle's 23 × 23 window, in canvas rows and columns.
+        let window =
+            |row: usize, col: usize| -> Rect { ((row, row + MAIN_SIDE), (col, col + MAIN_SIDE)) };
         let mut window_net: Option<WindowNet> = None;
         let mut cache = QCache {
             map: None,
@@ -495,7 +504,7 @@ impl Dqn {
             if !acts {
                 tick.sat_out += 1;
                 if guard.is_some() {
-                    current_canvas!();
+                    current_canvas!(window(row, col));
                     canvas.crop(row, col, &mut crop);
                     let state = State::new(&crop, &aux);
                     if let Some(c) = self.ledger.decide(vid, now, state.clone(), STAY) {
@@ -523,8 +532,10 @@ impl Dqn {
                 } else if let Some(a) = tr.certify(cert, layout, region, &legal, &aux_q) {
                     Some(a)
                 } else if tick.moves > 0 {
-                    current_canvas!();
-                    tr.refresh(cert, layout, &canvas, region, &legal);
+                    if let Some(targets) = tr.stale_targets(layout, region, &legal) {
+                        current_canvas!(targets.canvas_rect());
+                        tr.refresh(cert, &canvas, targets);
+                    }
                     Some(tr.exact_best(layout, region, &legal, &aux_q))
                 } else {
                     None
@@ -576,7 +587,7 @@ impl Dqn {
             };
             tick.decisions += 1;
             if guard.is_some() {
-                current_canvas!();
+                current_canvas!(window(row, col));
                 canvas.crop(row, col, &mut crop);
                 let state = State::new(&crop, &aux);
                 if let Some(c) = self.ledger.decide(vid, now, state.clone(), action) {
@@ -605,7 +616,7 @@ impl Dqn {
             tick.moves += 1;
             // The exact sequential update: the vehicle leaves now and arrives later.
             if certifier.is_some() {
-                canvas_stale = true;
+                canvas_current = Some(((0, 0), (0, 0)));
             }
             features::apply_move(
                 &mut maps,
