@@ -148,18 +148,36 @@ impl pulp::WithSimd for Blocks<'_> {
     fn with_simd<S: pulp::Simd>(self, _: S) {
         let Blocks { x, dims, l, y, out } = self;
         let (oh, ow) = out;
+        let width = block_width(ow);
         for o0 in (0..l.out).step_by(CHANNELS) {
             for r in 0..oh {
-                if ow >= POSITIONS {
-                    blocks::<POSITIONS>(x, dims, l, o0, r, y, out);
-                } else if ow >= POSITIONS / 2 {
-                    blocks::<{ POSITIONS / 2 }>(x, dims, l, o0, r, y, out);
-                } else {
-                    blocks::<1>(x, dims, l, o0, r, y, out);
+                match width {
+                    12 => blocks::<12>(x, dims, l, o0, r, y, out),
+                    POSITIONS => blocks::<POSITIONS>(x, dims, l, o0, r, y, out),
+                    6 => blocks::<6>(x, dims, l, o0, r, y, out),
+                    4 => blocks::<4>(x, dims, l, o0, r, y, out),
+                    _ => blocks::<1>(x, dims, l, o0, r, y, out),
                 }
             }
         }
     }
+}
+
+/// The block width (positions per accumulator block) for rows of `ow` outputs: one that
+/// divides the row where there is one, so no block overlaps the one before. Narrow maps
+/// waste the most otherwise: the synthetic city is 6 regions wide, so an exact pass's rows
+/// are 12, 8 and 6 outputs, and blocks of 8 and 4 computed a third of them twice.
+fn block_width(ow: usize) -> usize {
+    [POSITIONS, 12, 6, 4]
+        .into_iter()
+        .find(|p| ow.is_multiple_of(*p))
+        .unwrap_or(if ow >= POSITIONS {
+            POSITIONS
+        } else if ow >= 4 {
+            4
+        } else {
+            1
+        })
 }
 
 /// One hidden layer (valid convolution and ReLU) over `sh × sw` planes.
@@ -549,9 +567,30 @@ mod tests {
         let canvas: Vec<f32> = (0..15 * h * w)
             .map(|_| rng.random_range(0.0..2.0))
             .collect();
-        let (y0, y1, x0, x1) = (2usize, 20usize, 5usize, 11usize);
-        let patch = net.patch(&canvas, (h, w), (y0, y1), (x0, x1));
+        // Widths whose layer rows (target width + 6, + 2, + 0) take every block width,
+        // with and without an overlapping last block.
+        for (y0, y1, x0, x1) in [
+            (2usize, 20usize, 5usize, 11usize),
+            (0, 9, 4, 5),
+            (1, 4, 3, 6),
+            (3, 8, 2, 9),
+            (0, 23, 1, 11),
+            (4, 6, 0, 19),
+        ] {
+            check_patch(&net, &canvas, (h, w), (y0, y1), (x0, x1));
+        }
+    }
+
+    fn check_patch(
+        net: &WindowNet,
+        canvas: &[f32],
+        (h, w): (usize, usize),
+        (y0, y1): (usize, usize),
+        (x0, x1): (usize, usize),
+    ) {
+        let patch = net.patch(canvas, (h, w), (y0, y1), (x0, x1));
         assert_eq!(patch.len(), (y1 - y0) * (x1 - x0));
+        let mut checked = 0;
         for (wy, wx) in [(0usize, 0usize), (5, 3), (h - 23, w - 23)] {
             let mut crop = Vec::new();
             for p in 0..15 {
@@ -565,10 +604,15 @@ mod tests {
                 let (y, x) = (wy + a / 15, wx + a % 15);
                 if (y0..y1).contains(&y) && (x0..x1).contains(&x) {
                     let p = patch[(y - y0) * (x1 - x0) + x - x0];
-                    assert_eq!(p.to_bits(), qa.to_bits(), "({y},{x})");
+                    assert_eq!(p.to_bits(), qa.to_bits(), "({y},{x}) of {x0}..{x1}");
+                    checked += 1;
                 }
             }
         }
+        assert!(
+            checked > 0,
+            "no window covers the patch {y0}..{y1} × {x0}..{x1}"
+        );
     }
 
     #[test]
