@@ -258,6 +258,48 @@ impl Tracker {
         self.exact.iter_mut().for_each(|e| *e = false);
     }
 
+    /// Bounds `(lo, hi, mid)` on the reference's value of action `a` moving into target `t`
+    /// (`aux` its auxiliary term): the value itself where `t` is exact.
+    fn interval(&self, cert: &Certifier, t: usize, aux: f32) -> (f64, f64, f64) {
+        if self.exact[t] {
+            let q = f64::from(self.base[t] + aux);
+            return (q, q, q);
+        }
+        let r = (self.bound[t]
+            + TWO_EVALUATIONS * self.err0[t]
+            + cert.rounding * self.drift[t]
+            + CANVAS_ROUNDING * (self.abs0[t] + self.drift[t]))
+            * (1.0 + 1e-9);
+        let m = f64::from(self.base[t]) + f64::from(aux);
+        // The reference adds in f32: allow its last rounding, and f64's here.
+        let slack = |v: f64| v.abs() * (f64::from(f32::EPSILON) + 1e-12) + 1e-38;
+        ((m - r) - slack(m - r), (m + r) + slack(m + r), m)
+    }
+
+    /// Every action's bounds, and the action of the highest midpoint (the first on ties).
+    fn intervals(
+        &self,
+        cert: &Certifier,
+        layout: &RegionLayout,
+        region: usize,
+        legal: &[usize],
+        aux: &[f32; ACTIONS],
+    ) -> ([(f64, f64); ACTIONS], Option<usize>) {
+        let mut bounds = [(0f64, 0f64); ACTIONS];
+        let mut best: Option<(usize, f64)> = None;
+        for &a in legal {
+            let t = layout
+                .target(region, a)
+                .expect("sensible moves stay on the map");
+            let (l, h, mid) = self.interval(cert, t, aux[a]);
+            bounds[a] = (l, h);
+            if best.is_none_or(|(_, v)| mid > v) {
+                best = Some((a, mid));
+            }
+        }
+        (bounds, best.map(|(a, _)| a))
+    }
+
     /// The best of the `legal` moves from `region` if the bounds settle it (`aux` holds each
     /// action's auxiliary term), else `None`.
     pub fn certify(
@@ -268,35 +310,29 @@ impl Tracker {
         legal: &[usize],
         aux: &[f32; ACTIONS],
     ) -> Option<usize> {
-        let mut lo = [0f64; ACTIONS];
-        let mut hi = [0f64; ACTIONS];
-        let mut best: Option<(usize, f64)> = None;
-        for &a in legal {
-            let t = layout
-                .target(region, a)
-                .expect("sensible moves stay on the map");
-            let (l, h, mid) = if self.exact[t] {
-                let q = f64::from(self.base[t] + aux[a]);
-                (q, q, q)
-            } else {
-                let r = (self.bound[t]
-                    + TWO_EVALUATIONS * self.err0[t]
-                    + cert.rounding * self.drift[t]
-                    + CANVAS_ROUNDING * (self.abs0[t] + self.drift[t]))
-                    * (1.0 + 1e-9);
-                let m = f64::from(self.base[t]) + f64::from(aux[a]);
-                // The reference adds in f32: allow its last rounding, and f64's here.
-                let slack = |v: f64| v.abs() * (f64::from(f32::EPSILON) + 1e-12) + 1e-38;
-                ((m - r) - slack(m - r), (m + r) + slack(m + r), m)
-            };
-            lo[a] = l;
-            hi[a] = h;
-            if best.is_none_or(|(_, v)| mid > v) {
-                best = Some((a, mid));
-            }
-        }
-        let (b, _) = best?;
-        legal.iter().all(|&a| a == b || hi[a] < lo[b]).then_some(b)
+        let (bounds, best) = self.intervals(cert, layout, region, legal, aux);
+        let b = best?;
+        legal
+            .iter()
+            .all(|&a| a == b || bounds[a].1 < bounds[b].0)
+            .then_some(b)
+    }
+
+    /// The `legal` moves that can still be the reference's pick: every one whose upper
+    /// bound reaches the highest lower bound. The others are below the reference's value
+    /// of the move holding that lower bound, so the pick among these is the pick among all
+    /// (ties included: those left out are strictly lower). An exact pass then needs only
+    /// their targets.
+    pub fn contenders(
+        &self,
+        cert: &Certifier,
+        layout: &RegionLayout,
+        region: usize,
+        legal: &[usize],
+        aux: &[f32; ACTIONS],
+    ) -> Vec<usize> {
+        let (bounds, _) = self.intervals(cert, layout, region, legal, aux);
+        can_be_best(legal, &bounds)
     }
 
     /// The targets an exact pass for the `legal` moves from `region` recomputes (every
@@ -378,6 +414,20 @@ impl Tracker {
     }
 }
 
+/// The actions among `legal` whose value can be the highest, given each one's `(lo, hi)`:
+/// those whose upper bound reaches the highest lower bound.
+fn can_be_best(legal: &[usize], bounds: &[(f64, f64)]) -> Vec<usize> {
+    let floor = legal
+        .iter()
+        .map(|&a| bounds[a].0)
+        .fold(f64::NEG_INFINITY, f64::max);
+    legal
+        .iter()
+        .copied()
+        .filter(|&a| bounds[a].1 >= floor)
+        .collect()
+}
+
 const _: () = assert!(PAD == 11 && OFF == 7);
 
 #[cfg(test)]
@@ -385,6 +435,43 @@ mod tests {
     use super::*;
     use crate::policies::dqn::features::{RegionMaps, SUPPLY_0, SUPPLY_30, Scaling};
     use movi_models::qnet::{Config, QModel};
+
+    #[test]
+    fn the_best_of_any_values_within_the_bounds_is_a_contender() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+        for _ in 0..2000 {
+            let n = rng.random_range(1..40);
+            let legal: Vec<usize> = (0..n).map(|i| i * 3).collect();
+            let mut bounds = vec![(0f64, 0f64); 3 * n];
+            let mut values = vec![f64::NEG_INFINITY; 3 * n];
+            for &a in &legal {
+                let mid: f64 = rng.random_range(-3.0..3.0);
+                // Some exact (a point), some wide, values anywhere inside; ties occur.
+                let r: f64 = if rng.random::<f64>() < 0.2 {
+                    0.0
+                } else {
+                    rng.random_range(0.0..2.0)
+                };
+                bounds[a] = (mid - r, mid + r);
+                values[a] = if rng.random::<f64>() < 0.1 {
+                    mid + r
+                } else {
+                    (mid + rng.random_range(-r..=r)).clamp(mid - r, mid + r)
+                };
+            }
+            let c = can_be_best(&legal, &bounds);
+            let best = values.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+            // Every action attaining the highest value (so the reference's tie-break among
+            // them) is a contender.
+            for &a in &legal {
+                if values[a] == best {
+                    assert!(c.contains(&a), "{a} attains {best} but is not a contender");
+                }
+            }
+            assert!(!c.is_empty() && c.iter().all(|a| legal.contains(a)));
+        }
+    }
 
     #[test]
     fn a_moves_bound_covers_the_change_of_every_target() {

@@ -532,11 +532,13 @@ impl Dqn {
                 } else if let Some(a) = tr.certify(cert, layout, region, &legal, &aux_q) {
                     Some(a)
                 } else if tick.moves > 0 {
-                    if let Some(targets) = tr.stale_targets(layout, region, &legal) {
+                    // Only the moves the bounds cannot rule out need exact values.
+                    let contenders = tr.contenders(cert, layout, region, &legal, &aux_q);
+                    if let Some(targets) = tr.stale_targets(layout, region, &contenders) {
                         current_canvas!(targets.canvas_rect());
                         tr.refresh(cert, &canvas, targets);
                     }
-                    Some(tr.exact_best(layout, region, &legal, &aux_q))
+                    Some(tr.exact_best(layout, region, &contenders, &aux_q))
                 } else {
                     None
                 };
