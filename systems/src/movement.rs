@@ -27,7 +27,6 @@ use movi_engine::events::{PassengerDroppedOff, PassengerPickedUp, VehicleStateCh
 use movi_engine::policy::Policy;
 use movi_engine::road::Route;
 use rayon::prelude::*;
-use std::collections::BTreeMap;
 
 /// Who reads the position of a vehicle that is neither matchable nor idle.
 #[derive(Resource, Debug, Clone, Copy)]
@@ -92,7 +91,13 @@ pub fn move_vehicles(
         .par_iter()
         .map(|&(_, from, to)| routing.0.route(from, to))
         .collect();
-    let mut rides: BTreeMap<u32, Route> = boarding.iter().map(|b| b.0).zip(rides).collect();
+    // By vehicle id, as `boarding` is sorted: a binary search per boarding vehicle (a
+    // BTreeMap's removals were 4 % of a paper-scale day's main thread).
+    let mut rides: Vec<(u32, Option<Route>)> = boarding
+        .iter()
+        .map(|b| b.0)
+        .zip(rides.into_iter().map(Some))
+        .collect();
     for (vehicle, mut pos, mut status, mut motion) in vehicles.iter_mut() {
         while let Some(traj) = motion.0.as_mut() {
             if traj.arrive_s() > t_end {
@@ -110,12 +115,16 @@ pub fn move_vehicles(
                     let job = status
                         .job
                         .unwrap_or_else(|| panic!("vehicle {} en route without a job", vehicle.id));
-                    let route = rides.remove(&vehicle.id).unwrap_or_else(|| {
-                        panic!(
-                            "vehicle {} reached a pickup without a ride route",
-                            vehicle.id
-                        )
-                    });
+                    let route = rides
+                        .binary_search_by_key(&vehicle.id, |r| r.0)
+                        .ok()
+                        .and_then(|i| rides[i].1.take())
+                        .unwrap_or_else(|| {
+                            panic!(
+                                "vehicle {} reached a pickup without a ride route",
+                                vehicle.id
+                            )
+                        });
                     motion.0 = Some(Trajectory::stretched(
                         route.points,
                         &route.cum_time_s,
