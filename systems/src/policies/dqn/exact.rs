@@ -164,6 +164,15 @@ impl Targets {
     }
 }
 
+/// What [`Tracker::certify`] concludes about a decision.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Verdict {
+    /// The bounds settle it: the reference picks this move.
+    Settled(usize),
+    /// They do not: the reference's pick is one of these moves.
+    Contenders(Vec<usize>),
+}
+
 /// One tick's bounds, from its first move on.
 #[derive(Debug, Clone)]
 pub struct Tracker {
@@ -276,15 +285,20 @@ impl Tracker {
         ((m - r) - slack(m - r), (m + r) + slack(m + r), m)
     }
 
-    /// Every action's bounds, and the action of the highest midpoint (the first on ties).
-    fn intervals(
+    /// What the bounds say about the `legal` moves from `region` (`aux` holds each action's
+    /// auxiliary term): the best one, if they settle it; else the contenders, every move
+    /// whose upper bound reaches the highest lower bound. The others are below the
+    /// reference's value of the move holding that lower bound, so the pick among the
+    /// contenders is the pick among all (ties included: those left out are strictly lower),
+    /// and an exact pass needs only their targets.
+    pub fn certify(
         &self,
         cert: &Certifier,
         layout: &RegionLayout,
         region: usize,
         legal: &[usize],
         aux: &[f32; ACTIONS],
-    ) -> ([(f64, f64); ACTIONS], Option<usize>) {
+    ) -> Verdict {
         let mut bounds = [(0f64, 0f64); ACTIONS];
         let mut best: Option<(usize, f64)> = None;
         for &a in legal {
@@ -297,42 +311,12 @@ impl Tracker {
                 best = Some((a, mid));
             }
         }
-        (bounds, best.map(|(a, _)| a))
-    }
-
-    /// The best of the `legal` moves from `region` if the bounds settle it (`aux` holds each
-    /// action's auxiliary term), else `None`.
-    pub fn certify(
-        &self,
-        cert: &Certifier,
-        layout: &RegionLayout,
-        region: usize,
-        legal: &[usize],
-        aux: &[f32; ACTIONS],
-    ) -> Option<usize> {
-        let (bounds, best) = self.intervals(cert, layout, region, legal, aux);
-        let b = best?;
-        legal
-            .iter()
-            .all(|&a| a == b || bounds[a].1 < bounds[b].0)
-            .then_some(b)
-    }
-
-    /// The `legal` moves that can still be the reference's pick: every one whose upper
-    /// bound reaches the highest lower bound. The others are below the reference's value
-    /// of the move holding that lower bound, so the pick among these is the pick among all
-    /// (ties included: those left out are strictly lower). An exact pass then needs only
-    /// their targets.
-    pub fn contenders(
-        &self,
-        cert: &Certifier,
-        layout: &RegionLayout,
-        region: usize,
-        legal: &[usize],
-        aux: &[f32; ACTIONS],
-    ) -> Vec<usize> {
-        let (bounds, _) = self.intervals(cert, layout, region, legal, aux);
-        can_be_best(legal, &bounds)
+        match best {
+            Some((b, _)) if legal.iter().all(|&a| a == b || bounds[a].1 < bounds[b].0) => {
+                Verdict::Settled(b)
+            }
+            _ => Verdict::Contenders(can_be_best(legal, &bounds)),
+        }
     }
 
     /// The targets an exact pass for the `legal` moves from `region` recomputes (every

@@ -529,18 +529,19 @@ impl Dqn {
                 drew = true;
                 pick = if epsilon > 0.0 && rng.random::<f64>() < epsilon {
                     Some(legal[rng.random_range(0..legal.len())])
-                } else if let Some(a) = tr.certify(cert, layout, region, &legal, &aux_q) {
-                    Some(a)
-                } else if tick.moves > 0 {
-                    // Only the moves the bounds cannot rule out need exact values.
-                    let contenders = tr.contenders(cert, layout, region, &legal, &aux_q);
-                    if let Some(targets) = tr.stale_targets(layout, region, &contenders) {
-                        current_canvas!(targets.canvas_rect());
-                        tr.refresh(cert, &canvas, targets);
-                    }
-                    Some(tr.exact_best(layout, region, &contenders, &aux_q))
                 } else {
-                    None
+                    match tr.certify(cert, layout, region, &legal, &aux_q) {
+                        exact::Verdict::Settled(a) => Some(a),
+                        // Only the moves the bounds cannot rule out need exact values.
+                        exact::Verdict::Contenders(contenders) if tick.moves > 0 => {
+                            if let Some(targets) = tr.stale_targets(layout, region, &contenders) {
+                                current_canvas!(targets.canvas_rect());
+                                tr.refresh(cert, &canvas, targets);
+                            }
+                            Some(tr.exact_best(layout, region, &contenders, &aux_q))
+                        }
+                        exact::Verdict::Contenders(_) => None,
+                    }
                 };
             }
             let action = if let Some(a) = pick {
