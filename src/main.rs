@@ -291,6 +291,14 @@ struct RunArgs {
 
 fn main() -> Result<()> {
     let cli = Cli::parse();
+    // This thread joins rayon's pool as one of its threads: the stages' parallel work (the
+    // routes of a tick, the models' matrix products) then runs on it and the pool's other
+    // threads, instead of on `RAYON_NUM_THREADS` threads beside a main thread that waits —
+    // one thread per core, none spinning against the schedule's serial work.
+    rayon::ThreadPoolBuilder::new()
+        .use_current_thread()
+        .build_global()
+        .context("starting the thread pool")?;
     match cli.command {
         Command::Run(args) => run(args),
         Command::Prepare(args) => prepare(args),

@@ -76,6 +76,44 @@ fn run_writes_every_table_and_a_complete_manifest() {
     }
 }
 
+/// The command line runs its main thread inside rayon's pool and searches ride routes
+/// ahead on the pool's other threads: the results are the same bytes at any thread count
+/// (one thread: no searches ahead, as no other thread would run them).
+#[test]
+fn the_same_bytes_on_one_two_and_three_threads() {
+    let tables = ["summary.parquet", "requests.parquet", "vehicles.parquet"];
+    let mut runs = Vec::new();
+    for threads in ["1", "2", "3"] {
+        let dir = temp_dir(&format!("cli_threads_{threads}"));
+        let out = movi()
+            .env("RAYON_NUM_THREADS", threads)
+            .args([
+                "run",
+                "-q",
+                "--seed",
+                "8",
+                "--set",
+                "sim.duration_min=150",
+                "--out",
+            ])
+            .arg(&dir)
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        runs.push(tables.map(|t| std::fs::read(dir.join(t)).unwrap()));
+    }
+    for (i, t) in tables.iter().enumerate() {
+        assert!(
+            runs[0][i] == runs[1][i] && runs[0][i] == runs[2][i],
+            "{t} differs"
+        );
+    }
+}
+
 #[test]
 fn unknown_config_key_is_an_error_naming_file_and_key() {
     let dir = temp_dir("cli_badkey");

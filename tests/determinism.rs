@@ -45,7 +45,7 @@ fn same_seed_same_bytes() {
 }
 
 #[test]
-fn one_and_two_threads_give_the_same_bytes() {
+fn one_two_and_three_threads_give_the_same_bytes() {
     let c = config(13);
     let pool = |n| {
         rayon::ThreadPoolBuilder::new()
@@ -56,6 +56,10 @@ fn one_and_two_threads_give_the_same_bytes() {
     let one = pool(1).install(|| hashes("det_t1", &c));
     let two = pool(2).install(|| hashes("det_t2", &c));
     assert_eq!(one, two);
+    // Three: ride routes are searched ahead on the pool (not on one thread) and some may
+    // still be running when their vehicle boards.
+    let three = pool(3).install(|| hashes("det_t3", &c));
+    assert_eq!(one, three);
 }
 
 #[test]

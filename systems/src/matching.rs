@@ -11,9 +11,10 @@
 //! so a vehicle freed by such a rejection is not offered to later requests of the same tick.
 //!
 //! Nearest-vehicle search uses a bucket index rebuilt each tick (no scan of the fleet per
-//! request); ties in distance go to the smaller vehicle id.
+//! request); ties in distance go to the smaller vehicle id. The routes of the rides the
+//! matched vehicles will start are searched ahead on rayon's pool ([`RideRoutes`]).
 
-use crate::resources::{MatchIndex, Routing, Settings, VehicleEntities};
+use crate::resources::{MatchIndex, RideRoutes, Routing, Settings, VehicleEntities};
 use bevy_ecs::prelude::*;
 use glam::Vec2;
 use movi_engine::clock::SimClock;
@@ -45,6 +46,7 @@ pub fn match_requests(
     travel: Res<TravelTimes>,
     ids: Res<VehicleEntities>,
     mut index: ResMut<MatchIndex>,
+    mut ride_routes: ResMut<RideRoutes>,
     mut vehicles: Query<(&Vehicle, &Position, &mut VehicleStatus, &mut Motion)>,
     mut requests: Query<(Entity, &Request, &mut RequestState)>,
     mut commands: Commands,
@@ -127,6 +129,7 @@ pub fn match_requests(
         "travel-time provider answered the wrong number of legs"
     );
 
+    let mut rides = Vec::with_capacity(tentative.len());
     for ((t, route), eta) in tentative.into_iter().zip(routes).zip(etas) {
         assert!(
             eta.is_finite() && eta > 0.0,
@@ -187,5 +190,8 @@ pub fn match_requests(
             pickup_s,
             pickup_distance_m: t.distance_m,
         });
+        rides.push((t.vehicle_id, t.trip.origin, t.trip.dest));
     }
+    // The rides these vehicles start at their pickups, searched on the pool meanwhile.
+    ride_routes.start(&routing.0, &rides);
 }

@@ -17,7 +17,7 @@
 //! position up to date before it shows the fleet.
 
 use crate::dispatch::decision_due;
-use crate::resources::{Routing, Settings};
+use crate::resources::{RideRoutes, RouteSlot, Routing, Settings};
 use bevy_ecs::prelude::*;
 use glam::Vec2;
 use movi_engine::clock::SimClock;
@@ -27,6 +27,7 @@ use movi_engine::events::{PassengerDroppedOff, PassengerPickedUp, VehicleStateCh
 use movi_engine::policy::Policy;
 use movi_engine::road::Route;
 use rayon::prelude::*;
+use std::sync::Arc;
 
 /// Who reads the position of a vehicle that is neither matchable nor idle.
 #[derive(Resource, Debug, Clone, Copy)]
@@ -48,6 +49,9 @@ impl PositionReaders {
     }
 }
 
+/// Up to how many ride routes not computed ahead Move computes on its own thread.
+const INLINE_RIDES: usize = 16;
+
 /// Moves every vehicle to the end of the tick.
 #[allow(clippy::too_many_arguments)]
 pub fn move_vehicles(
@@ -56,6 +60,7 @@ pub fn move_vehicles(
     settings: Res<Settings>,
     policy: Res<Policy>,
     mut readers: ResMut<PositionReaders>,
+    mut ride_routes: ResMut<RideRoutes>,
     mut vehicles: Query<(&Vehicle, &mut Position, &mut VehicleStatus, &mut Motion)>,
     mut requests: Query<&mut RequestState>,
     mut commands: Commands,
@@ -70,8 +75,9 @@ pub fn move_vehicles(
         readers.stale = true;
     }
     // Rides that start this tick: a vehicle reaches at most one pickup per tick (after a
-    // drop-off it is idle until the next Match). Their routes are computed in parallel
-    // first (pure functions of their ends, collected in a fixed order), then applied.
+    // drop-off it is idle until the next Match). Match started their searches on the pool
+    // ([`RideRoutes`]); those not done yet are computed here in parallel (pure functions of
+    // their ends, collected in a fixed order), then applied.
     let mut boarding: Vec<(u32, Vec2, Vec2)> = vehicles
         .iter()
         .filter(|(_, _, s, m)| {
@@ -87,10 +93,34 @@ pub fn move_vehicles(
         })
         .collect();
     boarding.sort_by_key(|b| b.0);
-    let rides: Vec<Route> = boarding
-        .par_iter()
-        .map(|&(_, from, to)| routing.0.route(from, to))
+    // Most were started ticks ago and are done. Calling into the pool here would queue
+    // behind the searches Match has just started (this tick's), and wait for them, so the
+    // few that are not done are computed on this thread, unless there are many (a run
+    // restored from a snapshot starts with none).
+    let started: Vec<Option<RouteSlot>> = boarding
+        .iter()
+        .map(|&(v, from, to)| ride_routes.take(v, from, to))
         .collect();
+    let ride = |(&(_, from, to), slot): (&(u32, Vec2, Vec2), Option<RouteSlot>)| {
+        let Some(slot) = slot else {
+            return routing.0.route(from, to);
+        };
+        slot.get_or_init(|| routing.0.route(from, to));
+        match Arc::try_unwrap(slot) {
+            Ok(cell) => cell.into_inner().expect("initialised above"),
+            // The pool's job may still hold its handle for a moment.
+            Err(shared) => shared.get().expect("initialised above").clone(),
+        }
+    };
+    let missing = started
+        .iter()
+        .filter(|s| s.as_ref().is_none_or(|s| s.get().is_none()))
+        .count();
+    let rides: Vec<Route> = if missing > INLINE_RIDES {
+        boarding.par_iter().zip(started).map(ride).collect()
+    } else {
+        boarding.iter().zip(started).map(ride).collect()
+    };
     // By vehicle id, as `boarding` is sorted: a binary search per boarding vehicle (a
     // BTreeMap's removals were 4 % of a paper-scale day's main thread).
     let mut rides: Vec<(u32, Option<Route>)> = boarding

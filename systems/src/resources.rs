@@ -2,14 +2,17 @@
 //! fault slot through which a stage stops the run with an error.
 
 use bevy_ecs::prelude::*;
+use glam::Vec2;
 use movi_engine::EngineError;
 use movi_engine::config::{SimConfig, VehicleStateKind};
 use movi_engine::geo::Projection;
 use movi_engine::grid::{RegionGrid, ServiceGrid};
 use movi_engine::movement::Router;
+use movi_engine::road::Route;
 use movi_engine::spatial::BucketIndex;
 use movi_engine::trips::Trip;
-use std::sync::Arc;
+use std::collections::BTreeMap;
+use std::sync::{Arc, OnceLock};
 
 /// The run's configuration and the values derived from it once.
 #[derive(Resource, Debug, Clone)]
@@ -67,6 +70,64 @@ pub struct TripFeed {
 /// The matching stage's nearest-vehicle index, kept between ticks for its allocation.
 #[derive(Resource, Debug, Clone)]
 pub struct MatchIndex(pub BucketIndex);
+
+/// Ride routes computed ahead, off the main thread. When Match assigns a vehicle, the
+/// ride it will start at the pickup is already known (the trip's origin to its
+/// destination), so its route is searched on rayon's pool while the main thread goes on
+/// with the tick; Move takes it when the vehicle boards, or computes it then if it is not
+/// done. Routes are pure functions of their ends, so this is a cache: what it holds never
+/// changes a result (a snapshot does not store it, and a restored run computes its rides
+/// when they start).
+#[derive(Resource, Debug, Default)]
+pub struct RideRoutes(pub BTreeMap<u32, PendingRide>);
+
+/// A route searched on the pool: empty until its job (or whoever needs it first) fills it.
+pub type RouteSlot = Arc<OnceLock<Route>>;
+
+/// The ride route of a vehicle going to a pickup, by vehicle id in [`RideRoutes`].
+#[derive(Debug, Clone)]
+pub struct PendingRide {
+    /// The pickup (the trip's origin).
+    pub from: Vec2,
+    /// The trip's destination.
+    pub to: Vec2,
+    /// Filled by the pool (or by whoever needs it first).
+    pub route: RouteSlot,
+}
+
+impl RideRoutes {
+    /// Starts the searches of `rides` (`(vehicle id, from, to)`) on rayon's pool, one job
+    /// for all of them; a vehicle's earlier entry is replaced. A pool of one thread starts
+    /// nothing: a job spawned from its only thread (the CLI's main thread is one of the
+    /// pool's) would wait until that thread blocks, which it never does, so Move computes
+    /// those rides itself.
+    pub fn start(&mut self, router: &Arc<Router>, rides: &[(u32, Vec2, Vec2)]) {
+        if rides.is_empty() || rayon::current_num_threads() < 2 {
+            return;
+        }
+        let mut jobs = Vec::with_capacity(rides.len());
+        for &(vehicle, from, to) in rides {
+            let route = Arc::new(OnceLock::new());
+            jobs.push((from, to, route.clone()));
+            self.0.insert(vehicle, PendingRide { from, to, route });
+        }
+        let router = router.clone();
+        rayon::spawn(move || {
+            use rayon::prelude::*;
+            jobs.par_iter().for_each(|(from, to, route)| {
+                route.get_or_init(|| router.route(*from, *to));
+            });
+        });
+    }
+
+    /// The ride route of `vehicle` from `from` to `to` if one was started for exactly those
+    /// ends (taken out of the cache), waiting for it if the pool is computing it; `None` if
+    /// none was, or it has not started.
+    pub fn take(&mut self, vehicle: u32, from: Vec2, to: Vec2) -> Option<RouteSlot> {
+        let ride = self.0.remove(&vehicle)?;
+        (ride.from == from && ride.to == to).then_some(ride.route)
+    }
+}
 
 /// An error raised inside a stage; the runner stops at the end of the tick and returns it.
 #[derive(Resource, Debug, Default)]

@@ -15,7 +15,9 @@ use crate::load_requests::load_requests;
 use crate::matching::match_requests;
 use crate::movement::{PositionReaders, move_vehicles};
 use crate::record::{OutputMode, RecordOutcome, Recorder, RunLabels, Writers, record};
-use crate::resources::{MatchIndex, Routing, RunFault, Settings, Space, TripFeed, VehicleEntities};
+use crate::resources::{
+    MatchIndex, RideRoutes, Routing, RunFault, Settings, Space, TripFeed, VehicleEntities,
+};
 use bevy_ecs::message::{MessageRegistry, message_update_system};
 use bevy_ecs::prelude::*;
 use bevy_ecs::schedule::{LogLevel, ScheduleBuildSettings};
@@ -303,6 +305,7 @@ impl<'a> SimulationBuilder<'a> {
             match_bucket_m(fleet, extent.x * extent.y),
         )));
         world.insert_resource(RunFault::default());
+        world.insert_resource(RideRoutes::default());
         world.insert_resource(Demand(demand));
         world.insert_resource(TravelTimes(travel));
         world.insert_resource(Policy(policy));
