@@ -289,6 +289,12 @@ struct RunArgs {
     quiet: bool,
 }
 
+/// mimalloc instead of glibc's allocator: a day allocates and frees millions of small
+/// route and trajectory vectors across the pool's threads, where glibc's arena locks and
+/// frees were about a tenth of the samples.
+#[global_allocator]
+static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 fn main() -> Result<()> {
     let cli = Cli::parse();
     // This thread joins rayon's pool as one of its threads: the stages' parallel work (the
