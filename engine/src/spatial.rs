@@ -87,6 +87,27 @@ impl BucketIndex {
         }
     }
 
+    /// A lower bound on the distance from `q` to any point of bucket `(x, y)`: to its
+    /// rectangle (edge buckets reach out to infinity, as they hold the points beyond the
+    /// grid), less 10 cm for the rounding of bucket edges and of distances.
+    fn bucket_distance(&self, x: i32, y: i32, q: Vec2) -> f32 {
+        let gap = |i: i32, n: i32, lo: f32, v: f32| {
+            let a = lo + i as f32 * self.bucket_m;
+            let below = if i > 0 { a - v } else { f32::NEG_INFINITY };
+            let above = if i < n - 1 {
+                v - (a + self.bucket_m)
+            } else {
+                f32::NEG_INFINITY
+            };
+            below.max(above).max(0.0)
+        };
+        let (dx, dy) = (
+            gap(x, self.cols, self.min.x, q.x),
+            gap(y, self.rows, self.min.y, q.y),
+        );
+        (dx * dx + dy * dy).sqrt() - 0.1
+    }
+
     /// The nearest point within `radius` metres of `q`, as `(id, distance)`; ties go to the
     /// smaller id.
     pub fn nearest_within(&self, q: Vec2, radius: f32) -> Option<(u32, f32)> {
@@ -115,7 +136,18 @@ impl BucketIndex {
                 if x < 0 || y < 0 || x >= self.cols || y >= self.rows {
                     return;
                 }
-                for &(id, p) in &self.buckets[(y * self.cols + x) as usize] {
+                let bucket = &self.buckets[(y * self.cols + x) as usize];
+                if bucket.is_empty() {
+                    return;
+                }
+                // A bucket wholly farther than the radius, or than the best so far, holds
+                // nothing better (a point at the best's exact distance is no farther than
+                // its bucket, so ties are still seen).
+                let bound = best.map_or(radius, |(_, d)| d.min(radius));
+                if self.bucket_distance(x, y, q) > bound {
+                    return;
+                }
+                for &(id, p) in bucket {
                     let d = p.distance(q);
                     if d > radius {
                         continue;
