@@ -21,7 +21,6 @@ use std::sync::{Arc, OnceLock};
 
 mod hierarchy;
 mod nearest;
-mod upward;
 pub use hierarchy::{CacheOutcome, Routing, WEIGHT_PER_SECOND};
 
 /// Speed assumed on the straight stubs between a point and its nearest node, m/s

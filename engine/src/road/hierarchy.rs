@@ -1,6 +1,5 @@
 //! The contraction hierarchy behind [`RoadNetwork::route`]: built once per network with
-//! `fast_paths`, queried by a bidirectional upward search (`fast_paths`' own, step for step,
-//! in [`super::upward`]), unpacked to the full node path.
+//! `fast_paths`, queried by a bidirectional upward search, unpacked to the full node path.
 //!
 //! A* on Manhattan settles thousands of nodes per request (0.3 ms); the hierarchy answers
 //! in microseconds. It works on integer weights, so free-flow times become whole
@@ -19,14 +18,14 @@
 //! or damaged is ignored and the hierarchy rebuilt, never used.
 
 use super::RoadNetwork;
-use super::upward::{RawGraph, Search, UpwardGraph};
 use crate::error::{EngineError, Result};
-use fast_paths::InputGraph;
+use fast_paths::{FastGraph, InputGraph, PathCalculator};
 use petgraph::graph::NodeIndex;
 use petgraph::visit::EdgeRef;
 use serde::{Deserialize, Serialize};
 use std::cell::RefCell;
 use std::path::Path;
+use std::sync::atomic::{AtomicU64, Ordering};
 
 /// Hierarchy weight units per second of free-flow time (microseconds).
 pub const WEIGHT_PER_SECOND: f64 = 1e6;
@@ -65,48 +64,53 @@ pub enum CacheOutcome {
 
 /// A prepared hierarchy.
 pub(super) struct Hierarchy {
-    graph: Box<UpwardGraph>,
+    graph: FastGraph,
+    /// Distinguishes hierarchies for the per-thread search state.
+    id: u64,
 }
 
 impl std::fmt::Debug for Hierarchy {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        let (up, down) = self.graph.edge_counts();
         f.debug_struct("Hierarchy")
-            .field("nodes", &self.graph.node_count())
-            .field("out_edges", &up)
-            .field("in_edges", &down)
+            .field("nodes", &self.graph.get_num_nodes())
+            .field("out_edges", &self.graph.get_num_out_edges())
+            .field("in_edges", &self.graph.get_num_in_edges())
             .finish()
     }
 }
 
-/// How a network routes.
+/// The router a network settled on.
 #[derive(Debug)]
 pub(super) enum Router {
     Hierarchy(Hierarchy),
     AStar(String),
 }
 
+static NEXT_ID: AtomicU64 = AtomicU64::new(1);
+
 thread_local! {
-    /// This thread's search state (O(nodes) to allocate; reused by every hierarchy).
-    static SEARCH: RefCell<Search> = RefCell::new(Search::default());
+    /// Search state of the last hierarchy this thread queried (O(nodes) to allocate).
+    static CALCULATOR: RefCell<Option<(u64, PathCalculator)>> = const { RefCell::new(None) };
 }
 
 impl Hierarchy {
-    fn new(raw: RawGraph) -> std::result::Result<Self, String> {
-        Ok(Hierarchy {
-            graph: Box::new(UpwardGraph::new(raw)?),
-        })
+    fn new(graph: FastGraph) -> Self {
+        Hierarchy {
+            graph,
+            id: NEXT_ID.fetch_add(1, Ordering::Relaxed),
+        }
     }
 
     /// The fastest node path, or `None` if the hierarchy finds none.
     pub(super) fn path(&self, from: NodeIndex, to: NodeIndex) -> Option<Vec<NodeIndex>> {
-        SEARCH.with(|cell| {
-            let p = self.graph.path(
-                &mut cell.borrow_mut(),
-                from.index() as u32,
-                to.index() as u32,
-            )?;
-            Some(p.into_iter().map(|n| NodeIndex::new(n as usize)).collect())
+        CALCULATOR.with(|cell| {
+            let mut slot = cell.borrow_mut();
+            if slot.as_ref().is_none_or(|(id, _)| *id != self.id) {
+                *slot = Some((self.id, fast_paths::create_calculator(&self.graph)));
+            }
+            let (_, calc) = slot.as_mut().expect("just set");
+            let p = calc.calc_path(&self.graph, from.index(), to.index())?;
+            Some(p.get_nodes().iter().map(|&n| NodeIndex::new(n)).collect())
         })
     }
 }
@@ -141,10 +145,10 @@ fn input_graph(net: &RoadNetwork) -> std::result::Result<InputGraph, String> {
 /// Checks a hierarchy against A* on a few spread-out node pairs.
 fn probe(net: &RoadNetwork, h: &Hierarchy) -> std::result::Result<(), String> {
     let n = net.node_count();
-    if h.graph.node_count() != n {
+    if h.graph.get_num_nodes() != n {
         return Err(format!(
             "the hierarchy has {} nodes, the network {n}",
-            h.graph.node_count()
+            h.graph.get_num_nodes()
         ));
     }
     for i in 0..PROBES {
@@ -173,12 +177,8 @@ fn probe(net: &RoadNetwork, h: &Hierarchy) -> std::result::Result<(), String> {
 
 /// Builds and checks the hierarchy, or says why A* stays.
 pub(super) fn build(net: &RoadNetwork) -> Router {
-    let built = input_graph(net).and_then(|input| {
-        let raw = RawGraph::from_fast_graph(&fast_paths::prepare(&input))?;
-        Hierarchy::new(raw)
-    });
-    let h = match built {
-        Ok(h) => h,
+    let h = match input_graph(net) {
+        Ok(input) => Hierarchy::new(fast_paths::prepare(&input)),
         Err(why) => return Router::AStar(why),
     };
     match probe(net, &h) {
@@ -187,7 +187,7 @@ pub(super) fn build(net: &RoadNetwork) -> Router {
     }
 }
 
-/// First line of a cache file; the serialized `fast_paths::FastGraph` follows.
+/// First line of a cache file; the serialized [`FastGraph`] follows.
 #[derive(Serialize, Deserialize)]
 struct CacheHeader {
     format: String,
@@ -226,9 +226,9 @@ fn read_cache(net: &RoadNetwork, path: &Path) -> std::result::Result<Hierarchy, 
     if sha256_hex(body) != header.graph_sha256 {
         return Err("damaged (the graph's checksum does not match)".into());
     }
-    let graph: RawGraph =
+    let graph: FastGraph =
         serde_json::from_slice(body).map_err(|e| format!("malformed graph: {e}"))?;
-    let h = Hierarchy::new(graph)?;
+    let h = Hierarchy::new(graph);
     probe(net, &h)?;
     Ok(h)
 }
@@ -292,8 +292,7 @@ impl RoadNetwork {
         let Some(h) = self.hierarchy() else {
             return Ok(());
         };
-        let body =
-            serde_json::to_vec(h.graph.raw()).map_err(|e| EngineError::Network(e.to_string()))?;
+        let body = serde_json::to_vec(&h.graph).map_err(|e| EngineError::Network(e.to_string()))?;
         let header = CacheHeader {
             format: CACHE_FORMAT.into(),
             network: self.hierarchy_key(),
@@ -337,39 +336,5 @@ impl RoadNetwork {
             return CacheOutcome::AlreadySet;
         }
         outcome
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-    use crate::config::SyntheticConfig;
-    use crate::synthetic::SyntheticCity;
-    use rand::{Rng, SeedableRng};
-
-    /// The synthetic city is a regular grid at uniform speeds: about half its node pairs
-    /// have several fastest paths, so this is where a search that differed from
-    /// `fast_paths`' in any step would pick another path.
-    #[test]
-    fn routes_take_fast_paths_own_path_on_the_synthetic_city() {
-        let (net, _) = SyntheticCity::new(&SyntheticConfig::default())
-            .road_network()
-            .unwrap();
-        let fast = fast_paths::prepare(&input_graph(&net).unwrap());
-        let h = Hierarchy::new(RawGraph::from_fast_graph(&fast).unwrap()).unwrap();
-        let mut calc = fast_paths::create_calculator(&fast);
-        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
-        let n = net.node_count();
-        for i in 0..3000 {
-            let (a, b) = (rng.random_range(0..n), rng.random_range(0..n));
-            let reference = calc
-                .calc_path(&fast, a, b)
-                .map(|p| p.get_nodes().iter().map(|&v| NodeIndex::new(v)).collect());
-            assert_eq!(
-                h.path(NodeIndex::new(a), NodeIndex::new(b)),
-                reference,
-                "pair {i}: {a} -> {b}"
-            );
-        }
     }
 }
