@@ -65,7 +65,7 @@ def plot(data: dict[str, list[dict]], out: Path) -> None:
         lin = [s / base["scale"] for s in k]
         a.plot(k, [r["cpu_s"] for r in rows], "o-", color=color, label=f"{city}: CPU")
         a.plot(k, [r["wall_s"] for r in rows], "s:", color=color, alpha=0.35,
-               label=f"{city}: wall (loaded machine)")
+               label=f"{city}: wall")
         a.plot(k, [base["cpu_s"] * x for x in lin], "--", color=color, alpha=0.6,
                label=f"{city}: linear from 1×")
         b.plot(k, [r["maxrss_mb"] for r in rows], "o-", color=color, label=f"{city}: peak RSS")
