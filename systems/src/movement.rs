@@ -108,7 +108,7 @@ pub fn move_vehicles(
         slot.get_or_init(|| routing.0.route(from, to));
         match Arc::try_unwrap(slot) {
             Ok(cell) => cell.into_inner().expect("initialised above"),
-            // The pool's job may still hold its handle for a moment.
+            // The pool's job may hold it for a moment (while it searches).
             Err(shared) => shared.get().expect("initialised above").clone(),
         }
     };

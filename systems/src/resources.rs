@@ -108,21 +108,27 @@ impl RideRoutes {
         let mut jobs = Vec::with_capacity(rides.len());
         for &(vehicle, from, to) in rides {
             let route = Arc::new(OnceLock::new());
-            jobs.push((from, to, route.clone()));
+            jobs.push((from, to, Arc::downgrade(&route)));
             self.0.insert(vehicle, PendingRide { from, to, route });
         }
         let router = router.clone();
+        // The job holds its slots weakly: a ride Move has already taken (computed there,
+        // the job not having run) is skipped, and its route is not kept alive by a job
+        // still queued — as jobs spawned from a pool thread whose siblings are all busy
+        // (a sweep running one point per thread) are, until that thread is free.
         rayon::spawn(move || {
             use rayon::prelude::*;
-            jobs.par_iter().for_each(|(from, to, route)| {
-                route.get_or_init(|| router.route(*from, *to));
+            jobs.par_iter().for_each(|(from, to, slot)| {
+                if let Some(route) = slot.upgrade() {
+                    route.get_or_init(|| router.route(*from, *to));
+                }
             });
         });
     }
 
-    /// The ride route of `vehicle` from `from` to `to` if one was started for exactly those
-    /// ends (taken out of the cache), waiting for it if the pool is computing it; `None` if
-    /// none was, or it has not started.
+    /// The slot of `vehicle`'s ride if one was started for exactly these ends, taken out
+    /// of the cache (it may still be empty: its job not run yet, or running); `None`
+    /// otherwise.
     pub fn take(&mut self, vehicle: u32, from: Vec2, to: Vec2) -> Option<RouteSlot> {
         let ride = self.0.remove(&vehicle)?;
         (ride.from == from && ride.to == to).then_some(ride.route)
@@ -139,5 +145,51 @@ impl RunFault {
         if self.0.is_none() {
             self.0 = Some(e);
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use movi_engine::config::MovementConfig;
+    use movi_engine::movement::StraightLine;
+
+    /// A sweep runs one point per pool thread, so a job spawned by one point can wait in
+    /// its thread's queue until the point ends: it must not keep the point's rides alive
+    /// meanwhile (it held them strongly once: a point's ride routes stayed in memory until
+    /// it finished; a two-point paper-scale sweep on two threads peaked at 804 MB, against
+    /// 581 MB once the job held them weakly).
+    #[test]
+    fn a_queued_job_does_not_hold_the_rides_it_would_compute() {
+        let router = Arc::new(Router::Straight(StraightLine::of(
+            &MovementConfig::default(),
+        )));
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(2)
+            .build()
+            .unwrap();
+        // Occupy one of the two threads until the end, as another sweep point would.
+        let (started_tx, started_rx) = std::sync::mpsc::channel::<()>();
+        let (release_tx, release_rx) = std::sync::mpsc::channel::<()>();
+        pool.spawn(move || {
+            started_tx.send(()).unwrap();
+            release_rx.recv().ok();
+        });
+        started_rx.recv().unwrap();
+        let (a, b) = (Vec2::new(0.0, 0.0), Vec2::new(300.0, 400.0));
+        pool.install(|| {
+            let mut rides = RideRoutes::default();
+            rides.start(&router, &[(3, a, b)]);
+            assert!(rides.take(3, b, a).is_none(), "other ends: not this ride");
+            rides.start(&router, &[(3, a, b)]);
+            let slot = rides.take(3, a, b).expect("started for these ends");
+            // The job is queued on this thread (the other is busy): it holds the slot
+            // weakly, so this is the only handle and the route moves out without a copy.
+            assert_eq!(Arc::strong_count(&slot), 1);
+            slot.get_or_init(|| router.route(a, b));
+            let route = Arc::try_unwrap(slot).unwrap().into_inner().unwrap();
+            assert!((route.distance_m - router.route(a, b).distance_m).abs() < 1e-3);
+        });
+        release_tx.send(()).unwrap();
     }
 }
