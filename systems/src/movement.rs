@@ -93,10 +93,10 @@ pub fn move_vehicles(
         })
         .collect();
     boarding.sort_by_key(|b| b.0);
-    // Most were started ticks ago and are done. Calling into the pool here would queue
-    // behind the searches Match has just started (this tick's), and wait for them, so the
-    // few that are not done are computed on this thread, unless there are many (a run
-    // restored from a snapshot starts with none).
+    // Most were started ticks ago and are done. From outside the pool (the Python module,
+    // the tests) a call into it here would queue behind the searches Match has just
+    // started, this tick's, and wait for them; so the few not done are computed on this
+    // thread, unless there are many (a run restored from a snapshot starts with none).
     let started: Vec<Option<RouteSlot>> = boarding
         .iter()
         .map(|&(v, from, to)| ride_routes.take(v, from, to))
