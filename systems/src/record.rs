@@ -30,8 +30,8 @@ use movi_engine::events::{
     RequestAssigned, RequestRejected, VehicleDispatched, VehicleStateChanged,
 };
 use movi_engine::output::{RequestRow, SummaryRow, Table, TableWriter, TimeseriesRow, VehicleRow};
+use rustc_hash::FxHashMap;
 pub use state::{OutputMode, RecorderState, WritersMark};
-use std::collections::BTreeMap;
 use std::path::Path;
 pub use trace::TraceWriters;
 
@@ -116,7 +116,10 @@ pub struct Recorder {
     time_in: Vec<[f64; 4]>,
     trips: Vec<u64>,
     dispatches: Vec<u64>,
-    pending: BTreeMap<RequestId, RequestRow>,
+    /// Rows of requests not finished yet. A hash map: a BTreeMap's inserts and removals
+    /// grew 27-32x from 1x to 10x the paper's city (perf), and nothing iterates it in key
+    /// order (the end of the run and a snapshot sort what they take by request id).
+    pending: FxHashMap<RequestId, RequestRow>,
     totals: Totals,
     bin: Bin,
     // A Mutex only to make the resource Sync (Parquet writers are Send, not Sync); every
@@ -138,7 +141,7 @@ impl Recorder {
             time_in: vec![[0.0; 4]; fleet],
             trips: vec![0; fleet],
             dispatches: vec![0; fleet],
-            pending: BTreeMap::new(),
+            pending: FxHashMap::default(),
             totals: Totals::default(),
             bin: Bin::default(),
             writers: writers.map(std::sync::Mutex::new),

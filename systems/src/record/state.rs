@@ -179,7 +179,11 @@ impl Recorder {
             time_in: self.time_in.clone(),
             trips: self.trips.clone(),
             dispatches: self.dispatches.clone(),
-            pending: self.pending.values().map(OpenRow::of).collect(),
+            pending: {
+                let mut rows: Vec<OpenRow> = self.pending.values().map(OpenRow::of).collect();
+                rows.sort_by_key(|r| r.request_id);
+                rows
+            },
             totals: self.totals.clone(),
             bin: self.bin.clone(),
             requests_written: self.requests_written,
