@@ -11,7 +11,6 @@ use movi_engine::movement::Router;
 use movi_engine::road::Route;
 use movi_engine::spatial::BucketIndex;
 use movi_engine::trips::Trip;
-use std::collections::BTreeMap;
 use std::sync::{Arc, OnceLock};
 
 /// The run's configuration and the values derived from it once.
@@ -79,7 +78,7 @@ pub struct MatchIndex(pub BucketIndex);
 /// changes a result (a snapshot does not store it, and a restored run computes its rides
 /// when they start).
 #[derive(Resource, Debug, Default)]
-pub struct RideRoutes(pub BTreeMap<u32, PendingRide>);
+pub struct RideRoutes(pub Vec<Option<PendingRide>>);
 
 /// A route searched on the pool: empty until its job (or whoever needs it first) fills it.
 pub type RouteSlot = Arc<OnceLock<Route>>;
@@ -100,16 +99,23 @@ impl RideRoutes {
     /// for all of them; a vehicle's earlier entry is replaced. A pool of one thread starts
     /// nothing: a job spawned from its only thread (the CLI's main thread is one of the
     /// pool's) would wait until that thread blocks, which it never does, so Move computes
-    /// those rides itself.
+    /// those rides itself. Nor do straight-line routes (two points: not worth a job).
     pub fn start(&mut self, router: &Arc<Router>, rides: &[(u32, Vec2, Vec2)]) {
-        if rides.is_empty() || rayon::current_num_threads() < 2 {
+        if rides.is_empty()
+            || rayon::current_num_threads() < 2
+            || matches!(**router, Router::Straight(_))
+        {
             return;
         }
         let mut jobs = Vec::with_capacity(rides.len());
         for &(vehicle, from, to) in rides {
             let route = Arc::new(OnceLock::new());
             jobs.push((from, to, Arc::downgrade(&route)));
-            self.0.insert(vehicle, PendingRide { from, to, route });
+            let v = vehicle as usize;
+            if v >= self.0.len() {
+                self.0.resize(v + 1, None);
+            }
+            self.0[v] = Some(PendingRide { from, to, route });
         }
         let router = router.clone();
         // The job holds its slots weakly: a ride Move has already taken (computed there,
@@ -130,7 +136,7 @@ impl RideRoutes {
     /// of the cache (it may still be empty: its job not run yet, or running); `None`
     /// otherwise.
     pub fn take(&mut self, vehicle: u32, from: Vec2, to: Vec2) -> Option<RouteSlot> {
-        let ride = self.0.remove(&vehicle)?;
+        let ride = self.0.get_mut(vehicle as usize)?.take()?;
         (ride.from == from && ride.to == to).then_some(ride.route)
     }
 }
@@ -151,8 +157,9 @@ impl RunFault {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use movi_engine::config::MovementConfig;
+    use movi_engine::config::{MovementConfig, SyntheticConfig};
     use movi_engine::movement::StraightLine;
+    use movi_engine::synthetic::SyntheticCity;
 
     /// A sweep runs one point per pool thread, so a job spawned by one point can wait in
     /// its thread's queue until the point ends: it must not keep the point's rides alive
@@ -161,9 +168,10 @@ mod tests {
     /// 581 MB once the job held them weakly).
     #[test]
     fn a_queued_job_does_not_hold_the_rides_it_would_compute() {
-        let router = Arc::new(Router::Straight(StraightLine::of(
-            &MovementConfig::default(),
-        )));
+        let (net, _) = SyntheticCity::new(&SyntheticConfig::default())
+            .road_network()
+            .unwrap();
+        let router = Arc::new(Router::Road(Arc::new(net)));
         let pool = rayon::ThreadPoolBuilder::new()
             .num_threads(2)
             .build()
@@ -176,7 +184,7 @@ mod tests {
             release_rx.recv().ok();
         });
         started_rx.recv().unwrap();
-        let (a, b) = (Vec2::new(0.0, 0.0), Vec2::new(300.0, 400.0));
+        let (a, b) = (Vec2::new(500.0, 800.0), Vec2::new(2300.0, 9400.0));
         pool.install(|| {
             let mut rides = RideRoutes::default();
             rides.start(&router, &[(3, a, b)]);
@@ -191,5 +199,14 @@ mod tests {
             assert!((route.distance_m - router.route(a, b).distance_m).abs() < 1e-3);
         });
         release_tx.send(()).unwrap();
+        // Straight lines: nothing is started.
+        let straight = Arc::new(Router::Straight(StraightLine::of(
+            &MovementConfig::default(),
+        )));
+        pool.install(|| {
+            let mut rides = RideRoutes::default();
+            rides.start(&straight, &[(3, a, b)]);
+            assert!(rides.take(3, a, b).is_none());
+        });
     }
 }
