@@ -4,10 +4,19 @@
 mod common;
 
 use common::temp_dir;
-use std::process::Command;
+use std::process::{Command, Output};
 
 fn movi() -> Command {
     Command::new(env!("CARGO_BIN_EXE_movi"))
+}
+
+/// Asserts that a `movi` command succeeded, showing its stderr if not.
+fn assert_ran(out: &Output) {
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
 }
 
 #[test]
@@ -25,11 +34,7 @@ fn run_writes_every_table_and_a_complete_manifest() {
         .arg(&dir)
         .output()
         .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    assert_ran(&out);
     let stdout = String::from_utf8_lossy(&out.stdout);
     assert!(
         stdout.contains("reject rate") && stdout.contains("seed 5"),
@@ -62,11 +67,7 @@ fn run_writes_every_table_and_a_complete_manifest() {
         .arg(&dir2)
         .output()
         .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    assert_ran(&out);
     for f in ["summary.parquet", "requests.parquet"] {
         assert_eq!(
             std::fs::read(dir.join(f)).unwrap(),
@@ -99,11 +100,7 @@ fn the_same_bytes_on_one_two_and_three_threads() {
             .arg(&dir)
             .output()
             .unwrap();
-        assert!(
-            out.status.success(),
-            "{}",
-            String::from_utf8_lossy(&out.stderr)
-        );
+        assert_ran(&out);
         runs.push(tables.map(|t| std::fs::read(dir.join(t)).unwrap()));
     }
     for (i, t) in tables.iter().enumerate() {
@@ -202,11 +199,7 @@ fn prepare_then_run_a_real_scenario_from_the_command_line() {
         .arg(&scen)
         .output()
         .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    assert_ran(&out);
     let stdout = String::from_utf8_lossy(&out.stdout);
     assert!(
         stdout.contains("missing_coordinates") && stdout.contains("off_network"),
@@ -232,11 +225,7 @@ fn prepare_then_run_a_real_scenario_from_the_command_line() {
         .arg(&run)
         .output()
         .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    assert_ran(&out);
     let manifest: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(run.join("manifest.json")).unwrap()).unwrap();
     assert_eq!(manifest["scenario"], "june");

@@ -365,23 +365,26 @@ impl SyntheticCity {
         first_id: u64,
         rng: &mut ChaCha8Rng,
     ) -> Vec<Trip> {
-        let first_minute = from_s.div_euclid(60) * 60;
-        let mean_at = |minute: SimSeconds| {
-            let at = start + Duration::seconds(minute + 30);
-            let friday = at.weekday() == chrono::Weekday::Fri;
-            self.rate_per_hour(Calendar::of(at), friday) as f64 / 60.0
-        };
-        // Room for the expected count and then some, reserved once: grown by doubling, a
-        // week of history (2.8 M trips at paper scale) touched twice its final memory, and
-        // the page faults of that were a tenth of the drawing thread's time. No random
-        // number is drawn here, so the trips are the same.
-        let expected: f64 = (first_minute..to_s).step_by(60).map(mean_at).sum();
+        // Each minute's mean count first (no random number drawn), so the trips can be
+        // reserved once: grown by doubling, a week of history (2.8 M trips at paper scale)
+        // touched twice its final memory, and the page faults of that were a tenth of the
+        // drawing thread's time.
+        let minutes: Vec<(SimSeconds, f64)> = (from_s.div_euclid(60) * 60..to_s)
+            .step_by(60)
+            .map(|minute| {
+                let at = start + Duration::seconds(minute + 30);
+                let friday = at.weekday() == chrono::Weekday::Fri;
+                (
+                    minute,
+                    self.rate_per_hour(Calendar::of(at), friday) as f64 / 60.0,
+                )
+            })
+            .collect();
+        let expected: f64 = minutes.iter().map(|m| m.1).sum();
         let mut trips = Vec::with_capacity((expected + 4.0 * expected.sqrt()) as usize + 64);
         let dist = self.trip_distributions();
         let mut id = first_id;
-        let mut minute = first_minute;
-        while minute < to_s {
-            let mean = mean_at(minute);
+        for (minute, mean) in minutes {
             let n = if mean > 0.0 {
                 Poisson::new(mean).expect("positive mean").sample(rng) as u64
             } else {
@@ -397,7 +400,6 @@ impl SyntheticCity {
                     id += 1;
                 }
             }
-            minute += 60;
         }
         trips
     }

@@ -101,33 +101,29 @@ pub fn move_vehicles(
         .iter()
         .map(|&(v, from, to)| ride_routes.take(v, from, to))
         .collect();
-    let ride = |(&(_, from, to), slot): (&(u32, Vec2, Vec2), Option<RouteSlot>)| {
+    let ride = |(&(v, from, to), slot): (&(u32, Vec2, Vec2), Option<RouteSlot>)| {
         let Some(slot) = slot else {
-            return routing.0.route(from, to);
+            return (v, Some(routing.0.route(from, to)));
         };
         slot.get_or_init(|| routing.0.route(from, to));
-        match Arc::try_unwrap(slot) {
+        let route = match Arc::try_unwrap(slot) {
             Ok(cell) => cell.into_inner().expect("initialised above"),
             // The pool's job may hold it for a moment (while it searches).
             Err(shared) => shared.get().expect("initialised above").clone(),
-        }
+        };
+        (v, Some(route))
     };
     let missing = started
         .iter()
         .filter(|s| s.as_ref().is_none_or(|s| s.get().is_none()))
         .count();
-    let rides: Vec<Route> = if missing > INLINE_RIDES {
+    // By vehicle id, as `boarding` is sorted: a binary search per boarding vehicle (a
+    // BTreeMap's removals were 4 % of a paper-scale day's main thread).
+    let mut rides: Vec<(u32, Option<Route>)> = if missing > INLINE_RIDES {
         boarding.par_iter().zip(started).map(ride).collect()
     } else {
         boarding.iter().zip(started).map(ride).collect()
     };
-    // By vehicle id, as `boarding` is sorted: a binary search per boarding vehicle (a
-    // BTreeMap's removals were 4 % of a paper-scale day's main thread).
-    let mut rides: Vec<(u32, Option<Route>)> = boarding
-        .iter()
-        .map(|b| b.0)
-        .zip(rides.into_iter().map(Some))
-        .collect();
     for (vehicle, mut pos, mut status, mut motion) in vehicles.iter_mut() {
         while let Some(traj) = motion.0.as_mut() {
             if traj.arrive_s() > t_end {
