@@ -449,18 +449,26 @@ impl WindowNet {
     /// [`WindowNet::abs_kernel`] from hidden layer `from`'s input on: per input channel
     /// of that layer, a square kernel of side `1 + Σ (k − 1)` over the layers from it.
     pub fn abs_kernel_from(&self, from: usize) -> Vec<f32> {
+        self.abs_kernel_from_f64(from)
+            .into_iter()
+            .map(|v| v as f32)
+            .collect()
+    }
+
+    /// [`WindowNet::abs_kernel_from`] as summed, in f64 (its own rounding far below f32's).
+    pub fn abs_kernel_from_f64(&self, from: usize) -> Vec<f64> {
         // Backwards from the output layer: `g` holds, per input channel of the layer
         // below, the absolute weight paths to the output over an `s × s` footprint.
-        let mut g: Vec<f32> = self.out_w.iter().map(|w| w.abs()).collect();
+        let mut g: Vec<f64> = self.out_w.iter().map(|w| f64::from(w.abs())).collect();
         let mut s = 1usize;
         for l in self.layers[from..].iter().rev() {
             let t = s + l.k - 1;
-            let mut next = vec![0f32; l.inp * t * t];
+            let mut next = vec![0f64; l.inp * t * t];
             for o in 0..l.out {
                 for i in 0..l.inp {
                     for ky in 0..l.k {
                         for kx in 0..l.k {
-                            let wv = l.w[((o * l.inp + i) * l.k + ky) * l.k + kx].abs();
+                            let wv = f64::from(l.w[((o * l.inp + i) * l.k + ky) * l.k + kx].abs());
                             for y in 0..s {
                                 for x in 0..s {
                                     next[(i * t + y + ky) * t + x + kx] +=

@@ -83,7 +83,9 @@ impl Certifier {
 /// most its input's change and the composed absolute weights bound the rest.
 fn response(net: &WindowNet, f: usize) -> Vec<f64> {
     let (w1, out1, in1, k1) = net.first_layer();
-    let rest = net.abs_kernel_from(1);
+    // In f64: summed in f32 the composition's own rounding (hundreds of terms per
+    // element, three layers) could exceed the slack below.
+    let rest = net.abs_kernel_from_f64(1);
     let rs = (rest.len() / out1).isqrt();
     let (h1, hr) = ((k1 / 2) as i64, (rs / 2) as i64);
     // The change of the planes of `f` at offset `e` from the changed region.
@@ -133,7 +135,7 @@ fn response(net: &WindowNet, f: usize) -> Vec<f64> {
                         let (ey, ex) = (dy + jy as i64 - hr, dx + jx as i64 - hr);
                         if ey.abs() <= r1 && ex.abs() <= r1 {
                             let z = first[(o * s1 + (ey + r1) as usize) * s1 + (ex + r1) as usize];
-                            s += f64::from(rest[(o * rs + jy) * rs + jx]) * z;
+                            s += rest[(o * rs + jy) * rs + jx] * z;
                         }
                     }
                 }
