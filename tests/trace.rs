@@ -181,9 +181,53 @@ fn dispatch_rows_match_the_summary_and_reruns_are_byte_identical() {
 
 #[test]
 fn forecast_rows_at_every_update_agree_with_the_requests_and_the_fleet() {
-    let mut c = morning("rhc");
+    check_forecast_rows("rhc");
+}
+
+/// The no-dispatch policy reads no forecast, so the demand model is asked only for the
+/// output: the rows are the same checks as under a planning policy.
+#[test]
+fn the_forecast_output_forecasts_under_no_dispatch_too() {
+    check_forecast_rows("none");
+}
+
+/// Without the output, no-dispatch never asks the demand model (the forecast was an eighth
+/// of the paper-scale day's main thread): the maps' forecast stays zero and unset, and
+/// the run's other outputs are those of a run that forecast.
+#[test]
+fn no_dispatch_without_the_forecast_output_never_forecasts() {
+    use movi_engine::demand::DemandMaps;
+    let c = morning("none");
+    let scenario = Scenario::synthetic(&c).unwrap();
+    let mut sim = SimulationBuilder::new(&c, &scenario).build().unwrap();
+    for _ in 0..40 {
+        sim.step().unwrap();
+    }
+    let maps = sim.world().resource::<DemandMaps>();
+    assert!(maps.forecast_at_s < 0, "forecast at {}", maps.forecast_at_s);
+    assert!(maps.forecast.iter().all(|&f| f == 0.0));
+    let mut with = c.clone();
+    with.output.forecast = true;
+    let (a, _) = run("trace_no_forecast", &c);
+    let (b, _) = run("trace_with_forecast", &with);
+    for f in [
+        "summary.parquet",
+        "timeseries.parquet",
+        "vehicles.parquet",
+        "requests.parquet",
+    ] {
+        assert_eq!(
+            std::fs::read(a.join(f)).unwrap(),
+            std::fs::read(b.join(f)).unwrap(),
+            "{f}"
+        );
+    }
+}
+
+fn check_forecast_rows(policy: &str) {
+    let mut c = morning(policy);
     c.output.forecast = true;
-    let (dir, report) = run("trace_forecast", &c);
+    let (dir, report) = run(&format!("trace_forecast_{policy}"), &c);
     let path = dir.join("forecast.parquet");
     assert_eq!(
         listed(&report, "forecast.parquet"),

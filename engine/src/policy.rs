@@ -94,6 +94,13 @@ pub trait DispatchPolicy: Send + Sync {
         true
     }
 
+    /// Whether it reads the demand forecast (`forecast_per_cell`, `forecast_slots`;
+    /// default: yes). A policy that does not spares the environment the demand model's
+    /// forecasts, unless an output records them; it then sees zeros there.
+    fn reads_forecast(&self) -> bool {
+        true
+    }
+
     /// Which vehicle states it may command (default: idle only).
     fn commandable(&self) -> &[VehicleStateKind] {
         &[VehicleStateKind::Idle]

@@ -3,7 +3,9 @@
 //! Every tick: this tick's arrivals slide into the observed-requests window (the last
 //! `demand.horizon_min` minutes per cell), idle vehicles are counted per cell, and the
 //! cell entities' counts are refreshed. Every `demand.update_min` minutes the demand model
-//! forecasts requests per cell over the next horizon from the end of the tick.
+//! forecasts requests per cell over the next horizon from the end of the tick — when
+//! something reads it: a policy that plans with it, or the forecast output. The
+//! no-dispatch baseline reads none, and the forecast was an eighth of its main thread.
 
 use crate::resources::Space;
 use bevy_ecs::prelude::*;
@@ -17,6 +19,9 @@ use movi_engine::demand::{Demand, DemandInput, DemandMaps};
 pub struct ForecastCadence {
     /// Seconds between forecast updates.
     pub update_s: i64,
+    /// Whether anything reads the forecast (the policy, the forecast output). If not, the
+    /// demand model is never asked: the forecast stays zero and `forecast_at_s` negative.
+    pub read: bool,
 }
 
 /// Refreshes the demand and supply maps, and the forecast when due.
@@ -58,7 +63,7 @@ pub fn infer_demand(
     }
 
     let t = clock.tick_end();
-    if maps.forecast_at_s < 0 || t % cadence.update_s == 0 {
+    if cadence.read && (maps.forecast_at_s < 0 || t % cadence.update_s == 0) {
         let forecast = model.0.forecast(&DemandInput {
             clock: &clock,
             from_s: t,

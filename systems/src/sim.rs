@@ -280,6 +280,7 @@ impl<'a> SimulationBuilder<'a> {
         ));
         world.insert_resource(ForecastCadence {
             update_s: config.demand.update_min as i64 * 60,
+            read: policy.reads_forecast() || config.output.forecast,
         });
         world.insert_resource(PositionReaders {
             positions_every_s: config.output.positions_every_s as i64,

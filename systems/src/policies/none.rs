@@ -18,6 +18,10 @@ impl DispatchPolicy for NoDispatch {
         false
     }
 
+    fn reads_forecast(&self) -> bool {
+        false
+    }
+
     fn save_state(&self) -> Result<Vec<u8>, PolicyError> {
         // Stateless: the whole decision comes from the observation.
         Ok(Vec::new())
