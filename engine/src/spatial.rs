@@ -111,6 +111,13 @@ impl BucketIndex {
     /// The nearest point within `radius` metres of `q`, as `(id, distance)`; ties go to the
     /// smaller id.
     pub fn nearest_within(&self, q: Vec2, radius: f32) -> Option<(u32, f32)> {
+        self.nearest_point_within(q, radius).map(|(id, _, d)| (id, d))
+    }
+
+    /// [`BucketIndex::nearest_within`] with the point's position as inserted, `(id,
+    /// position, distance)`: matching needs it and would otherwise look the vehicle up in
+    /// the world (a cache miss per request at ten times the paper's fleet).
+    pub fn nearest_point_within(&self, q: Vec2, radius: f32) -> Option<(u32, Vec2, f32)> {
         if self.len == 0 {
             return None;
         }
@@ -120,14 +127,14 @@ impl BucketIndex {
             .ceil()
             .min(self.cols.max(self.rows) as f32) as i32)
             + 1;
-        let mut best: Option<(u32, f32)> = None;
+        let mut best: Option<(u32, Vec2, f32)> = None;
         for ring in 0..=max_ring {
             // Every point in ring r lies at least (r - 1) buckets away from q's bucket edge.
             let lower = (ring - 1).max(0) as f32 * self.bucket_m;
             if lower > radius {
                 break;
             }
-            if let Some((_, d)) = best
+            if let Some((_, _, d)) = best
                 && lower > d
             {
                 break;
@@ -143,7 +150,7 @@ impl BucketIndex {
                 // A bucket wholly farther than the radius, or than the best so far, holds
                 // nothing better (a point at the best's exact distance is no farther than
                 // its bucket, so ties are still seen).
-                let bound = best.map_or(radius, |(_, d)| d.min(radius));
+                let bound = best.map_or(radius, |(_, _, d)| d.min(radius));
                 if self.bucket_distance(x, y, q) > bound {
                     return;
                 }
@@ -154,10 +161,10 @@ impl BucketIndex {
                     }
                     let better = match best {
                         None => true,
-                        Some((bid, bd)) => d < bd || (d == bd && id < bid),
+                        Some((bid, _, bd)) => d < bd || (d == bd && id < bid),
                     };
                     if better {
-                        best = Some((id, d));
+                        best = Some((id, p, d));
                     }
                 }
             };
@@ -235,6 +242,11 @@ mod tests {
                     .filter(|(_, d)| *d <= radius)
                     .min_by(|a, b| a.1.total_cmp(&b.1).then(a.0.cmp(&b.0)));
                 assert_eq!(idx.nearest_within(q, radius), brute, "query {q} r {radius}");
+                let with_point = idx.nearest_point_within(q, radius);
+                assert_eq!(with_point.map(|(id, _, d)| (id, d)), brute);
+                if let Some((id, p, _)) = with_point {
+                    assert_eq!(p, pts[id as usize], "the point as inserted");
+                }
             }
         }
     }

@@ -81,17 +81,14 @@ pub fn match_requests(
                 reason,
             });
         };
-        match index.nearest_within(trip.origin, settings.max_pickup_m) {
+        match index.nearest_point_within(trip.origin, settings.max_pickup_m) {
             None => {
                 reject(&mut rejected, RejectReason::NoVehicleInRange);
                 commands.entity(request).despawn();
             }
-            Some((vehicle_id, distance_m)) => {
+            Some((vehicle_id, pos, distance_m)) => {
+                // The index holds this tick's positions: no lookup in the world.
                 let vehicle = ids.0[vehicle_id as usize];
-                let (_, pos, _, _) = vehicles
-                    .get(vehicle)
-                    .expect("the index only holds live vehicles");
-                let pos = pos.0;
                 index.remove(vehicle_id, pos);
                 tentative.push(Tentative {
                     request,
