@@ -111,7 +111,8 @@ impl BucketIndex {
     /// The nearest point within `radius` metres of `q`, as `(id, distance)`; ties go to the
     /// smaller id.
     pub fn nearest_within(&self, q: Vec2, radius: f32) -> Option<(u32, f32)> {
-        self.nearest_point_within(q, radius).map(|(id, _, d)| (id, d))
+        self.nearest_point_within(q, radius)
+            .map(|(id, _, d)| (id, d))
     }
 
     /// [`BucketIndex::nearest_within`] with the point's position as inserted, `(id,

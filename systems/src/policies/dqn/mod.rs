@@ -62,6 +62,15 @@ pub fn aux_q(aux_w: &[f32], aux: &[f32], a: usize) -> f32 {
         .sum::<f32>()
 }
 
+/// What every vehicle deciding in one region at one tick shares.
+struct RegionTick {
+    sensible: [bool; ACTIONS],
+    /// The sensible moves, in action order.
+    legal: Vec<usize>,
+    /// Every move's auxiliary Q-term ([`aux_q`]).
+    aux_q: [f32; ACTIONS],
+}
+
 /// Counters of a run's decisions (`dqn_decisions.parquet` is one row per tick with any).
 #[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct DecisionCounts {
@@ -484,6 +493,11 @@ impl Dqn {
         let mut tick = DecisionCounts::default();
         let mut commands = Vec::new();
         let (mut crop, mut aux) = (Vec::new(), Vec::new());
+        // A region's sensible moves and auxiliary Q-terms are the same for every vehicle
+        // deciding there this tick (the calendar and congestion are the tick's): computed
+        // at its first decision.
+        let mut per_region: Vec<Option<Box<RegionTick>>> = Vec::new();
+        per_region.resize_with(layout.regions.len(), || None);
         let mut transitions = Vec::new();
         // Whole-map passes at the start and, when refreshing every k > 1 moves, after each
         // refresh; window passes after every move in the exact mode (k = 1).
@@ -499,8 +513,20 @@ impl Dqn {
             self.last_decision[vid] = now;
             let region = layout.regions.region_of(v.pos) as usize;
             let (row, col) = layout.row_col(region);
-            let sensible = layout.sensible(region, factor, self.max_move_s);
-            aux_planes(layout, region, calendar, &sensible, &mut aux);
+            let here = per_region[region].get_or_insert_with(|| {
+                let sensible = layout.sensible(region, factor, self.max_move_s);
+                aux_planes(layout, region, calendar, &sensible, &mut aux);
+                Box::new(RegionTick {
+                    legal: (0..ACTIONS).filter(|&a| sensible[a]).collect(),
+                    aux_q: std::array::from_fn(|a| self::aux_q(&aux_w, &aux, a)),
+                    sensible,
+                })
+            });
+            let (legal, aux_q) = (&here.legal, &here.aux_q);
+            if guard.is_some() {
+                // Training stores the planes in its transitions.
+                aux_planes(layout, region, calendar, &here.sensible, &mut aux);
+            }
             if !acts {
                 tick.sat_out += 1;
                 if guard.is_some() {
@@ -513,7 +539,6 @@ impl Dqn {
                 }
                 continue;
             }
-            let legal: Vec<usize> = (0..ACTIONS).filter(|&a| sensible[a]).collect();
             // Under the bounds: the pick they settle, a random one when exploring, or the
             // reference's after an exact pass; before the tick's first move the reference
             // is candle's whole-map pass, computed only when the bounds do not settle it.
@@ -522,15 +547,11 @@ impl Dqn {
             if let Some(cert) = certifier.as_ref() {
                 let tr =
                     tracker.get_or_insert_with(|| exact::Tracker::start(cert, layout, &canvas));
-                let mut aux_q = [0f32; ACTIONS];
-                for &a in &legal {
-                    aux_q[a] = self::aux_q(&aux_w, &aux, a);
-                }
                 drew = true;
                 pick = if epsilon > 0.0 && rng.random::<f64>() < epsilon {
                     Some(legal[rng.random_range(0..legal.len())])
                 } else {
-                    match tr.certify(cert, layout, region, &legal, &aux_q) {
+                    match tr.certify(cert, layout, region, legal, aux_q) {
                         exact::Verdict::Settled(a) => Some(a),
                         // Only the moves the bounds cannot rule out need exact values.
                         exact::Verdict::Contenders(contenders) if tick.moves > 0 => {
@@ -538,7 +559,7 @@ impl Dqn {
                                 current_canvas!(targets.canvas_rect());
                                 tr.refresh(cert, &canvas, targets);
                             }
-                            Some(tr.exact_best(layout, region, &contenders, &aux_q))
+                            Some(tr.exact_best(layout, region, &contenders, aux_q))
                         }
                         exact::Verdict::Contenders(_) => None,
                     }
@@ -576,9 +597,7 @@ impl Dqn {
                     cache.windows[region] = Some(q_main);
                 }
                 let q_main = cache.windows[region].as_ref().expect("just filled");
-                let q: Vec<f32> = (0..ACTIONS)
-                    .map(|a| q_main[a] + self::aux_q(&aux_w, &aux, a))
-                    .collect();
+                let q: Vec<f32> = (0..ACTIONS).map(|a| q_main[a] + aux_q[a]).collect();
                 if !drew && epsilon > 0.0 && rng.random::<f64>() < epsilon {
                     legal[rng.random_range(0..legal.len())]
                 } else {
