@@ -10,8 +10,9 @@
 //! request rejected (`pickup_eta_too_long`). Matching picks vehicles before ETAs are known,
 //! so a vehicle freed by such a rejection is not offered to later requests of the same tick.
 //!
-//! Nearest-vehicle search uses a bucket index rebuilt each tick (no scan of the fleet per
-//! request); ties in distance go to the smaller vehicle id. The routes of the rides the
+//! Nearest-vehicle search uses a bucket index brought up to date each tick (no scan of the
+//! fleet per request; only vehicles whose matchable position changed move in it); ties in
+//! distance go to the smaller vehicle id. The routes of the rides the
 //! matched vehicles will start are searched ahead on rayon's pool ([`RideRoutes`]).
 
 use crate::resources::{MatchIndex, RideRoutes, Routing, Settings, VehicleEntities};
@@ -64,12 +65,11 @@ pub fn match_requests(
     }
     waiting.sort_by(|a, b| a.1.request_s.cmp(&b.1.request_s).then(a.1.id.cmp(&b.1.id)));
 
-    let index = &mut index.0;
-    index.clear();
     for (v, pos, status, _) in vehicles.iter() {
-        if settings.matchable.contains(&status.state) {
-            index.insert(v.id, pos.0);
-        }
+        index.set(
+            v.id,
+            settings.matchable.contains(&status.state).then_some(pos.0),
+        );
     }
 
     let mut tentative = Vec::with_capacity(waiting.len());
@@ -81,7 +81,10 @@ pub fn match_requests(
                 reason,
             });
         };
-        match index.nearest_point_within(trip.origin, settings.max_pickup_m) {
+        match index
+            .index()
+            .nearest_point_within(trip.origin, settings.max_pickup_m)
+        {
             None => {
                 reject(&mut rejected, RejectReason::NoVehicleInRange);
                 commands.entity(request).despawn();
@@ -89,7 +92,7 @@ pub fn match_requests(
             Some((vehicle_id, pos, distance_m)) => {
                 // The index holds this tick's positions: no lookup in the world.
                 let vehicle = ids.0[vehicle_id as usize];
-                index.remove(vehicle_id, pos);
+                index.set(vehicle_id, None);
                 tentative.push(Tentative {
                     request,
                     trip,

@@ -66,9 +66,53 @@ pub struct TripFeed {
     pub cursor: usize,
 }
 
-/// The matching stage's nearest-vehicle index, kept between ticks for its allocation.
+/// The matching stage's nearest-vehicle index, kept between ticks: each tick Match
+/// moves in it only the vehicles whose matchable position changed (an idle vehicle waits
+/// where it is, so most do not). Rebuilding it every tick had grown faster than the
+/// fleet (a random bucket write per vehicle: 14.5× from 1× to 10× the paper's New York).
+/// Its answers do not depend on what order points went in (ties go to the smaller id), so
+/// the kept index answers as a rebuilt one would; a snapshot does not store it.
 #[derive(Resource, Debug, Clone)]
-pub struct MatchIndex(pub BucketIndex);
+pub struct MatchIndex {
+    index: BucketIndex,
+    /// Where each vehicle (by id) is in the index, if it is.
+    held: Vec<Option<Vec2>>,
+}
+
+impl MatchIndex {
+    /// An index holding no vehicle.
+    pub fn new(index: BucketIndex) -> Self {
+        assert!(index.is_empty(), "a new match index starts empty");
+        Self {
+            index,
+            held: Vec::new(),
+        }
+    }
+
+    /// Puts vehicle `id` at `at` in the index, or takes it out (`None`: not matchable).
+    pub fn set(&mut self, id: u32, at: Option<Vec2>) {
+        let i = id as usize;
+        if i >= self.held.len() {
+            self.held.resize(i + 1, None);
+        }
+        if self.held[i] == at {
+            return;
+        }
+        if let Some(old) = self.held[i] {
+            let was = self.index.remove(id, old);
+            debug_assert!(was, "vehicle {id} was held at {old}");
+        }
+        if let Some(p) = at {
+            self.index.insert(id, p);
+        }
+        self.held[i] = at;
+    }
+
+    /// The index.
+    pub fn index(&self) -> &BucketIndex {
+        &self.index
+    }
+}
 
 /// Ride routes computed ahead, off the main thread. When Match assigns a vehicle, the
 /// ride it will start at the pickup is already known (the trip's origin to its
@@ -208,5 +252,58 @@ mod tests {
             rides.start(&straight, &[(3, a, b)]);
             assert!(rides.take(3, a, b).is_none());
         });
+    }
+
+    /// The kept index answers every query as one rebuilt from the current positions
+    /// would, through vehicles that move, leave and come back (and leave twice).
+    #[test]
+    fn the_kept_match_index_answers_as_a_rebuilt_one() {
+        use rand::{Rng, SeedableRng};
+        let (min, max) = (Vec2::ZERO, Vec2::splat(3_000.0));
+        let mut kept = MatchIndex::new(BucketIndex::new(min, max, 250.0));
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+        let mut at: Vec<Option<Vec2>> = vec![None; 300];
+        for _ in 0..40 {
+            for (id, a) in at.iter_mut().enumerate() {
+                let r: f64 = rng.random();
+                if r < 0.2 {
+                    *a = None;
+                } else if r < 0.4 || a.is_none() {
+                    // Points on bucket edges and outside the grid too.
+                    let mut p = Vec2::new(
+                        rng.random_range(-200.0..3_200.0),
+                        rng.random_range(-200.0..3_200.0),
+                    );
+                    if rng.random::<f64>() < 0.2 {
+                        p = (p / 250.0).round() * 250.0;
+                    }
+                    *a = Some(p);
+                }
+                kept.set(id as u32, *a);
+                if rng.random::<f64>() < 0.05 {
+                    kept.set(id as u32, None);
+                    kept.set(id as u32, *a);
+                }
+            }
+            let mut rebuilt = BucketIndex::new(min, max, 250.0);
+            for (id, a) in at.iter().enumerate() {
+                if let Some(p) = a {
+                    rebuilt.insert(id as u32, *p);
+                }
+            }
+            assert_eq!(kept.index().len(), rebuilt.len());
+            for _ in 0..50 {
+                let q = Vec2::new(
+                    rng.random_range(-100.0..3_100.0),
+                    rng.random_range(-100.0..3_100.0),
+                );
+                let r = rng.random_range(10.0..2_000.0);
+                assert_eq!(
+                    kept.index().nearest_point_within(q, r),
+                    rebuilt.nearest_point_within(q, r),
+                    "query {q} radius {r}"
+                );
+            }
+        }
     }
 }

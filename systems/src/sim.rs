@@ -300,7 +300,7 @@ impl<'a> SimulationBuilder<'a> {
         world.insert_resource(VehicleEntities(ids));
         world.insert_resource(TripFeed { trips, cursor: 0 });
         let extent = grid.max() - grid.min;
-        world.insert_resource(MatchIndex(BucketIndex::new(
+        world.insert_resource(MatchIndex::new(BucketIndex::new(
             grid.min,
             grid.max(),
             match_bucket_m(fleet, extent.x * extent.y),
