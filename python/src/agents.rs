@@ -2,7 +2,7 @@
 //! `movi_systems::env::agents`).
 
 use crate::fleet::env_err;
-use crate::{guarded, parse_config};
+use crate::{guarded, on_pool, parse_config};
 use movi_systems::env::agents::VehicleAgents;
 use numpy::ndarray::{Array2, Array4};
 use numpy::{IntoPyArray, PyArray1, PyArray2, PyArray4, PyReadonlyArray1, PyUntypedArrayMethods};
@@ -55,7 +55,7 @@ impl AgentsCore {
     /// Starts an episode, running it to the first tick with a vehicle due.
     #[pyo3(signature = (seed=None))]
     fn reset(&mut self, seed: Option<u64>) -> PyResult<()> {
-        guarded(|| self.env.reset(seed).map_err(env_err))
+        guarded(|| on_pool(|| self.env.reset(seed)).map_err(env_err))
     }
 
     /// The vehicles due (ids) and each one's reward since its previous decision.
@@ -114,7 +114,7 @@ impl AgentsCore {
             .iter()
             .map(|&a| (a >= 0).then_some(a as usize))
             .collect();
-        let s = guarded(|| self.env.step(&acts).map_err(env_err))?;
+        let s = guarded(|| on_pool(|| self.env.step(&acts)).map_err(env_err))?;
         Ok((
             s.moves,
             s.invalid_commands,

@@ -1,7 +1,7 @@
 //! `FleetCore`: the Rust side of `movi.FleetEnv` (see `movi_systems::env`).
 
 use crate::convert::region_obs;
-use crate::{MoviError, guarded, parse_config, systems_err};
+use crate::{MoviError, guarded, on_pool, parse_config, systems_err};
 use movi_systems::env::{EnvError, FleetEnv, FleetStep};
 use numpy::{PyReadonlyArray1, PyReadonlyArray2, PyUntypedArrayMethods};
 use pyo3::exceptions::PyValueError;
@@ -64,7 +64,7 @@ impl FleetCore {
     /// Starts an episode; returns the first observation.
     #[pyo3(signature = (seed=None))]
     fn reset<'py>(&mut self, py: Python<'py>, seed: Option<u64>) -> PyResult<Bound<'py, PyDict>> {
-        let o = guarded(|| self.env.reset(seed).map_err(env_err))?;
+        let o = guarded(|| on_pool(|| self.env.reset(seed)).map_err(env_err))?;
         region_obs(py, o, self.rows, self.cols)
     }
 
@@ -85,7 +85,7 @@ impl FleetCore {
             .as_slice()
             .map(|s| s.to_vec())
             .or_else(|_| Ok::<_, PyErr>(flow.as_array().iter().copied().collect::<Vec<f64>>()))?;
-        let s = guarded(|| self.env.step(&flow).map_err(env_err))?;
+        let s = guarded(|| on_pool(|| self.env.step(&flow)).map_err(env_err))?;
         self.outcome(py, s)
     }
 
@@ -101,7 +101,7 @@ impl FleetCore {
             .iter()
             .map(|&t| usize::try_from(t).ok())
             .collect();
-        let s = guarded(|| self.env.step_targets(&targets).map_err(env_err))?;
+        let s = guarded(|| on_pool(|| self.env.step_targets(&targets)).map_err(env_err))?;
         self.outcome(py, s)
     }
 

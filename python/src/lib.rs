@@ -58,6 +58,19 @@ pub(crate) fn systems_err(e: movi_systems::SystemsError) -> PyErr {
 }
 
 /// Runs `f`, turning a panic into `MoviError`.
+/// Runs `f` on one of rayon's pool threads while the calling thread waits asleep, as the
+/// CLI runs everything (its main thread joins the pool): the stages' serial work and their
+/// parallel routes then share the pool's threads, one per core. Called from Python's thread
+/// directly, the serial work ran beside the pool's workers, which spin a while after each
+/// parallel stage before they sleep: three busy threads on two cores (the CLI measured
+/// 4.39 → 3.85 s on the paper-scale day when its main thread joined the pool). Same results:
+/// where a step runs never changes what it computes. Measured from Python (`movi.run` of the
+/// paper-scale no-dispatch day, six runs each alternating in one process): 5.22 → 4.18 s
+/// median wall.
+pub(crate) fn on_pool<T: Send>(f: impl FnOnce() -> T + Send) -> T {
+    rayon::scope(|_| f())
+}
+
 pub(crate) fn guarded<T>(f: impl FnOnce() -> PyResult<T>) -> PyResult<T> {
     match catch_unwind(AssertUnwindSafe(f)) {
         Ok(r) => r,
@@ -207,22 +220,24 @@ fn run(
         }
     };
     let result = py.detach(|| {
-        guarded(|| {
-            let scenario = load_scenario(&config, scenario.as_ref())?;
-            let notes = if builtin {
-                let here = movi_systems::learned::ScenarioStamp::of(&scenario);
-                movi_systems::policies::dqn::network::prepare_run(
-                    &mut config,
-                    explicit,
-                    Some(&here),
-                )
-                .map_err(|e| ConfigError::new_err(e.to_string()))?
-            } else {
-                Vec::new()
-            };
-            movi_systems::run_to_dir_with(&config, &scenario, &out, &build, boxed, |_| {})
-                .map_err(systems_err)?;
-            Ok(notes)
+        on_pool(|| {
+            guarded(|| {
+                let scenario = load_scenario(&config, scenario.as_ref())?;
+                let notes = if builtin {
+                    let here = movi_systems::learned::ScenarioStamp::of(&scenario);
+                    movi_systems::policies::dqn::network::prepare_run(
+                        &mut config,
+                        explicit,
+                        Some(&here),
+                    )
+                    .map_err(|e| ConfigError::new_err(e.to_string()))?
+                } else {
+                    Vec::new()
+                };
+                movi_systems::run_to_dir_with(&config, &scenario, &out, &build, boxed, |_| {})
+                    .map_err(systems_err)?;
+                Ok(notes)
+            })
         })
     });
     // A Python policy's own exception is the one to raise, not the run's report of it.
