@@ -57,20 +57,18 @@ pub(crate) fn systems_err(e: movi_systems::SystemsError) -> PyErr {
     }
 }
 
-/// Runs `f`, turning a panic into `MoviError`.
 /// Runs `f` on one of rayon's pool threads while the calling thread waits asleep, as the
 /// CLI runs everything (its main thread joins the pool): the stages' serial work and their
-/// parallel routes then share the pool's threads, one per core. Called from Python's thread
-/// directly, the serial work ran beside the pool's workers, which spin a while after each
-/// parallel stage before they sleep: three busy threads on two cores (the CLI measured
-/// 4.39 → 3.85 s on the paper-scale day when its main thread joined the pool). Same results:
-/// where a step runs never changes what it computes. Measured from Python (`movi.run` of the
-/// paper-scale no-dispatch day, six runs each alternating in one process): 5.22 → 4.18 s
-/// median wall.
+/// parallel routes then share the pool's threads, one per core. Run on Python's thread, the
+/// serial work had gone on beside the pool's workers, which spin a while after each
+/// parallel stage: three busy threads on two cores (`movi.run` of the paper-scale
+/// no-dispatch day, six runs each alternating: 5.22 → 4.18 s median wall). Where a step runs
+/// never changes what it computes.
 pub(crate) fn on_pool<T: Send>(f: impl FnOnce() -> T + Send) -> T {
     rayon::scope(|_| f())
 }
 
+/// Runs `f`, turning a panic into `MoviError`.
 pub(crate) fn guarded<T>(f: impl FnOnce() -> PyResult<T>) -> PyResult<T> {
     match catch_unwind(AssertUnwindSafe(f)) {
         Ok(r) => r,
