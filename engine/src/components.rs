@@ -3,8 +3,8 @@
 //! Vehicles carry a [`Vehicle`] id, a [`Position`], a [`VehicleStatus`] (state machine and
 //! current job) and a [`Motion`] holding the [`Trajectory`] of the leg being driven. Requests carry a [`Request`] and a
 //! [`RequestState`]; they live from the tick they arrive until they are rejected or their
-//! passenger is dropped off. Cells carry a [`Cell`] and the [`CellCounts`] the demand stage
-//! refreshes each tick.
+//! passenger is dropped off. Cells carry a [`Cell`]; their counts live in the demand maps
+//! (`DemandMaps`), and [`CellCounts`] is how a snapshot records them.
 
 use crate::clock::SimSeconds;
 use crate::config::VehicleStateKind;
@@ -240,10 +240,9 @@ pub struct Cell {
     pub center: Vec2,
 }
 
-/// What the demand stage last observed and forecast in a cell.
-#[derive(
-    Component, Debug, Clone, Copy, PartialEq, Default, serde::Serialize, serde::Deserialize,
-)]
+/// What the demand stage last observed and forecast in a cell, as a snapshot records it
+/// (the live values are the demand maps').
+#[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize, serde::Deserialize)]
 pub struct CellCounts {
     /// Idle vehicles in the cell.
     pub idle: u32,

@@ -1,8 +1,9 @@
 //! Stage InferDemand: the supply and demand maps a policy plans with.
 //!
 //! Every tick: this tick's arrivals slide into the observed-requests window (the last
-//! `demand.horizon_min` minutes per cell), idle vehicles are counted per cell, and the
-//! cell entities' counts are refreshed. Every `demand.update_min` minutes the demand model
+//! `demand.horizon_min` minutes per cell) and idle vehicles are counted per cell (the maps
+//! are the cells' counts: copying them into every cell entity each tick was a tenth of the
+//! paper's New York no-dispatch day on its 212 × 219 grid, and only snapshots read them). Every `demand.update_min` minutes the demand model
 //! forecasts requests per cell over the next horizon from the end of the tick — when
 //! something reads it: a policy that plans with it, or the forecast output. The
 //! no-dispatch baseline reads none, and the forecast was an eighth of its main thread.
@@ -10,7 +11,7 @@
 use crate::resources::Space;
 use bevy_ecs::prelude::*;
 use movi_engine::clock::SimClock;
-use movi_engine::components::{Cell, CellCounts, Position, VehicleStatus};
+use movi_engine::components::{Position, VehicleStatus};
 use movi_engine::config::VehicleStateKind;
 use movi_engine::demand::{Demand, DemandInput, DemandMaps};
 
@@ -32,7 +33,6 @@ pub fn infer_demand(
     mut maps: ResMut<DemandMaps>,
     mut model: ResMut<Demand>,
     vehicles: Query<(&Position, &VehicleStatus)>,
-    mut cells: Query<(&Cell, &mut CellCounts)>,
 ) {
     let maps = &mut *maps;
     let arrivals = std::mem::take(&mut maps.arrivals);
@@ -93,18 +93,5 @@ pub fn infer_demand(
             maps.slots[k] = slot;
         }
         maps.forecast_at_s = t;
-    }
-
-    for (cell, mut counts) in cells.iter_mut() {
-        let i = cell.id as usize;
-        let next = CellCounts {
-            idle: maps.idle[i],
-            recent_requests: maps.recent[i],
-            forecast: maps.forecast[i],
-        };
-        // Write only on change, so change detection on cells stays meaningful.
-        if *counts != next {
-            *counts = next;
-        }
     }
 }

@@ -23,7 +23,7 @@ use bevy_ecs::prelude::*;
 use bevy_ecs::schedule::{LogLevel, ScheduleBuildSettings};
 use glam::Vec2;
 use movi_engine::clock::SimClock;
-use movi_engine::components::{Cell, CellCounts, Motion, Position, Vehicle, VehicleStatus};
+use movi_engine::components::{Cell, Motion, Position, Vehicle, VehicleStatus};
 use movi_engine::config::{InitialPlacement, SimConfig};
 use movi_engine::demand::{Demand, DemandMaps, DemandModel};
 use movi_engine::events::*;
@@ -226,13 +226,10 @@ impl<'a> SimulationBuilder<'a> {
             })
             .collect();
         for id in 0..grid.len() as u32 {
-            world.spawn((
-                Cell {
-                    id,
-                    center: grid.center(id),
-                },
-                CellCounts::default(),
-            ));
+            world.spawn((Cell {
+                id,
+                center: grid.center(id),
+            },));
         }
 
         let writers = match &self.out_dir {

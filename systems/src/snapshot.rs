@@ -149,7 +149,8 @@ struct Body {
     feed_cursor: u64,
     vehicles: Vec<SavedVehicle>,
     requests: Vec<SavedRequest>,
-    /// Cells' counts in id order.
+    /// Cells' counts in id order (the demand maps' idle, recent and forecast per cell: a
+    /// copy kept so the format reads the same; restoring takes them from `maps`).
     cells: Vec<CellCounts>,
     maps: DemandMaps,
     recorder: RecorderState,
@@ -228,12 +229,16 @@ impl Simulation {
                 motion: m.0.clone(),
             });
         }
-        let mut cells: Vec<(u32, CellCounts)> = world
-            .query::<(&Cell, &CellCounts)>()
-            .iter(world)
-            .map(|(c, n)| (c.id, *n))
+        // The cells' counts are the demand maps' (InferDemand is their only writer), in
+        // cell id order.
+        let maps = world.resource::<DemandMaps>();
+        let cells: Vec<CellCounts> = (0..maps.idle.len())
+            .map(|i| CellCounts {
+                idle: maps.idle[i],
+                recent_requests: maps.recent[i],
+                forecast: maps.forecast[i],
+            })
             .collect();
-        cells.sort_by_key(|c| c.0);
         let body = Body {
             now_s: clock.now,
             tick: clock.tick,
@@ -241,7 +246,7 @@ impl Simulation {
             feed_cursor,
             vehicles,
             requests,
-            cells: cells.into_iter().map(|c| c.1).collect(),
+            cells,
             maps: world.resource::<DemandMaps>().clone(),
             recorder,
             policy,
@@ -337,10 +342,6 @@ impl Simulation {
                 },
                 Motion(v.motion),
             ));
-        }
-        let mut q = world.query::<(&Cell, &mut CellCounts)>();
-        for (c, mut n) in q.iter_mut(world) {
-            *n = body.cells[c.id as usize];
         }
         *world.resource_mut::<DemandMaps>() = body.maps;
         world
