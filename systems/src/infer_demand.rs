@@ -1,12 +1,13 @@
 //! Stage InferDemand: the supply and demand maps a policy plans with.
 //!
 //! Every tick: this tick's arrivals slide into the observed-requests window (the last
-//! `demand.horizon_min` minutes per cell) and idle vehicles are counted per cell (the maps
+//! `demand.horizon_min` minutes per cell) and idle vehicles are counted per cell. The maps
 //! are the cells' counts: copying them into every cell entity each tick was a tenth of the
-//! paper's New York no-dispatch day on its 212 × 219 grid, and only snapshots read them). Every `demand.update_min` minutes the demand model
-//! forecasts requests per cell over the next horizon from the end of the tick — when
-//! something reads it: a policy that plans with it, or the forecast output. The
-//! no-dispatch baseline reads none, and the forecast was an eighth of its main thread.
+//! paper's New York no-dispatch day on its 212 × 219 grid, and only snapshots read them.
+//! Every `demand.update_min` minutes the demand model forecasts requests per cell over the
+//! next horizon from the end of the tick — when something reads it: a policy that plans
+//! with it, or the forecast output. The no-dispatch baseline reads none, and the forecast
+//! was an eighth of its main thread.
 
 use crate::resources::Space;
 use bevy_ecs::prelude::*;
