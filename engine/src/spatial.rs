@@ -2,9 +2,9 @@
 //!
 //! Matching asks, for every request, "which matchable vehicle is closest, within 5 km?".
 //! Scanning the fleet per request is O(requests × vehicles); this index answers in a few
-//! buckets. It is rebuilt each tick from the matchable vehicles (O(fleet)) and edited as
-//! vehicles are taken. Ties in distance are broken by the smaller vehicle id, so the answer
-//! never depends on insertion order.
+//! buckets. Matching keeps it between ticks, moving in it only the vehicles whose matchable
+//! position changed, and takes vehicles out as they are matched. Ties in distance are
+//! broken by the smaller vehicle id, so the answer never depends on insertion order.
 
 use glam::Vec2;
 
@@ -47,14 +47,6 @@ impl BucketIndex {
     /// Whether no point is held.
     pub fn is_empty(&self) -> bool {
         self.len == 0
-    }
-
-    /// Removes every point, keeping the allocation.
-    pub fn clear(&mut self) {
-        for b in &mut self.buckets {
-            b.clear();
-        }
-        self.len = 0;
     }
 
     fn bucket_xy(&self, p: Vec2) -> (i32, i32) {

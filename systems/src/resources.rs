@@ -80,21 +80,18 @@ pub struct MatchIndex {
 }
 
 impl MatchIndex {
-    /// An index holding no vehicle.
-    pub fn new(index: BucketIndex) -> Self {
+    /// An index holding none of a fleet of `fleet` vehicles (ids `0..fleet`).
+    pub fn new(index: BucketIndex, fleet: usize) -> Self {
         assert!(index.is_empty(), "a new match index starts empty");
         Self {
             index,
-            held: Vec::new(),
+            held: vec![None; fleet],
         }
     }
 
     /// Puts vehicle `id` at `at` in the index, or takes it out (`None`: not matchable).
     pub fn set(&mut self, id: u32, at: Option<Vec2>) {
         let i = id as usize;
-        if i >= self.held.len() {
-            self.held.resize(i + 1, None);
-        }
         if self.held[i] == at {
             return;
         }
@@ -260,7 +257,7 @@ mod tests {
     fn the_kept_match_index_answers_as_a_rebuilt_one() {
         use rand::{Rng, SeedableRng};
         let (min, max) = (Vec2::ZERO, Vec2::splat(3_000.0));
-        let mut kept = MatchIndex::new(BucketIndex::new(min, max, 250.0));
+        let mut kept = MatchIndex::new(BucketIndex::new(min, max, 250.0), 300);
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
         let mut at: Vec<Option<Vec2>> = vec![None; 300];
         for _ in 0..40 {

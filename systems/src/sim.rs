@@ -297,11 +297,14 @@ impl<'a> SimulationBuilder<'a> {
         world.insert_resource(VehicleEntities(ids));
         world.insert_resource(TripFeed { trips, cursor: 0 });
         let extent = grid.max() - grid.min;
-        world.insert_resource(MatchIndex::new(BucketIndex::new(
-            grid.min,
-            grid.max(),
-            match_bucket_m(fleet, extent.x * extent.y),
-        )));
+        world.insert_resource(MatchIndex::new(
+            BucketIndex::new(
+                grid.min,
+                grid.max(),
+                match_bucket_m(fleet, extent.x * extent.y),
+            ),
+            fleet,
+        ));
         world.insert_resource(RunFault::default());
         world.insert_resource(RideRoutes::default());
         world.insert_resource(Demand(demand));

@@ -513,6 +513,7 @@ impl Dqn {
             self.last_decision[vid] = now;
             let region = layout.regions.region_of(v.pos) as usize;
             let (row, col) = layout.row_col(region);
+            let first_here = per_region[region].is_none();
             let here = per_region[region].get_or_insert_with(|| {
                 let sensible = layout.sensible(region, factor, self.max_move_s);
                 aux_planes(layout, region, calendar, &sensible, &mut aux);
@@ -523,8 +524,9 @@ impl Dqn {
                 })
             });
             let (legal, aux_q) = (&here.legal, &here.aux_q);
-            if guard.is_some() {
-                // Training stores the planes in its transitions.
+            if guard.is_some() && !first_here {
+                // Training stores the planes in its transitions (the region's first
+                // decision has just built them).
                 aux_planes(layout, region, calendar, &here.sensible, &mut aux);
             }
             if !acts {
