@@ -41,19 +41,66 @@ const CHANNELS: usize = 8;
 /// Consecutive output columns of one block.
 const POSITIONS: usize = 8;
 
+/// Eight channels' accumulators and `acc + w·v` on them lane by lane, rounding the
+/// product and then the sum: no fused multiply-add, as the reference loops, so every
+/// implementation gives the same bits.
+trait Lanes: Copy {
+    type V: Copy;
+    fn load(self, w: [f32; CHANNELS]) -> Self::V;
+    fn mul_add(self, acc: Self::V, w: Self::V, v: &f32) -> Self::V;
+    fn store(self, v: Self::V) -> [f32; CHANNELS];
+}
+
+/// Plain arrays, for any CPU (the compiler vectorises what it can).
+#[derive(Clone, Copy)]
+struct Portable;
+
+impl Lanes for Portable {
+    type V = [f32; CHANNELS];
+    #[inline(always)]
+    fn load(self, w: [f32; CHANNELS]) -> Self::V {
+        w
+    }
+    #[inline(always)]
+    fn mul_add(self, acc: Self::V, w: Self::V, v: &f32) -> Self::V {
+        std::array::from_fn(|i| acc[i] + w[i] * v)
+    }
+    #[inline(always)]
+    fn store(self, v: Self::V) -> [f32; CHANNELS] {
+        v
+    }
+}
+
+/// AVX2, one 256-bit register per accumulator and the input broadcast from memory: the
+/// compiler's own vectorisation of the arrays loaded four inputs at once and spread them
+/// with shuffles, which bound the narrow blocks on the shuffle unit.
+#[cfg(target_arch = "x86_64")]
+impl Lanes for pulp::x86::V3 {
+    type V = pulp::f32x8;
+    #[inline(always)]
+    fn load(self, w: [f32; CHANNELS]) -> Self::V {
+        pulp::cast(w)
+    }
+    #[inline(always)]
+    fn mul_add(self, acc: Self::V, w: Self::V, v: &f32) -> Self::V {
+        let v: pulp::f32x8 = pulp::cast(self.avx._mm256_broadcast_ss(v));
+        self.add_f32x8(acc, self.mul_f32x8(w, v))
+    }
+    #[inline(always)]
+    fn store(self, v: Self::V) -> [f32; CHANNELS] {
+        pulp::cast(v)
+    }
+}
+
 /// `P` consecutive outputs (one row, from column `x0`) of channels `o0..o0 + 8`: the
 /// bias, then every input plane, kernel row and kernel column in turn, then ReLU — the
 /// order every output element is summed in whatever the block, so that values do not
-/// depend on the rectangle they are computed over.
-/// `a + w·v` lane by lane, rounding the product and then the sum (no fused multiply-add:
-/// the reference does not fuse either).
+/// depend on the rectangle they are computed over. Returns `P`.
 #[inline(always)]
-fn mul_add8(a: [f32; CHANNELS], w: [f32; CHANNELS], v: f32) -> [f32; CHANNELS] {
-    std::array::from_fn(|i| a[i] + w[i] * v)
-}
-
-#[inline(always)]
-fn conv_block<const P: usize>(
+#[allow(clippy::too_many_arguments)]
+fn conv_block<const P: usize, F: Lanes>(
+    f: F,
+    k: usize,
     x: &[f32],
     (sh, sw): (usize, usize),
     l: &DirectConv,
@@ -61,28 +108,40 @@ fn conv_block<const P: usize>(
     (r, x0): (usize, usize),
     y: &mut [f32],
     (oh, ow): (usize, usize),
-) {
+) -> usize {
+    debug_assert_eq!(k, l.k, "the kernel size the caller specialised for");
     let bias: [f32; CHANNELS] = l.b[o0..o0 + CHANNELS].try_into().expect("a channel block");
-    let mut acc = [bias; P];
-    for c in 0..l.inp {
-        let xc = &x[c * sh * sw..(c + 1) * sh * sw];
-        for ky in 0..l.k {
-            let row = &xc[(r + ky) * sw + x0..];
-            for kx in 0..l.k {
-                let w: [f32; CHANNELS] = l.wt[((c * l.k + ky) * l.k + kx) * l.out + o0..]
-                    [..CHANNELS]
+    let mut acc = [f.load(bias); P];
+    // The slices are cut to their lengths first, so that the loops below need no bounds
+    // checks (they were a third of the instructions of the innermost loop).
+    let taps = CHANNELS * k * k;
+    let block = &l.wt[o0 * l.inp * k * k..][..l.inp * taps];
+    for (xc, wc) in x
+        .chunks_exact(sh * sw)
+        .zip(block.chunks_exact(taps))
+        .take(l.inp)
+    {
+        for ky in 0..k {
+            let row = &xc[(r + ky) * sw + x0..][..k - 1 + P];
+            let wk = &wc[ky * k * CHANNELS..][..k * CHANNELS];
+            for kx in 0..k {
+                let w: [f32; CHANNELS] = wk[kx * CHANNELS..][..CHANNELS]
                     .try_into()
                     .expect("a channel block");
-                let v: [f32; P] = row[kx..kx + P].try_into().expect("a position block");
-                acc = std::array::from_fn(|p| mul_add8(acc[p], w, v[p]));
+                let w = f.load(w);
+                let v: &[f32; P] = row[kx..kx + P].try_into().expect("a position block");
+                for p in 0..P {
+                    acc[p] = f.mul_add(acc[p], w, &v[p]);
+                }
             }
         }
     }
     for (p, a) in acc.iter().enumerate() {
-        for (i, v) in a.iter().enumerate() {
+        for (i, v) in f.store(*a).iter().enumerate() {
             y[(o0 + i) * oh * ow + r * ow + x0 + p] = v.max(0.0);
         }
     }
+    P
 }
 
 /// The input planes under outputs `[y0, y1) × [x0, x1)` of a canvas `h × w`.
@@ -107,33 +166,35 @@ fn patch_input(
     (input, ih, iw)
 }
 
-/// One row of a layer in blocks of `P` columns; the last block overlaps the one before
-/// rather than running short (a value does not depend on its block).
+/// The block at `(r, x0)`: the widest of 12, 8, 6, 4, 2 and 1 columns that fits in the
+/// rest of the row. Returns its width.
 #[inline(always)]
-fn blocks<const P: usize>(
+#[allow(clippy::too_many_arguments)]
+fn row_block<F: Lanes>(
+    f: F,
+    k: usize,
     x: &[f32],
     dims: (usize, usize),
     l: &DirectConv,
     o0: usize,
-    r: usize,
+    at: (usize, usize),
     y: &mut [f32],
     out: (usize, usize),
-) {
-    let ow = out.1;
-    let mut x0 = 0;
-    loop {
-        let at = x0.min(ow - P);
-        conv_block::<P>(x, dims, l, o0, (r, at), y, out);
-        if at + P == ow {
-            break;
-        }
-        x0 += P;
+) -> usize {
+    match out.1 - at.1 {
+        12.. => conv_block::<12, F>(f, k, x, dims, l, o0, at, y, out),
+        8.. => conv_block::<POSITIONS, F>(f, k, x, dims, l, o0, at, y, out),
+        6.. => conv_block::<6, F>(f, k, x, dims, l, o0, at, y, out),
+        4.. => conv_block::<4, F>(f, k, x, dims, l, o0, at, y, out),
+        2.. => conv_block::<2, F>(f, k, x, dims, l, o0, at, y, out),
+        _ => conv_block::<1, F>(f, k, x, dims, l, o0, at, y, out),
     }
 }
 
-/// A layer's blocks, compiled for the widest vector unit the CPU has (`pulp` picks it at
-/// run time; the lanes add and multiply separately, as the reference, never fused).
-struct Blocks<'a> {
+/// A layer's blocks with the accumulators of `f`, compiled inside `pulp`'s dispatch for
+/// the vector unit the CPU has (AVX2 where there is, [`conv_layer`]).
+struct Blocks<'a, F> {
+    f: F,
     x: &'a [f32],
     dims: (usize, usize),
     l: &'a DirectConv,
@@ -141,43 +202,41 @@ struct Blocks<'a> {
     out: (usize, usize),
 }
 
-impl pulp::WithSimd for Blocks<'_> {
+impl<F: Lanes> pulp::WithSimd for Blocks<'_, F> {
     type Output = ();
 
+    /// Each row in blocks of the widest of 12, 8, 6, 4, 2 and 1 columns that still fits
+    /// ([`row_block`]), so that no output is computed twice (a value does not depend on its block). The
+    /// exact DQN's passes are narrow (the synthetic city is 6 regions wide: rows of 7 to
+    /// 12 outputs in the first layer, 1 to 6 in the last); blocks of one width for the
+    /// whole row, overlapping at its end, computed up to 16 outputs for a row of 9.
     #[inline(always)]
     fn with_simd<S: pulp::Simd>(self, _: S) {
-        let Blocks { x, dims, l, y, out } = self;
+        let Blocks {
+            f,
+            x,
+            dims,
+            l,
+            y,
+            out,
+        } = self;
         let (oh, ow) = out;
-        let width = block_width(ow);
         for o0 in (0..l.out).step_by(CHANNELS) {
             for r in 0..oh {
-                match width {
-                    12 => blocks::<12>(x, dims, l, o0, r, y, out),
-                    POSITIONS => blocks::<POSITIONS>(x, dims, l, o0, r, y, out),
-                    6 => blocks::<6>(x, dims, l, o0, r, y, out),
-                    4 => blocks::<4>(x, dims, l, o0, r, y, out),
-                    _ => blocks::<1>(x, dims, l, o0, r, y, out),
+                let mut x0 = 0;
+                while x0 < ow {
+                    let at = (r, x0);
+                    // Constant kernel sizes (the default's 3 and 5) let the compiler
+                    // unroll the kernel loops; any other size runs the same code.
+                    x0 += match l.k {
+                        3 => row_block(f, 3, x, dims, l, o0, at, y, out),
+                        5 => row_block(f, 5, x, dims, l, o0, at, y, out),
+                        k => row_block(f, k, x, dims, l, o0, at, y, out),
+                    };
                 }
             }
         }
     }
-}
-
-/// The block width (positions per accumulator block) for rows of `ow` outputs: one that
-/// divides the row where there is one, so no block overlaps the one before. Narrow maps
-/// waste the most otherwise: the synthetic city is 6 regions wide, so an exact pass's rows
-/// are 12, 8 and 6 outputs, and blocks of 8 and 4 computed a third of them twice.
-fn block_width(ow: usize) -> usize {
-    [POSITIONS, 12, 6, 4]
-        .into_iter()
-        .find(|p| ow.is_multiple_of(*p))
-        .unwrap_or(if ow >= POSITIONS {
-            POSITIONS
-        } else if ow >= 4 {
-            4
-        } else {
-            1
-        })
 }
 
 /// One hidden layer (valid convolution and ReLU) over `sh × sw` planes.
@@ -190,12 +249,30 @@ fn conv_layer(x: &[f32], (sh, sw): (usize, usize), l: &DirectConv) -> (Vec<f32>,
         conv_plain(x, (sh, sw), l, &mut y, (oh, ow));
         return (y, oh, ow);
     }
+    let dims = (sh, sw);
+    let out = (oh, ow);
+    #[cfg(target_arch = "x86_64")]
+    if let Some(v3) = pulp::x86::V3::try_new() {
+        pulp::Simd::vectorize(
+            v3,
+            Blocks {
+                f: v3,
+                x,
+                dims,
+                l,
+                y: &mut y,
+                out,
+            },
+        );
+        return (y, oh, ow);
+    }
     pulp::Arch::new().dispatch(Blocks {
+        f: Portable,
         x,
-        dims: (sh, sw),
+        dims,
         l,
         y: &mut y,
-        out: (oh, ow),
+        out,
     });
     (y, oh, ow)
 }
@@ -234,7 +311,8 @@ fn conv_plain(
 #[derive(Debug, Clone)]
 struct DirectConv {
     w: Vec<f32>,
-    /// The weights as `(in, k, k, out)`: a channel block's weights side by side.
+    /// The weights as `(out / 8, in, k, k, 8)`: a block of eight output channels' weights
+    /// side by side, each block's taps contiguous.
     wt: Vec<f32>,
     b: Vec<f32>,
     out: usize,
@@ -249,10 +327,14 @@ impl WindowNet {
         for conv in &net.hidden {
             let (out, inp, k, _) = conv.weight().dims4()?;
             let w: Vec<f32> = conv.weight().flatten_all()?.to_vec1()?;
+            // Only widths of whole blocks use `wt` (`conv_layer`); others the plain loops.
             let mut wt = vec![0f32; w.len()];
-            for o in 0..out {
-                for i in 0..inp * k * k {
-                    wt[i * out + o] = w[o * inp * k * k + i];
+            if out.is_multiple_of(CHANNELS) {
+                for o in 0..out {
+                    let (blk, lane) = (o / CHANNELS, o % CHANNELS);
+                    for i in 0..inp * k * k {
+                        wt[(blk * inp * k * k + i) * CHANNELS + lane] = w[o * inp * k * k + i];
+                    }
                 }
             }
             layers.push(DirectConv {
