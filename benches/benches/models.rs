@@ -94,6 +94,14 @@ fn qnet(c: &mut Criterion) {
     g.bench_function("patch_15x6_targets", |b| {
         b.iter(|| window.patch(black_box(&small), (sh, sw), (14, 29), (7, 13)))
     });
+    let mut buffers = movi_models::qwindow::PassBuffers::default();
+    g.bench_function("patch_15x6_targets_reused_buffers", |b| {
+        b.iter(|| {
+            window
+                .patch_with(black_box(&small), (sh, sw), (14, 29), (7, 13), &mut buffers)
+                .len()
+        })
+    });
     g.bench_function("patch_29x6_targets_bounded", |b| {
         b.iter(|| window.patch_bounded(black_box(&small), (sh, sw), (7, 36), (7, 13)))
     });

@@ -19,6 +19,9 @@
 //! (the standard `γ_n` bound of a dot product, carried through the layers).
 
 use crate::qnet::{MAIN_PLANES, MAIN_SIDE, QNetwork};
+use kernel::{CHANNELS, DirectConv, Planes, conv_layer, patch_input};
+
+mod kernel;
 
 /// Side of an output's receptive field on the main planes (9: kernels 3, 5, 3 and 1).
 pub const RECEPTIVE: usize = MAIN_SIDE - crate::qnet::ACTION_SIDE + 1;
@@ -36,288 +39,13 @@ pub struct WindowNet {
     gamma: f32,
 }
 
-/// Output channels one accumulator block holds (kept in registers, with [`POSITIONS`]).
-const CHANNELS: usize = 8;
-/// Consecutive output columns of one block.
-const POSITIONS: usize = 8;
-
-/// Eight channels' accumulators and `acc + w·v` on them lane by lane, rounding the
-/// product and then the sum: no fused multiply-add, as the reference loops, so every
-/// implementation gives the same bits.
-trait Lanes: Copy {
-    type V: Copy;
-    fn load(self, w: [f32; CHANNELS]) -> Self::V;
-    fn mul_add(self, acc: Self::V, w: Self::V, v: &f32) -> Self::V;
-    fn store(self, v: Self::V) -> [f32; CHANNELS];
-}
-
-/// Plain arrays, for any CPU (the compiler vectorises what it can).
-#[derive(Clone, Copy)]
-struct Portable;
-
-impl Lanes for Portable {
-    type V = [f32; CHANNELS];
-    #[inline(always)]
-    fn load(self, w: [f32; CHANNELS]) -> Self::V {
-        w
-    }
-    #[inline(always)]
-    fn mul_add(self, acc: Self::V, w: Self::V, v: &f32) -> Self::V {
-        std::array::from_fn(|i| acc[i] + w[i] * v)
-    }
-    #[inline(always)]
-    fn store(self, v: Self::V) -> [f32; CHANNELS] {
-        v
-    }
-}
-
-/// AVX2, one 256-bit register per accumulator and the input broadcast from memory: the
-/// compiler's own vectorisation of the arrays loaded four inputs at once and spread them
-/// with shuffles, which bound the narrow blocks on the shuffle unit.
-#[cfg(target_arch = "x86_64")]
-impl Lanes for pulp::x86::V3 {
-    type V = pulp::f32x8;
-    #[inline(always)]
-    fn load(self, w: [f32; CHANNELS]) -> Self::V {
-        pulp::cast(w)
-    }
-    #[inline(always)]
-    fn mul_add(self, acc: Self::V, w: Self::V, v: &f32) -> Self::V {
-        let v: pulp::f32x8 = pulp::cast(self.avx._mm256_broadcast_ss(v));
-        self.add_f32x8(acc, self.mul_f32x8(w, v))
-    }
-    #[inline(always)]
-    fn store(self, v: Self::V) -> [f32; CHANNELS] {
-        pulp::cast(v)
-    }
-}
-
-/// `P` consecutive outputs (one row, from column `x0`) of channels `o0..o0 + 8`: the
-/// bias, then every input plane, kernel row and kernel column in turn, then ReLU — the
-/// order every output element is summed in whatever the block, so that values do not
-/// depend on the rectangle they are computed over. Returns `P`.
-#[inline(always)]
-#[allow(clippy::too_many_arguments)]
-fn conv_block<const P: usize, F: Lanes>(
-    f: F,
-    k: usize,
-    x: &[f32],
-    (sh, sw): (usize, usize),
-    l: &DirectConv,
-    o0: usize,
-    (r, x0): (usize, usize),
-    y: &mut [f32],
-    (oh, ow): (usize, usize),
-) -> usize {
-    debug_assert_eq!(k, l.k, "the kernel size the caller specialised for");
-    let bias: [f32; CHANNELS] = l.b[o0..o0 + CHANNELS].try_into().expect("a channel block");
-    let mut acc = [f.load(bias); P];
-    // The slices are cut to their lengths first, so that the loops below need no bounds
-    // checks (they were a third of the instructions of the innermost loop).
-    let taps = CHANNELS * k * k;
-    let block = &l.wt[o0 * l.inp * k * k..][..l.inp * taps];
-    for (xc, wc) in x
-        .chunks_exact(sh * sw)
-        .zip(block.chunks_exact(taps))
-        .take(l.inp)
-    {
-        for ky in 0..k {
-            let row = &xc[(r + ky) * sw + x0..][..k - 1 + P];
-            let wk = &wc[ky * k * CHANNELS..][..k * CHANNELS];
-            for kx in 0..k {
-                let w: [f32; CHANNELS] = wk[kx * CHANNELS..][..CHANNELS]
-                    .try_into()
-                    .expect("a channel block");
-                let w = f.load(w);
-                let v: &[f32; P] = row[kx..kx + P].try_into().expect("a position block");
-                for p in 0..P {
-                    acc[p] = f.mul_add(acc[p], w, &v[p]);
-                }
-            }
-        }
-    }
-    for (p, a) in acc.iter().enumerate() {
-        for (i, v) in f.store(*a).iter().enumerate() {
-            y[(o0 + i) * oh * ow + r * ow + x0 + p] = v.max(0.0);
-        }
-    }
-    P
-}
-
-/// The input planes under outputs `[y0, y1) × [x0, x1)` of a canvas `h × w`.
-fn patch_input(
-    canvas: &[f32],
-    (h, w): (usize, usize),
-    (y0, y1): (usize, usize),
-    (x0, x1): (usize, usize),
-) -> (Vec<f32>, usize, usize) {
-    let m = RECEPTIVE - 1;
-    assert!(
-        y0 < y1 && x0 < x1 && y1 + m <= h && x1 + m <= w,
-        "patch inside the canvas"
-    );
-    let (ih, iw) = (y1 - y0 + m, x1 - x0 + m);
-    let mut input = Vec::with_capacity(MAIN_PLANES.len() * ih * iw);
-    for p in 0..MAIN_PLANES.len() {
-        for y in y0..y0 + ih {
-            input.extend_from_slice(&canvas[p * h * w + y * w + x0..][..iw]);
-        }
-    }
-    (input, ih, iw)
-}
-
-/// The block at `(r, x0)`: the widest of 12, 8, 6, 4, 2 and 1 columns that fits in the
-/// rest of the row. Returns its width.
-#[inline(always)]
-#[allow(clippy::too_many_arguments)]
-fn row_block<F: Lanes>(
-    f: F,
-    k: usize,
-    x: &[f32],
-    dims: (usize, usize),
-    l: &DirectConv,
-    o0: usize,
-    at: (usize, usize),
-    y: &mut [f32],
-    out: (usize, usize),
-) -> usize {
-    match out.1 - at.1 {
-        12.. => conv_block::<12, F>(f, k, x, dims, l, o0, at, y, out),
-        8.. => conv_block::<POSITIONS, F>(f, k, x, dims, l, o0, at, y, out),
-        6.. => conv_block::<6, F>(f, k, x, dims, l, o0, at, y, out),
-        4.. => conv_block::<4, F>(f, k, x, dims, l, o0, at, y, out),
-        2.. => conv_block::<2, F>(f, k, x, dims, l, o0, at, y, out),
-        _ => conv_block::<1, F>(f, k, x, dims, l, o0, at, y, out),
-    }
-}
-
-/// A layer's blocks with the accumulators of `f`, compiled inside `pulp`'s dispatch for
-/// the vector unit the CPU has (AVX2 where there is, [`conv_layer`]).
-struct Blocks<'a, F> {
-    f: F,
-    x: &'a [f32],
-    dims: (usize, usize),
-    l: &'a DirectConv,
-    y: &'a mut [f32],
-    out: (usize, usize),
-}
-
-impl<F: Lanes> pulp::WithSimd for Blocks<'_, F> {
-    type Output = ();
-
-    /// Each row in blocks of the widest of 12, 8, 6, 4, 2 and 1 columns that still fits
-    /// ([`row_block`]), so that no output is computed twice (a value does not depend on its block). The
-    /// exact DQN's passes are narrow (the synthetic city is 6 regions wide: rows of 7 to
-    /// 12 outputs in the first layer, 1 to 6 in the last); blocks of one width for the
-    /// whole row, overlapping at its end, computed up to 16 outputs for a row of 9.
-    #[inline(always)]
-    fn with_simd<S: pulp::Simd>(self, _: S) {
-        let Blocks {
-            f,
-            x,
-            dims,
-            l,
-            y,
-            out,
-        } = self;
-        let (oh, ow) = out;
-        for o0 in (0..l.out).step_by(CHANNELS) {
-            for r in 0..oh {
-                let mut x0 = 0;
-                while x0 < ow {
-                    let at = (r, x0);
-                    // Constant kernel sizes (the default's 3 and 5) let the compiler
-                    // unroll the kernel loops; any other size runs the same code.
-                    x0 += match l.k {
-                        3 => row_block(f, 3, x, dims, l, o0, at, y, out),
-                        5 => row_block(f, 5, x, dims, l, o0, at, y, out),
-                        k => row_block(f, k, x, dims, l, o0, at, y, out),
-                    };
-                }
-            }
-        }
-    }
-}
-
-/// One hidden layer (valid convolution and ReLU) over `sh × sw` planes.
-fn conv_layer(x: &[f32], (sh, sw): (usize, usize), l: &DirectConv) -> (Vec<f32>, usize, usize) {
-    assert_eq!(x.len(), l.inp * sh * sw, "layer input size");
-    let (oh, ow) = (sh + 1 - l.k, sw + 1 - l.k);
-    let mut y = vec![0f32; l.out * oh * ow];
-    if !l.out.is_multiple_of(CHANNELS) {
-        // Other widths than the default 8: the reference loops, same order.
-        conv_plain(x, (sh, sw), l, &mut y, (oh, ow));
-        return (y, oh, ow);
-    }
-    let dims = (sh, sw);
-    let out = (oh, ow);
-    #[cfg(target_arch = "x86_64")]
-    if let Some(v3) = pulp::x86::V3::try_new() {
-        pulp::Simd::vectorize(
-            v3,
-            Blocks {
-                f: v3,
-                x,
-                dims,
-                l,
-                y: &mut y,
-                out,
-            },
-        );
-        return (y, oh, ow);
-    }
-    pulp::Arch::new().dispatch(Blocks {
-        f: Portable,
-        x,
-        dims,
-        l,
-        y: &mut y,
-        out,
-    });
-    (y, oh, ow)
-}
-
-/// One layer over a rectangle in the reference's loop order (bias, then planes, kernel
-/// rows and columns, then ReLU), for channel counts the blocks do not divide.
-fn conv_plain(
-    x: &[f32],
-    (sh, sw): (usize, usize),
-    l: &DirectConv,
-    y: &mut [f32],
-    (oh, ow): (usize, usize),
-) {
-    for o in 0..l.out {
-        let yo = &mut y[o * oh * ow..(o + 1) * oh * ow];
-        yo.iter_mut().for_each(|v| *v = l.b[o]);
-        for c in 0..l.inp {
-            let xc = &x[c * sh * sw..(c + 1) * sh * sw];
-            for ky in 0..l.k {
-                for kx in 0..l.k {
-                    let wv = l.w[((o * l.inp + c) * l.k + ky) * l.k + kx];
-                    for r in 0..oh {
-                        let src = &xc[(r + ky) * sw + kx..][..ow];
-                        let dst = &mut yo[r * ow..][..ow];
-                        for (d, s) in dst.iter_mut().zip(src) {
-                            *d += wv * s;
-                        }
-                    }
-                }
-            }
-        }
-        yo.iter_mut().for_each(|v| *v = v.max(0.0));
-    }
-}
-
-#[derive(Debug, Clone)]
-struct DirectConv {
-    w: Vec<f32>,
-    /// The weights as `(out / 8, in, k, k, 8)`: a block of eight output channels' weights
-    /// side by side, each block's taps contiguous.
-    wt: Vec<f32>,
+/// Memory one pass reuses ([`WindowNet::patch_with`]): two layers' activations and the
+/// output.
+#[derive(Debug, Clone, Default)]
+pub struct PassBuffers {
+    a: Vec<f32>,
     b: Vec<f32>,
-    out: usize,
-    inp: usize,
-    k: usize,
+    q: Vec<f32>,
 }
 
 impl WindowNet {
@@ -431,26 +159,50 @@ impl WindowNet {
 
     /// The 1 × 1 output layer over the last hidden maps (`plane` values each).
     fn output(&self, x: &[f32], plane: usize) -> Vec<f32> {
-        let mut q = vec![self.out_b; plane];
+        let mut q = Vec::new();
+        self.output_into(x, plane, &mut q);
+        q
+    }
+
+    /// [`WindowNet::output`] into `q`.
+    fn output_into(&self, x: &[f32], plane: usize, q: &mut Vec<f32>) {
+        q.clear();
+        q.resize(plane, self.out_b);
         for (c, w) in self.out_w.iter().enumerate() {
             for (qa, h) in q.iter_mut().zip(&x[c * plane..(c + 1) * plane]) {
                 *qa += w * h;
             }
         }
-        q
+    }
+
+    /// The hidden layers and the output over `x` (`ih × iw` planes), in `buf`.
+    fn forward_planes<'b>(
+        &self,
+        x: Planes<'_>,
+        (ih, iw): (usize, usize),
+        buf: &'b mut PassBuffers,
+    ) -> &'b [f32] {
+        let (first, rest) = self
+            .layers
+            .split_first()
+            .expect("the main branch has hidden layers");
+        let (mut input, mut output) = (std::mem::take(&mut buf.a), std::mem::take(&mut buf.b));
+        let mut size = conv_layer(x, (ih, iw), first, &mut output);
+        for l in rest {
+            std::mem::swap(&mut input, &mut output);
+            size = conv_layer(Planes::dense(&input, size), size, l, &mut output);
+        }
+        self.output_into(&output, size.0 * size.1, &mut buf.q);
+        (buf.a, buf.b) = (input, output);
+        &buf.q
     }
 
     /// The main-branch outputs of `ih × iw` input planes (plane-major): `(ih − 8) × (iw −
     /// 8)` values, row-major.
     pub fn forward_rect(&self, input: &[f32], ih: usize, iw: usize) -> Vec<f32> {
-        let mut x = input.to_vec();
-        let (mut sh, mut sw) = (ih, iw);
-        for l in &self.layers {
-            let (y, oh, ow) = conv_layer(&x, (sh, sw), l);
-            x = y;
-            (sh, sw) = (oh, ow);
-        }
-        self.output(&x, sh * sw)
+        let mut buf = PassBuffers::default();
+        self.forward_planes(Planes::dense(input, (ih, iw)), (ih, iw), &mut buf);
+        buf.q
     }
 
     /// [`WindowNet::forward_rect`] with, per output, a bound on how far any float
@@ -468,13 +220,14 @@ impl WindowNet {
         let mut e = vec![0f32; x.len()];
         let (mut sh, mut sw) = (ih, iw);
         for (l, a) in self.layers.iter().zip(&self.abs_layers) {
-            let (y, oh, ow) = conv_layer(&x, (sh, sw), l);
+            let mut y = Vec::new();
+            let (oh, ow) = conv_layer(Planes::dense(&x, (sh, sw)), (sh, sw), l, &mut y);
             let u: Vec<f32> = x
                 .iter()
                 .zip(&e)
                 .map(|(v, e)| self.gamma * v.abs() + e)
                 .collect();
-            e = conv_layer(&u, (sh, sw), a).0;
+            conv_layer(Planes::dense(&u, (sh, sw)), (sh, sw), a, &mut e);
             x = y;
             (sh, sw) = (oh, ow);
         }
@@ -505,8 +258,38 @@ impl WindowNet {
         ys: (usize, usize),
         xs: (usize, usize),
     ) -> Vec<f32> {
-        let (input, ih, iw) = patch_input(canvas, dims, ys, xs);
-        self.forward_rect(&input, ih, iw)
+        let mut buf = PassBuffers::default();
+        self.patch_with(canvas, dims, ys, xs, &mut buf);
+        buf.q
+    }
+
+    /// [`WindowNet::patch`] reading the canvas in place and reusing `buf`'s memory (the
+    /// exact DQN's passes after a move take a few microseconds each: copying their input
+    /// and allocating and zeroing every layer's output was a tenth of that).
+    pub fn patch_with<'b>(
+        &self,
+        canvas: &[f32],
+        (h, w): (usize, usize),
+        (y0, y1): (usize, usize),
+        (x0, x1): (usize, usize),
+        buf: &'b mut PassBuffers,
+    ) -> &'b [f32] {
+        let m = RECEPTIVE - 1;
+        assert!(
+            y0 < y1 && x0 < x1 && y1 + m <= h && x1 + m <= w,
+            "patch inside the canvas"
+        );
+        assert!(
+            canvas.len() >= MAIN_PLANES.len() * h * w,
+            "a canvas of the main planes"
+        );
+        let x = Planes {
+            data: canvas,
+            start: y0 * w + x0,
+            plane: h * w,
+            row: w,
+        };
+        self.forward_planes(x, (y1 - y0 + m, x1 - x0 + m), buf)
     }
 
     /// [`WindowNet::patch`] with [`WindowNet::forward_rect_bounded`]'s error bounds.

@@ -28,7 +28,7 @@
 
 use super::features::{Canvas, MAIN_FEATURES, PAD, REACH, RegionLayout};
 use movi_models::qnet::{ACTIONS, MAIN_PLANES, QNetwork, WindowNet};
-use movi_models::qwindow::RECEPTIVE;
+use movi_models::qwindow::{PassBuffers, RECEPTIVE};
 
 /// How far (regions) one map change reaches an output: the receptive field's half-width
 /// plus the 30 × 30 average's reach.
@@ -194,6 +194,8 @@ pub struct Tracker {
     err0: Vec<f64>,
     /// Exact passes (each over the targets one decision reads).
     pub passes: u64,
+    /// Their memory, reused from pass to pass.
+    buffers: PassBuffers,
 }
 
 impl Tracker {
@@ -243,6 +245,7 @@ impl Tracker {
             abs0,
             err0,
             passes: 0,
+            buffers: PassBuffers::default(),
         }
     }
 
@@ -360,11 +363,12 @@ impl Tracker {
     pub fn refresh(&mut self, cert: &Certifier, canvas: &Canvas, targets: Targets) {
         let ((r0, r1), (c0, c1)) = (targets.rows, targets.cols);
         self.passes += 1;
-        let q = cert.net.patch(
+        let q = cert.net.patch_with(
             &canvas.data,
             (canvas.h, canvas.w),
             (r0 + OFF, r1 + OFF),
             (c0 + OFF, c1 + OFF),
+            &mut self.buffers,
         );
         let pw = c1 - c0;
         for r in r0..r1 {
@@ -482,6 +486,7 @@ mod tests {
             abs0: vec![0.0; rows * cols],
             err0: vec![0.0; rows * cols],
             passes: 0,
+            buffers: PassBuffers::default(),
         };
         for (f, region, n) in [
             (SUPPLY_0, 40, -1.0),
