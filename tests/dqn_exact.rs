@@ -15,12 +15,16 @@ use std::sync::{Arc, Mutex};
 
 type Log = Arc<Mutex<Vec<(i64, DispatchCommand)>>>;
 
-/// Forwards to a policy and records its commands.
-struct Recorder(Dqn, Log);
+/// Forwards to a policy and records its commands; says it reads moving vehicles'
+/// positions (the default) unless `forwards` (then the DQN's own answer, no).
+struct Recorder(Dqn, Log, bool);
 
 impl DispatchPolicy for Recorder {
     fn name(&self) -> &str {
         self.0.name()
+    }
+    fn reads_moving_positions(&self) -> bool {
+        !self.2 || self.0.reads_moving_positions()
     }
     fn decide(
         &mut self,
@@ -35,9 +39,18 @@ impl DispatchPolicy for Recorder {
 }
 
 fn run(c: &SimConfig, s: &Scenario, policy: Dqn) -> (Vec<(i64, DispatchCommand)>, String, u64) {
+    run_forwarding(c, s, policy, false)
+}
+
+fn run_forwarding(
+    c: &SimConfig,
+    s: &Scenario,
+    policy: Dqn,
+    forwards: bool,
+) -> (Vec<(i64, DispatchCommand)>, String, u64) {
     let log = Log::default();
     let mut sim = SimulationBuilder::new(c, s)
-        .policy(Box::new(Recorder(policy, log.clone())))
+        .policy(Box::new(Recorder(policy, log.clone(), forwards)))
         .build()
         .unwrap();
     sim.run(|_| {}).unwrap();
@@ -85,6 +98,27 @@ fn bounds_decide_as_a_window_pass_per_move_with_an_untrained_network() {
     // The mean scaling makes an untrained network move (see tests/dqn.rs).
     c.dqn.feature_scale = movi_engine::config::FeatureScale::Mean;
     compare(&c, |_| QModel::new(&Config::default(), 5, "test").unwrap());
+}
+
+/// The DQN reads only idle vehicles' positions, so Move skips interpolating the others on
+/// its decision ticks (`reads_moving_positions`); it must decide the same as when every
+/// position is brought up to date.
+#[test]
+fn dqn_decides_the_same_without_the_positions_of_moving_vehicles() {
+    let mut c = SimConfig::default();
+    c.sim.duration_min = 180;
+    c.output.requests = false;
+    c.fleet.size = 300;
+    c.dispatch.lambda = 10.0;
+    let s = Scenario::synthetic(&c).unwrap();
+    let model = || dqn::load_model(&c, &s).unwrap();
+    assert!(!Dqn::new(&c, &s, model(), false).reads_moving_positions());
+    let (skipped, skipped_summary, moves) =
+        run_forwarding(&c, &s, Dqn::new(&c, &s, model(), false), true);
+    let (all, all_summary, _) = run(&c, &s, Dqn::new(&c, &s, model(), false));
+    assert!(moves > 50, "too few moves to compare: {moves}");
+    assert_eq!(skipped, all);
+    assert_eq!(skipped_summary, all_summary);
 }
 
 /// The sequential agents environment (`VehicleAgents::sequential`), driven by greedy picks

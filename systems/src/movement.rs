@@ -8,13 +8,15 @@
 //!
 //! A moving vehicle's [`Position`] is interpolated only when something reads it (see
 //! [`PositionReaders`]): a vehicle in a matchable state every tick (the next Match searches
-//! from it), every vehicle on a decision tick (the policy sees the whole fleet) and at a
-//! `positions.parquet` instant. Between those, an occupied or en-route vehicle keeps the
-//! position it last had (its trajectory, not the position, is the state: a later
-//! interpolation gives the same point whatever was skipped). Interpolating every moving
-//! vehicle every tick was 7 % of a paper-scale day without dispatch and 14 % of New York at
-//! ten times the paper's fleet (perf samples). [`crate::Simulation::observe`] brings every
-//! position up to date before it shows the fleet.
+//! from it), every vehicle on a decision tick of a policy that looks at moving vehicles
+//! (the DQN looks only at idle ones) and at a `positions.parquet` instant. Between those,
+//! an occupied or en-route vehicle keeps the position it last had (its trajectory, not the
+//! position, is the state: a later interpolation gives the same point whatever was
+//! skipped). Interpolating every moving vehicle every tick was 7 % of a paper-scale day
+//! without dispatch and 14 % of New York at ten times the paper's fleet, and 6 % of the
+//! exact DQN's main thread on its decision ticks (perf samples).
+//! [`crate::Simulation::observe`] brings every position up to date before it shows the
+//! fleet.
 
 use crate::dispatch::decision_due;
 use crate::resources::{RideRoutes, RouteSlot, Routing, Settings};
@@ -42,10 +44,11 @@ pub struct PositionReaders {
 
 impl PositionReaders {
     /// Whether every vehicle's position is read after Move at `t_end`: a positions
-    /// output instant, or a tick whose Dispatch stage asks the policy.
+    /// output instant, or a tick whose Dispatch stage asks a policy that reads moving
+    /// vehicles' positions ([`movi_engine::policy::DispatchPolicy::reads_moving_positions`]).
     fn all_read(&self, clock: &SimClock, policy: &Policy, t_end: i64) -> bool {
         (self.positions_every_s > 0 && t_end > 0 && t_end % self.positions_every_s == 0)
-            || decision_due(clock, policy.0.as_ref())
+            || (policy.0.reads_moving_positions() && decision_due(clock, policy.0.as_ref()))
     }
 }
 

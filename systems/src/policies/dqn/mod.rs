@@ -291,6 +291,12 @@ impl DispatchPolicy for Dqn {
         self.name
     }
 
+    /// It reads the positions of idle vehicles only (the idle map, where a deciding
+    /// vehicle is); supply comes from where and when vehicles will be free.
+    fn reads_moving_positions(&self) -> bool {
+        false
+    }
+
     fn parameters(&self) -> Vec<(&'static str, f64)> {
         vec![
             ("lambda", self.lambda as f64),
