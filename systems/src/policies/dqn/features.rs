@@ -257,6 +257,44 @@ impl Sat {
         }
         Sat { w, sums }
     }
+
+    /// The sum over rows `r0..r1` and columns `c0..c1` of the map (zero if empty).
+    fn boxed(&self, (r0, r1): (usize, usize), (c0, c1): (usize, usize)) -> f64 {
+        if r0 >= r1 || c0 >= c1 {
+            return 0.0;
+        }
+        let at = |r: usize, c: usize| self.sums[r * self.w + c];
+        at(r1, c1) - at(r0, c1) - at(r1, c0) + at(r0, c0)
+    }
+
+    /// Writes `box sum / area` into `plane` (row stride `stride`, from index `start`) for
+    /// every pair of a row's and a column's clamped box. Positions whose boxes clamp alike
+    /// get the same value, computed once: the canvas is mostly padding around a small map
+    /// (the synthetic city is 6 regions wide on a canvas of 28 columns), where whole runs
+    /// of columns, and whole rows, clamp to the same box.
+    fn fill_averages(
+        &self,
+        plane: &mut [f32],
+        (start, stride): (usize, usize),
+        (rows, cols): (&[(usize, usize)], &[(usize, usize)]),
+        area: f64,
+    ) {
+        let n = cols.len();
+        for (k, row) in rows.iter().enumerate() {
+            let i0 = start + k * stride;
+            if k > 0 && rows[k - 1] == *row {
+                plane.copy_within(i0 - stride..i0 - stride + n, i0);
+                continue;
+            }
+            let out = &mut plane[i0..i0 + n];
+            let mut x = 0;
+            while x < n {
+                let end = x + cols[x..].iter().take_while(|c| **c == cols[x]).count();
+                out[x..end].fill((self.boxed(*row, cols[x]) / area) as f32);
+                x = end;
+            }
+        }
+    }
 }
 
 impl Canvas {
@@ -307,13 +345,8 @@ impl Canvas {
         };
         let cols15: Vec<(usize, usize)> = (x0..x1).map(|x| span(x, cols, 7, 8)).collect();
         let cols30: Vec<(usize, usize)> = (x0..x1).map(|x| span(x, cols, 15, 15)).collect();
-        let at = |r: usize, c: usize| sat.sums[r * sat.w + c];
-        let boxed = |(r0, r1): (usize, usize), (c0, c1): (usize, usize)| -> f64 {
-            if r0 >= r1 || c0 >= c1 {
-                return 0.0;
-            }
-            at(r1, c1) - at(r0, c1) - at(r1, c0) + at(r0, c0)
-        };
+        let rows15: Vec<(usize, usize)> = (y0..y1).map(|y| span(y, rows, 7, 8)).collect();
+        let rows30: Vec<(usize, usize)> = (y0..y1).map(|y| span(y, rows, 15, 15)).collect();
         let (crop, avg15, avg30) = {
             let d = &mut self.data;
             let (a, rest) = d.split_at_mut(MAIN_FEATURES * plane);
@@ -324,14 +357,9 @@ impl Canvas {
                 &mut c[f * plane..(f + 1) * plane],
             )
         };
-        for y in y0..y1 {
-            let (row15, row30) = (span(y, rows, 7, 8), span(y, rows, 15, 15));
-            let i0 = y * w + x0;
-            for (k, (c15, c30)) in cols15.iter().zip(&cols30).enumerate() {
-                avg15[i0 + k] = (boxed(row15, *c15) / 225.0) as f32;
-                avg30[i0 + k] = (boxed(row30, *c30) / 900.0) as f32;
-            }
-        }
+        let at = (y0 * w + x0, w);
+        sat.fill_averages(avg15, at, (&rows15, &cols15), 225.0);
+        sat.fill_averages(avg30, at, (&rows30, &cols30), 900.0);
         for r in 0..rows {
             crop[(r + PAD) * w + PAD..][..cols].copy_from_slice(&m[r * cols..(r + 1) * cols]);
         }
