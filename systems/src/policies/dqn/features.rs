@@ -239,6 +239,9 @@ pub struct Canvas {
 }
 
 /// Box sums over a map: its summed-area table.
+/// A box's clamped bounds along one axis, `start..end`.
+type Span = (usize, usize);
+
 struct Sat {
     w: usize,
     sums: Vec<f64>,
@@ -259,7 +262,7 @@ impl Sat {
     }
 
     /// The sum over rows `r0..r1` and columns `c0..c1` of the map (zero if empty).
-    fn boxed(&self, (r0, r1): (usize, usize), (c0, c1): (usize, usize)) -> f64 {
+    fn boxed(&self, (r0, r1): Span, (c0, c1): Span) -> f64 {
         if r0 >= r1 || c0 >= c1 {
             return 0.0;
         }
@@ -276,7 +279,7 @@ impl Sat {
         &self,
         plane: &mut [f32],
         (start, stride): (usize, usize),
-        (rows, cols): (&[(usize, usize)], &[(usize, usize)]),
+        (rows, cols): (&[Span], &[Span]),
         area: f64,
     ) {
         let n = cols.len();
