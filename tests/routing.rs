@@ -135,3 +135,79 @@ fn a_prepared_scenario_caches_the_hierarchy_of_its_own_network_only() {
     let (lo, hi) = network.bounds();
     agree(network, lo, hi, 50, 3);
 }
+
+/// Sends every third idle vehicle to a point of its own every few ticks, and (when
+/// `announce`) says so ahead ([`FleetObservation::route_ahead`]) with the right target for
+/// some, a wrong one for others, for vehicles it does not order, for unknown vehicles and
+/// for a non-finite target.
+struct Announcer {
+    announce: bool,
+}
+
+impl movi_engine::policy::DispatchPolicy for Announcer {
+    fn name(&self) -> &str {
+        "announcer"
+    }
+    fn is_due(&self, clock: &movi_engine::clock::SimClock) -> bool {
+        clock.tick.is_multiple_of(5)
+    }
+    fn decide(
+        &mut self,
+        obs: &movi_engine::policy::FleetObservation<'_>,
+        _rng: &mut ChaCha8Rng,
+    ) -> Result<Vec<movi_engine::policy::DispatchCommand>, movi_engine::policy::PolicyError> {
+        let (lo, hi) = (obs.grid.min, obs.grid.max());
+        let mut out = Vec::new();
+        for v in obs.vehicles {
+            if v.state != movi_engine::config::VehicleStateKind::Idle || v.id % 3 != 0 {
+                continue;
+            }
+            let f = ((v.id as u64 * 7919 + obs.now_s as u64) % 1000) as f32 / 1000.0;
+            let target = lo + (hi - lo) * Vec2::new(f, 1.0 - f);
+            if self.announce {
+                match v.id % 4 {
+                    0 => obs.route_ahead(v.id, target),
+                    1 => obs.route_ahead(v.id, target + Vec2::new(400.0, 0.0)),
+                    2 => {
+                        obs.route_ahead(v.id, target + Vec2::new(0.0, 300.0));
+                        obs.route_ahead(v.id, target);
+                    }
+                    _ => obs.route_ahead(v.id + 1, target),
+                }
+            }
+            out.push(movi_engine::policy::DispatchCommand {
+                vehicle: v.id,
+                target,
+            });
+        }
+        if self.announce {
+            obs.route_ahead(u32::MAX, lo);
+            obs.route_ahead(0, Vec2::splat(f32::NAN));
+        }
+        Ok(out)
+    }
+}
+
+/// Routes announced ahead are a cache: a run whose policy announces (right, wrong, unused
+/// and invalid announcements) equals the run whose policy does not, on road movement
+/// (where they are searched on the pool).
+#[test]
+fn routes_announced_ahead_change_nothing() {
+    let mut c = SimConfig::default();
+    c.sim.duration_min = 120;
+    c.output.requests = false;
+    c.fleet.size = 300;
+    c.movement.model = movi_engine::config::MovementModel::Road;
+    let s = movi_engine::scenario::Scenario::synthetic(&c).unwrap();
+    let run = |announce: bool| {
+        let mut sim = movi_systems::SimulationBuilder::new(&c, &s)
+            .policy(Box::new(Announcer { announce }))
+            .build()
+            .unwrap();
+        sim.run(|_| {}).unwrap();
+        sim.finish().unwrap().summary
+    };
+    let (with, without) = (run(true), run(false));
+    assert!(with.dispatches > 500, "too few moves: {}", with.dispatches);
+    assert_eq!(format!("{with:?}"), format!("{without:?}"));
+}

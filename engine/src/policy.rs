@@ -65,6 +65,30 @@ pub struct FleetObservation<'a> {
     pub forecast_slots: &'a [Vec<f32>],
     /// Length of a planning slot, seconds.
     pub forecast_slot_s: SimSeconds,
+    /// Where the moves it announces while deciding are routed ahead
+    /// ([`FleetObservation::route_ahead`]; `None` where nothing routes them, as an
+    /// observation shown between steps).
+    pub routes_ahead: Option<&'a dyn RoutesAhead>,
+}
+
+impl FleetObservation<'_> {
+    /// Says, before `decide` returns, that it will order `vehicle` to `target`: the
+    /// environment may then search the route on another thread while the policy goes on
+    /// deciding (a policy that decides vehicle by vehicle, as the DQN, overlaps its moves'
+    /// routes with its own work). Only a cache: an order never announced, or announced with
+    /// another target, is routed when it is applied, and an announcement without an order
+    /// costs only its search.
+    pub fn route_ahead(&self, vehicle: VehicleId, target: Vec2) {
+        if let Some(ahead) = self.routes_ahead {
+            ahead.start(vehicle, target);
+        }
+    }
+}
+
+/// What routes the moves a policy announces ahead ([`FleetObservation::route_ahead`]).
+pub trait RoutesAhead: Sync + std::fmt::Debug {
+    /// Starts the search of `vehicle`'s route to `target` (as the order would be routed).
+    fn start(&self, vehicle: VehicleId, target: Vec2);
 }
 
 /// Send a vehicle to a point.

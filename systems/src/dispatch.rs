@@ -9,10 +9,17 @@
 //! Orders for unknown vehicles, for vehicles the policy may not command, duplicates and
 //! non-finite targets are dropped and counted. The stage never looks at which policy runs.
 //!
+//! A policy may announce an order while it is still deciding
+//! ([`FleetObservation::route_ahead`]): its route is then searched on rayon's pool at once,
+//! and the order takes it if it was announced for exactly the same ends. The DQN decides
+//! vehicle by vehicle on this thread while the pool's other thread would be idle; routing
+//! its moves there took them off the serial path.
+//!
 //! [`DispatchPolicy::decide`]: movi_engine::policy::DispatchPolicy::decide
 
-use crate::resources::{Routing, RunFault, Settings, Space, VehicleEntities};
+use crate::resources::{RouteSlot, Routing, RunFault, Settings, Space, VehicleEntities};
 use bevy_ecs::prelude::*;
+use glam::Vec2;
 use movi_engine::EngineError;
 use movi_engine::clock::SimClock;
 use movi_engine::components::{Motion, Position, Trajectory, Vehicle, VehicleStatus};
@@ -20,11 +27,13 @@ use movi_engine::config::VehicleStateKind;
 use movi_engine::demand::DemandMaps;
 use movi_engine::events::{DispatchCommandsDropped, VehicleDispatched, VehicleStateChanged};
 use movi_engine::grid::ServiceGrid;
-use movi_engine::policy::{DispatchPolicy, FleetObservation, Policy, VehicleView};
+use movi_engine::movement::Router;
+use movi_engine::policy::{DispatchPolicy, FleetObservation, Policy, RoutesAhead, VehicleView};
 use movi_engine::rng::DispatchRng;
 use movi_engine::road::Route;
 use movi_engine::travel_time::{LegQuery, TravelTimes};
 use rayon::prelude::*;
+use std::sync::{Arc, Mutex, OnceLock};
 
 /// A dispatch target closer than this to the vehicle is not worth a trip, metres.
 const MIN_DISPATCH_M: f32 = 1.0;
@@ -63,6 +72,7 @@ pub fn observation<'a>(
     routing: &'a Routing,
     maps: &'a DemandMaps,
     views: &'a [VehicleView],
+    routes_ahead: Option<&'a dyn RoutesAhead>,
 ) -> FleetObservation<'a> {
     let now = clock.tick_end();
     FleetObservation {
@@ -79,6 +89,119 @@ pub fn observation<'a>(
         forecast_horizon_s: maps.horizon_s,
         forecast_slots: &maps.slots,
         forecast_slot_s: maps.slot_s,
+        routes_ahead,
+    }
+}
+
+/// The routes of the orders a policy announces ([`FleetObservation::route_ahead`]),
+/// searched on the pool in jobs of [`ROUTES_PER_JOB`] while it decides. Routes are pure functions of their ends, so this is
+/// a cache: what it holds never changes a result. As [`crate::resources::RideRoutes`], it
+/// starts nothing on a pool of one thread (the job would wait for this thread, which is
+/// busy deciding) or for straight-line routes (not worth a job), and a job holds its slot
+/// weakly (an order routed before its job ran leaves the job nothing to do).
+#[derive(Debug)]
+struct MovesAhead<'a> {
+    router: &'a Arc<Router>,
+    views: &'a [VehicleView],
+    bounds: (Vec2, Vec2),
+    enabled: bool,
+    state: Mutex<Announced>,
+}
+
+/// The routes announced so far, and those not yet handed to a job.
+#[derive(Debug, Default)]
+struct Announced {
+    started: Vec<(u32, Vec2, Vec2, RouteSlot)>,
+    batch: Vec<RouteJob>,
+}
+
+/// A route to search: its ends and its slot, held weakly.
+type RouteJob = (Vec2, Vec2, std::sync::Weak<OnceLock<Route>>);
+
+/// Announced routes handed to the pool in one job: a job (and the wake-up of the thread
+/// that runs it) per route cost the deciding thread as much as the routes it took off it.
+const ROUTES_PER_JOB: usize = 16;
+
+impl<'a> MovesAhead<'a> {
+    fn new(router: &'a Arc<Router>, views: &'a [VehicleView], grid: &ServiceGrid) -> Self {
+        MovesAhead {
+            router,
+            views,
+            bounds: (grid.min, grid.max()),
+            enabled: rayon::current_num_threads() >= 2 && !matches!(**router, Router::Straight(_)),
+            state: Mutex::new(Announced::default()),
+        }
+    }
+
+    /// The ends an order of `vehicle` to `target` is routed between, as [`dispatch`]
+    /// computes them; `None` where it routes nothing.
+    fn ends(
+        views: &[VehicleView],
+        bounds: (Vec2, Vec2),
+        vehicle: u32,
+        target: Vec2,
+    ) -> Option<(Vec2, Vec2)> {
+        let from = views.get(vehicle as usize)?.pos;
+        let to = target.clamp(bounds.0, bounds.1);
+        (target.is_finite() && from.distance(to) >= MIN_DISPATCH_M).then_some((from, to))
+    }
+
+    /// Per vehicle id, the last slot announced for each vehicle's ends.
+    fn into_slots(self, fleet: usize) -> Vec<Option<(Vec2, Vec2, RouteSlot)>> {
+        let mut slots = vec![None; fleet];
+        let announced = self.state.into_inner().expect("route-ahead lock poisoned");
+        // The last batch is not handed out: the orders' own routing searches those.
+        for (v, from, to, slot) in announced.started {
+            if let Some(s) = slots.get_mut(v as usize) {
+                *s = Some((from, to, slot));
+            }
+        }
+        slots
+    }
+}
+
+impl RoutesAhead for MovesAhead<'_> {
+    fn start(&self, vehicle: u32, target: Vec2) {
+        if !self.enabled {
+            return;
+        }
+        let Some((from, to)) = Self::ends(self.views, self.bounds, vehicle, target) else {
+            return;
+        };
+        let slot: RouteSlot = Arc::new(OnceLock::new());
+        let mut state = self.state.lock().expect("route-ahead lock poisoned");
+        state.batch.push((from, to, Arc::downgrade(&slot)));
+        state.started.push((vehicle, from, to, slot));
+        if state.batch.len() >= ROUTES_PER_JOB {
+            let jobs = std::mem::take(&mut state.batch);
+            let router = self.router.clone();
+            rayon::spawn(move || {
+                for (from, to, slot) in jobs {
+                    if let Some(slot) = slot.upgrade() {
+                        slot.get_or_init(|| router.route(from, to));
+                    }
+                }
+            });
+        }
+    }
+}
+
+/// The route of `slot` if it is for exactly `from → to`, computed here if its job has not
+/// run; else a fresh search.
+fn take_route(
+    router: &Router,
+    slot: Option<(Vec2, Vec2, RouteSlot)>,
+    from: Vec2,
+    to: Vec2,
+) -> Route {
+    let Some((_, _, slot)) = slot.filter(|(f, t, _)| *f == from && *t == to) else {
+        return router.route(from, to);
+    };
+    slot.get_or_init(|| router.route(from, to));
+    match Arc::try_unwrap(slot) {
+        Ok(cell) => cell.into_inner().expect("initialised above"),
+        // Its job may hold it for a moment (while it searches).
+        Err(shared) => shared.get().expect("initialised above").clone(),
     }
 }
 
@@ -108,8 +231,12 @@ pub fn dispatch(
         &space.grid,
         vehicles.iter().map(|(v, pos, s, _)| (v, pos, s)),
     );
-    let obs = observation(&clock, &space, &routing, &maps, &views);
-    let orders = match policy.0.decide(&obs, &mut rng.0) {
+    let ahead = MovesAhead::new(&routing.0, &views, &space.grid);
+    let obs = observation(&clock, &space, &routing, &maps, &views, Some(&ahead));
+    let calendar = obs.calendar;
+    let decided = policy.0.decide(&obs, &mut rng.0);
+    let mut ahead = ahead.into_slots(ids.0.len());
+    let orders = match decided {
         Ok(o) => o,
         Err(e) => {
             fault.raise(EngineError::Policy {
@@ -141,12 +268,11 @@ pub fn dispatch(
             continue;
         }
         seen[id] = true;
-        let from = views[id].pos;
-        let target = order.target.clamp(lo, hi);
-        if from.distance(target) < MIN_DISPATCH_M {
+        let Some((from, target)) = MovesAhead::ends(&views, (lo, hi), order.vehicle, order.target)
+        else {
             continue;
-        }
-        plans.push((order.vehicle, from, target));
+        };
+        plans.push((order.vehicle, from, target, ahead[id].take()));
     }
     if invalid > 0 {
         dropped.write(DispatchCommandsDropped {
@@ -154,15 +280,20 @@ pub fn dispatch(
             count: invalid,
         });
     }
+    let (plans, slots): (Vec<(u32, Vec2, Vec2)>, Vec<_>) = plans
+        .into_iter()
+        .map(|(v, from, to, slot)| ((v, from, to), slot))
+        .unzip();
     let routes: Vec<Route> = plans
         .par_iter()
-        .map(|&(_, from, to)| routing.0.route(from, to))
+        .zip(slots)
+        .map(|(&(_, from, to), slot)| take_route(&routing.0, slot, from, to))
         .collect();
     for (&(_, from, to), route) in plans.iter().zip(&routes) {
         legs.push(LegQuery {
             from,
             to,
-            when: obs.calendar,
+            when: calendar,
             road_distance_m: route.distance_m,
             road_time_s: route.time_s(),
         });

@@ -78,6 +78,7 @@ impl Simulation {
             world.resource::<Routing>(),
             world.resource::<DemandMaps>(),
             &views,
+            None,
         );
         f(&obs)
     }

@@ -636,10 +636,13 @@ impl Dqn {
             };
             let src = v.cell;
             mismatch.move_vehicle(src, dst);
-            commands.push(DispatchCommand {
+            let order = DispatchCommand {
                 vehicle: v.id as VehicleId,
                 target: obs.grid.center(dst),
-            });
+            };
+            // Its route is searched on the pool while the later vehicles decide here.
+            obs.route_ahead(order.vehicle, order.target);
+            commands.push(order);
             if guard.is_some() {
                 self.ledger.dispatched(vid, now);
             }
