@@ -128,8 +128,9 @@ pub trait DispatchPolicy: Send + Sync {
     /// Whether it reads where vehicles that are not idle are now (their `pos` and `cell`;
     /// default: yes). A policy that does not spares Move interpolating every moving
     /// vehicle on each of its decision ticks (those in a matchable state still are, for
-    /// Match); it then sees such a vehicle where something last read it, which it does not
-    /// look at. `free_at` and `free_at_s` are always current.
+    /// Match, and all are when it may command dispatched vehicles, whose moves start where
+    /// they are); it then sees such a vehicle where something last read it, which it does
+    /// not look at. `free_at` and `free_at_s` are always current.
     fn reads_moving_positions(&self) -> bool {
         true
     }

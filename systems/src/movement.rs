@@ -45,10 +45,14 @@ pub struct PositionReaders {
 impl PositionReaders {
     /// Whether every vehicle's position is read after Move at `t_end`: a positions
     /// output instant, or a tick whose Dispatch stage asks a policy that reads moving
-    /// vehicles' positions ([`movi_engine::policy::DispatchPolicy::reads_moving_positions`]).
+    /// vehicles' positions ([`movi_engine::policy::DispatchPolicy::reads_moving_positions`])
+    /// or may re-route one (a dispatched vehicle's move starts where it is).
     fn all_read(&self, clock: &SimClock, policy: &Policy, t_end: i64) -> bool {
+        let p = policy.0.as_ref();
+        let reads_moving =
+            p.reads_moving_positions() || p.commandable().contains(&VehicleStateKind::Dispatched);
         (self.positions_every_s > 0 && t_end > 0 && t_end % self.positions_every_s == 0)
-            || (policy.0.reads_moving_positions() && decision_due(clock, policy.0.as_ref()))
+            || (reads_moving && decision_due(clock, p))
     }
 }
 
