@@ -199,15 +199,92 @@ fn routes_announced_ahead_change_nothing() {
     c.fleet.size = 300;
     c.movement.model = movi_engine::config::MovementModel::Road;
     let s = movi_engine::scenario::Scenario::synthetic(&c).unwrap();
+    // Two threads, or nothing is searched ahead (a pool of one starts no jobs).
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(2)
+        .build()
+        .unwrap();
     let run = |announce: bool| {
+        pool.install(|| {
+            let mut sim = movi_systems::SimulationBuilder::new(&c, &s)
+                .policy(Box::new(Announcer { announce }))
+                .build()
+                .unwrap();
+            sim.run(|_| {}).unwrap();
+            sim.finish().unwrap().summary
+        })
+    };
+    let (with, without) = (run(true), run(false));
+    assert!(with.dispatches > 500, "too few moves: {}", with.dispatches);
+    assert_eq!(format!("{with:?}"), format!("{without:?}"));
+}
+
+/// Re-routes dispatched vehicles (and sends some idle ones away) every few ticks, saying
+/// it reads moving vehicles' positions or not as `reads`.
+struct Redispatcher {
+    reads: bool,
+}
+
+impl movi_engine::policy::DispatchPolicy for Redispatcher {
+    fn name(&self) -> &str {
+        "redispatcher"
+    }
+    fn is_due(&self, clock: &movi_engine::clock::SimClock) -> bool {
+        clock.tick.is_multiple_of(3)
+    }
+    fn reads_moving_positions(&self) -> bool {
+        self.reads
+    }
+    fn commandable(&self) -> &[movi_engine::config::VehicleStateKind] {
+        &[
+            movi_engine::config::VehicleStateKind::Idle,
+            movi_engine::config::VehicleStateKind::Dispatched,
+        ]
+    }
+    fn decide(
+        &mut self,
+        obs: &movi_engine::policy::FleetObservation<'_>,
+        _rng: &mut ChaCha8Rng,
+    ) -> Result<Vec<movi_engine::policy::DispatchCommand>, movi_engine::policy::PolicyError> {
+        use movi_engine::config::VehicleStateKind::{Dispatched, Idle};
+        let (lo, hi) = (obs.grid.min, obs.grid.max());
+        let tick = (obs.now_s / 60) as u32;
+        Ok(obs
+            .vehicles
+            .iter()
+            .filter(|v| (v.state == Idle && v.id % 5 == tick % 5) || v.state == Dispatched)
+            .map(|v| {
+                let f = ((v.id * 31 + tick * 17) % 100) as f32 / 100.0;
+                movi_engine::policy::DispatchCommand {
+                    vehicle: v.id,
+                    target: lo + (hi - lo) * Vec2::new(f, 1.0 - f),
+                }
+            })
+            .collect())
+    }
+}
+
+/// A policy that may re-route dispatched vehicles sees where they are, whatever it says
+/// of reading moving vehicles' positions: their moves start there (Move interpolates them
+/// on its decision ticks even when dispatched vehicles are not matchable).
+#[test]
+fn re_routed_vehicles_start_where_they_are_whatever_the_policy_reads() {
+    let mut c = SimConfig::default();
+    c.sim.duration_min = 90;
+    c.output.requests = false;
+    c.fleet.size = 200;
+    c.movement.model = movi_engine::config::MovementModel::Road;
+    c.matching.matchable = vec![movi_engine::config::VehicleStateKind::Idle];
+    let s = movi_engine::scenario::Scenario::synthetic(&c).unwrap();
+    let run = |reads: bool| {
         let mut sim = movi_systems::SimulationBuilder::new(&c, &s)
-            .policy(Box::new(Announcer { announce }))
+            .policy(Box::new(Redispatcher { reads }))
             .build()
             .unwrap();
         sim.run(|_| {}).unwrap();
         sim.finish().unwrap().summary
     };
-    let (with, without) = (run(true), run(false));
-    assert!(with.dispatches > 500, "too few moves: {}", with.dispatches);
-    assert_eq!(format!("{with:?}"), format!("{without:?}"));
+    let (without, with) = (run(false), run(true));
+    assert!(with.dispatches > 1000, "too few moves: {}", with.dispatches);
+    assert_eq!(format!("{without:?}"), format!("{with:?}"));
 }

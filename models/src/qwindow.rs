@@ -1,5 +1,6 @@
-//! The Q-network's main branch as plain loops over copied weights ([`WindowNet`]), and
-//! what the DQN's exact sequential update needs from it.
+//! The Q-network's main branch over copied weights ([`WindowNet`]): the plain loops of the
+//! reference and a blocked vector kernel (`kernel.rs`) that gives the same bits, and what
+//! the DQN's exact sequential update needs from them.
 //!
 //! A single 23 × 23 window is too small for candle's batched kernels to pay off (their
 //! per-call overhead is most of the cost), and after a move each decision needs the
@@ -26,8 +27,8 @@ mod kernel;
 /// Side of an output's receptive field on the main planes (9: kernels 3, 5, 3 and 1).
 pub const RECEPTIVE: usize = MAIN_SIDE - crate::qnet::ACTION_SIDE + 1;
 
-/// The main branch as plain loops (see the module docs). Same function as
-/// [`QNetwork::main_map`] on a window, to float rounding.
+/// The main branch over copied weights, the plain loops and the blocked kernel (see the
+/// module docs). Same function as [`QNetwork::main_map`] on a window, to float rounding.
 #[derive(Debug, Clone)]
 pub struct WindowNet {
     layers: Vec<DirectConv>,
@@ -200,6 +201,7 @@ impl WindowNet {
     /// The main-branch outputs of `ih × iw` input planes (plane-major): `(ih − 8) × (iw −
     /// 8)` values, row-major.
     pub fn forward_rect(&self, input: &[f32], ih: usize, iw: usize) -> Vec<f32> {
+        assert_eq!(input.len(), MAIN_PLANES.len() * ih * iw, "input size");
         let mut buf = PassBuffers::default();
         self.forward_planes(Planes::dense(input, (ih, iw)), (ih, iw), &mut buf);
         buf.q
@@ -216,6 +218,7 @@ impl WindowNet {
         ih: usize,
         iw: usize,
     ) -> (Vec<f32>, Vec<f32>) {
+        assert_eq!(input.len(), MAIN_PLANES.len() * ih * iw, "input size");
         let mut x = input.to_vec();
         let mut e = vec![0f32; x.len()];
         let (mut sh, mut sw) = (ih, iw);
@@ -440,15 +443,52 @@ mod tests {
         let canvas: Vec<f32> = (0..15 * h * w)
             .map(|_| rng.random_range(0.0..2.0))
             .collect();
-        // Widths whose layer rows (target width + 6, + 2, + 0) take every block width,
-        // with and without an overlapping last block.
-        for (y0, y1, x0, x1) in [
+        // Widths whose layer rows (target width + 6, + 2, + 0) take every block width
+        // (12, 8, 6, 4, 2, 1) and their mixtures.
+        let rects = [
             (2usize, 20usize, 5usize, 11usize),
             (0, 9, 4, 5),
             (1, 4, 3, 6),
             (3, 8, 2, 9),
             (0, 23, 1, 11),
             (4, 6, 0, 19),
+        ];
+        for (y0, y1, x0, x1) in rects {
+            check_patch(&net, &canvas, (h, w), (y0, y1), (x0, x1));
+        }
+        // One set of buffers reused over patches of every size gives each patch's values.
+        let mut buffers = PassBuffers::default();
+        for (y0, y1, x0, x1) in rects.into_iter().chain(rects.into_iter().rev()) {
+            let q = net.patch_with(&canvas, (h, w), (y0, y1), (x0, x1), &mut buffers);
+            let fresh = net.patch(&canvas, (h, w), (y0, y1), (x0, x1));
+            assert_eq!(q.len(), fresh.len());
+            assert!(
+                q.iter()
+                    .zip(&fresh)
+                    .all(|(a, b)| a.to_bits() == b.to_bits())
+            );
+        }
+    }
+
+    /// Filters that are not whole blocks of eight (the plain loops, reading the canvas
+    /// copied out) and kernel sizes other than the specialised 3 and 5.
+    #[test]
+    fn a_patch_equals_every_window_for_other_widths_and_kernels() {
+        let config = Config {
+            filters: [6, 16, 8],
+            kernels: [1, 7, 3],
+        };
+        let model = QModel::new(&config, 11, "test").unwrap();
+        let net = WindowNet::new(&model.net).unwrap();
+        let (h, w) = (29usize, 26usize);
+        let mut rng = ChaCha8Rng::seed_from_u64(8);
+        let canvas: Vec<f32> = (0..15 * h * w)
+            .map(|_| rng.random_range(0.0..2.0))
+            .collect();
+        for (y0, y1, x0, x1) in [
+            (1usize, 20usize, 2usize, 13usize),
+            (0, 6, 0, 9),
+            (3, 4, 5, 6),
         ] {
             check_patch(&net, &canvas, (h, w), (y0, y1), (x0, x1));
         }

@@ -94,8 +94,8 @@ pub fn observation<'a>(
 }
 
 /// The routes of the orders a policy announces ([`FleetObservation::route_ahead`]),
-/// searched on the pool in jobs of [`ROUTES_PER_JOB`] while it decides. Routes are pure functions of their ends, so this is
-/// a cache: what it holds never changes a result. As [`crate::resources::RideRoutes`], it
+/// searched on the pool in jobs of [`ROUTES_PER_JOB`] while it decides. Routes are pure
+/// functions of their ends, so this is a cache: what it holds never changes a result. As [`crate::resources::RideRoutes`], it
 /// starts nothing on a pool of one thread (the job would wait for this thread, which is
 /// busy deciding) or for straight-line routes (not worth a job), and a job holds its slot
 /// weakly (an order routed before its job ran leaves the job nothing to do).
@@ -143,7 +143,9 @@ impl<'a> MovesAhead<'a> {
     ) -> Option<(Vec2, Vec2)> {
         let from = views.get(vehicle as usize)?.pos;
         let to = target.clamp(bounds.0, bounds.1);
-        (target.is_finite() && from.distance(to) >= MIN_DISPATCH_M).then_some((from, to))
+        // Written as the skip it was (`< MIN` skips), so that a NaN distance still routes.
+        let near = from.distance(to) < MIN_DISPATCH_M;
+        (target.is_finite() && !near).then_some((from, to))
     }
 
     /// Per vehicle id, the last slot announced for each vehicle's ends.
@@ -346,5 +348,75 @@ pub fn dispatch(
                 to: VehicleStateKind::Dispatched,
             });
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use movi_engine::config::{MovementModel, SimConfig};
+    use movi_engine::scenario::Scenario;
+
+    /// Announced routes are searched by the pool's other thread while this one goes on,
+    /// and an order for exactly those ends takes the route searched there: the same route.
+    #[test]
+    fn announced_routes_are_searched_on_the_pool_and_taken_for_the_same_ends() {
+        let mut c = SimConfig::default();
+        c.movement.model = MovementModel::Road;
+        let s = Scenario::synthetic(&c).unwrap();
+        let router = Arc::new(s.router(&c).unwrap());
+        let (lo, hi) = (s.grid.min, s.grid.max());
+        let views: Vec<VehicleView> = (0..40u32)
+            .map(|id| {
+                let f = id as f32 / 40.0;
+                let pos = lo + (hi - lo) * Vec2::new(f, 0.3);
+                VehicleView {
+                    id,
+                    pos,
+                    cell: s.grid.cell_of_clamped(pos),
+                    state: VehicleStateKind::Idle,
+                    free_at_s: 0.0,
+                    free_at: pos,
+                    last_dispatch_s: f64::NEG_INFINITY,
+                }
+            })
+            .collect();
+        let target = |id: u32| lo + (hi - lo) * Vec2::new(1.0 - id as f32 / 40.0, 0.8);
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(2)
+            .build()
+            .unwrap();
+        pool.install(|| {
+            let ahead = MovesAhead::new(&router, &views, &s.grid);
+            assert!(ahead.enabled);
+            for id in 0..40 {
+                ahead.start(id, target(id));
+            }
+            let slots = ahead.into_slots(views.len());
+            // Two full jobs of 16 were handed out; the last 8 are left to the orders.
+            let waited = std::time::Instant::now();
+            while slots[..32]
+                .iter()
+                .any(|s| s.as_ref().unwrap().2.get().is_none())
+            {
+                assert!(waited.elapsed().as_secs() < 60, "the jobs never ran");
+                std::thread::yield_now();
+            }
+            assert!(
+                slots[32..]
+                    .iter()
+                    .all(|s| s.as_ref().unwrap().2.get().is_none())
+            );
+            for (id, slot) in slots.into_iter().enumerate() {
+                let (from, to, cell) = slot.clone().unwrap();
+                assert_eq!((from, to), (views[id].pos, target(id as u32)));
+                let want = router.route(from, to);
+                let got = take_route(&router, slot, from, to);
+                assert_eq!((got.points, got.cum_time_s), (want.points, want.cum_time_s));
+                // Other ends are never served from the slot.
+                let other = take_route(&router, Some((from, to, cell)), to, from);
+                assert_eq!(other.points, router.route(to, from).points);
+            }
+        });
     }
 }

@@ -217,8 +217,9 @@ pub fn move_vehicles(
 
 /// Interpolates every moving vehicle to `t`, the instant Move last moved the fleet to:
 /// what [`move_vehicles`] would have written had every position been read. Does nothing
-/// when no interpolation was skipped since the last refresh (a decision point: Move read
-/// them all), so an observer stepping decision by decision pays nothing for it.
+/// when no interpolation was skipped since the last refresh (a decision point of a policy
+/// that reads moving vehicles: Move read them all), so an observer stepping such a policy
+/// decision by decision pays nothing for it; under the DQN it interpolates the moving ones.
 pub fn refresh_positions(world: &mut World, t: f64) {
     let mut readers = world.resource_mut::<PositionReaders>();
     if !std::mem::replace(&mut readers.stale, false) {

@@ -18,7 +18,7 @@ const POSITIONS: usize = 8;
 trait Lanes: Copy {
     type V: Copy;
     fn load(self, w: [f32; CHANNELS]) -> Self::V;
-    fn mul_add(self, acc: Self::V, w: Self::V, v: &f32) -> Self::V;
+    fn mul_then_add(self, acc: Self::V, w: Self::V, v: &f32) -> Self::V;
     fn store(self, v: Self::V) -> [f32; CHANNELS];
 }
 
@@ -33,7 +33,7 @@ impl Lanes for Portable {
         w
     }
     #[inline(always)]
-    fn mul_add(self, acc: Self::V, w: Self::V, v: &f32) -> Self::V {
+    fn mul_then_add(self, acc: Self::V, w: Self::V, v: &f32) -> Self::V {
         std::array::from_fn(|i| acc[i] + w[i] * v)
     }
     #[inline(always)]
@@ -53,7 +53,7 @@ impl Lanes for pulp::x86::V3 {
         pulp::cast(w)
     }
     #[inline(always)]
-    fn mul_add(self, acc: Self::V, w: Self::V, v: &f32) -> Self::V {
+    fn mul_then_add(self, acc: Self::V, w: Self::V, v: &f32) -> Self::V {
         let v: pulp::f32x8 = pulp::cast(self.avx._mm256_broadcast_ss(v));
         self.add_f32x8(acc, self.mul_f32x8(w, v))
     }
@@ -142,7 +142,7 @@ fn conv_block<const P: usize, F: Lanes>(
                 let w = f.load(w);
                 let v: &[f32; P] = row[kx..kx + P].try_into().expect("a position block");
                 for p in 0..P {
-                    acc[p] = f.mul_add(acc[p], w, &v[p]);
+                    acc[p] = f.mul_then_add(acc[p], w, &v[p]);
                 }
             }
         }

@@ -238,10 +238,10 @@ pub struct Canvas {
     pub data: Vec<f32>,
 }
 
-/// Box sums over a map: its summed-area table.
 /// A box's clamped bounds along one axis, `start..end`.
 type Span = (usize, usize);
 
+/// Box sums over a map: its summed-area table.
 struct Sat {
     w: usize,
     sums: Vec<f64>,
