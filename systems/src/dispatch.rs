@@ -95,9 +95,10 @@ pub fn observation<'a>(
 
 /// The routes of the orders a policy announces ([`FleetObservation::route_ahead`]),
 /// searched on the pool in jobs of [`ROUTES_PER_JOB`] while it decides. Routes are pure
-/// functions of their ends, so this is a cache: what it holds never changes a result. As [`crate::resources::RideRoutes`], it
-/// starts nothing on a pool of one thread (the job would wait for this thread, which is
-/// busy deciding) or for straight-line routes (not worth a job), and a job holds its slot
+/// functions of their ends, so this is a cache: what it holds never changes a result. As
+/// [`crate::resources::RideRoutes`], it starts nothing on a pool of one thread (the job
+/// would wait for this thread, which is busy deciding) or for straight-line routes (not
+/// worth a job), and a job holds its slot
 /// weakly (an order routed before its job ran leaves the job nothing to do).
 #[derive(Debug)]
 struct MovesAhead<'a> {
