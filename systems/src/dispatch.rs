@@ -98,8 +98,8 @@ pub fn observation<'a>(
 /// functions of their ends, so this is a cache: what it holds never changes a result. As
 /// [`crate::resources::RideRoutes`], it starts nothing on a pool of one thread (the job
 /// would wait for this thread, which is busy deciding) or for straight-line routes (not
-/// worth a job), and a job holds its slot
-/// weakly (an order routed before its job ran leaves the job nothing to do).
+/// worth a job), and a job holds its slot weakly (an order routed before its job ran
+/// leaves the job nothing to do).
 #[derive(Debug)]
 struct MovesAhead<'a> {
     router: &'a Arc<Router>,
