@@ -136,6 +136,31 @@ fn a_prepared_scenario_caches_the_hierarchy_of_its_own_network_only() {
     agree(network, lo, hi, 50, 3);
 }
 
+/// A short synthetic day on road movement (where routes can be searched ahead).
+fn road_day(minutes: u32, fleet: u32) -> (SimConfig, movi_engine::scenario::Scenario) {
+    let mut c = SimConfig::default();
+    c.sim.duration_min = minutes;
+    c.output.requests = false;
+    c.fleet.size = fleet;
+    c.movement.model = movi_engine::config::MovementModel::Road;
+    let s = movi_engine::scenario::Scenario::synthetic(&c).unwrap();
+    (c, s)
+}
+
+/// The run's summary under `policy`.
+fn summary_of(
+    c: &SimConfig,
+    s: &movi_engine::scenario::Scenario,
+    policy: Box<dyn movi_engine::policy::DispatchPolicy>,
+) -> movi_engine::output::SummaryRow {
+    let mut sim = movi_systems::SimulationBuilder::new(c, s)
+        .policy(policy)
+        .build()
+        .unwrap();
+    sim.run(|_| {}).unwrap();
+    sim.finish().unwrap().summary
+}
+
 /// Sends every third idle vehicle to a point of its own every few ticks, and (when
 /// `announce`) says so ahead ([`FleetObservation::route_ahead`]) with the right target for
 /// some, a wrong one for others, for vehicles it does not order, for unknown vehicles and
@@ -193,27 +218,14 @@ impl movi_engine::policy::DispatchPolicy for Announcer {
 /// (where they are searched on the pool).
 #[test]
 fn routes_announced_ahead_change_nothing() {
-    let mut c = SimConfig::default();
-    c.sim.duration_min = 120;
-    c.output.requests = false;
-    c.fleet.size = 300;
-    c.movement.model = movi_engine::config::MovementModel::Road;
-    let s = movi_engine::scenario::Scenario::synthetic(&c).unwrap();
+    let (c, s) = road_day(120, 300);
     // Two threads, or nothing is searched ahead (a pool of one starts no jobs).
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(2)
         .build()
         .unwrap();
-    let run = |announce: bool| {
-        pool.install(|| {
-            let mut sim = movi_systems::SimulationBuilder::new(&c, &s)
-                .policy(Box::new(Announcer { announce }))
-                .build()
-                .unwrap();
-            sim.run(|_| {}).unwrap();
-            sim.finish().unwrap().summary
-        })
-    };
+    let run =
+        |announce: bool| pool.install(|| summary_of(&c, &s, Box::new(Announcer { announce })));
     let (with, without) = (run(true), run(false));
     assert!(with.dispatches > 500, "too few moves: {}", with.dispatches);
     assert_eq!(format!("{with:?}"), format!("{without:?}"));
@@ -269,21 +281,9 @@ impl movi_engine::policy::DispatchPolicy for Redispatcher {
 /// on its decision ticks even when dispatched vehicles are not matchable).
 #[test]
 fn re_routed_vehicles_start_where_they_are_whatever_the_policy_reads() {
-    let mut c = SimConfig::default();
-    c.sim.duration_min = 90;
-    c.output.requests = false;
-    c.fleet.size = 200;
-    c.movement.model = movi_engine::config::MovementModel::Road;
+    let (mut c, s) = road_day(90, 200);
     c.matching.matchable = vec![movi_engine::config::VehicleStateKind::Idle];
-    let s = movi_engine::scenario::Scenario::synthetic(&c).unwrap();
-    let run = |reads: bool| {
-        let mut sim = movi_systems::SimulationBuilder::new(&c, &s)
-            .policy(Box::new(Redispatcher { reads }))
-            .build()
-            .unwrap();
-        sim.run(|_| {}).unwrap();
-        sim.finish().unwrap().summary
-    };
+    let run = |reads: bool| summary_of(&c, &s, Box::new(Redispatcher { reads }));
     let (without, with) = (run(false), run(true));
     assert!(with.dispatches > 1000, "too few moves: {}", with.dispatches);
     assert_eq!(format!("{without:?}"), format!("{with:?}"));

@@ -20,7 +20,7 @@
 //! (the standard `γ_n` bound of a dot product, carried through the layers).
 
 use crate::qnet::{MAIN_PLANES, MAIN_SIDE, QNetwork};
-use kernel::{CHANNELS, DirectConv, Planes, conv_layer, patch_input};
+use kernel::{CHANNELS, DirectConv, Planes, conv_layer, conv_plain, patch_view};
 
 mod kernel;
 
@@ -132,26 +132,7 @@ impl WindowNet {
             assert_eq!(x.len(), l.inp * side * side, "layer input size");
             let so = side + 1 - l.k;
             let mut y = vec![0f32; l.out * so * so];
-            for o in 0..l.out {
-                let yo = &mut y[o * so * so..(o + 1) * so * so];
-                yo.iter_mut().for_each(|v| *v = l.b[o]);
-                for c in 0..l.inp {
-                    let xc = &x[c * side * side..(c + 1) * side * side];
-                    for ky in 0..l.k {
-                        for kx in 0..l.k {
-                            let wv = l.w[((o * l.inp + c) * l.k + ky) * l.k + kx];
-                            for r in 0..so {
-                                let src = &xc[(r + ky) * side + kx..][..so];
-                                let dst = &mut yo[r * so..][..so];
-                                for (d, s) in dst.iter_mut().zip(src) {
-                                    *d += wv * s;
-                                }
-                            }
-                        }
-                    }
-                }
-                yo.iter_mut().for_each(|v| *v = v.max(0.0));
-            }
+            conv_plain(&x, (side, side), l, &mut y, (so, so));
             x = y;
             side = so;
         }
@@ -272,27 +253,13 @@ impl WindowNet {
     pub fn patch_with<'b>(
         &self,
         canvas: &[f32],
-        (h, w): (usize, usize),
-        (y0, y1): (usize, usize),
-        (x0, x1): (usize, usize),
+        dims: (usize, usize),
+        ys: (usize, usize),
+        xs: (usize, usize),
         buf: &'b mut PassBuffers,
     ) -> &'b [f32] {
-        let m = RECEPTIVE - 1;
-        assert!(
-            y0 < y1 && x0 < x1 && y1 + m <= h && x1 + m <= w,
-            "patch inside the canvas"
-        );
-        assert!(
-            canvas.len() >= MAIN_PLANES.len() * h * w,
-            "a canvas of the main planes"
-        );
-        let x = Planes {
-            data: canvas,
-            start: y0 * w + x0,
-            plane: h * w,
-            row: w,
-        };
-        self.forward_planes(x, (y1 - y0 + m, x1 - x0 + m), buf)
+        let (x, size) = patch_view(canvas, dims, ys, xs);
+        self.forward_planes(x, size, buf)
     }
 
     /// [`WindowNet::patch`] with [`WindowNet::forward_rect_bounded`]'s error bounds.
@@ -303,8 +270,8 @@ impl WindowNet {
         ys: (usize, usize),
         xs: (usize, usize),
     ) -> (Vec<f32>, Vec<f32>) {
-        let (input, ih, iw) = patch_input(canvas, dims, ys, xs);
-        self.forward_rect_bounded(&input, ih, iw)
+        let (x, (ih, iw)) = patch_view(canvas, dims, ys, xs);
+        self.forward_rect_bounded(&x.to_dense(MAIN_PLANES.len(), (ih, iw)), ih, iw)
     }
 
     /// The composed absolute weights: `G[plane][ky][kx]` (15 × 9 × 9), how much an output
@@ -417,10 +384,7 @@ mod tests {
     #[test]
     fn the_window_net_equals_candle() {
         let model = QModel::new(&Config::default(), 4, "test").unwrap();
-        let mut rng = ChaCha8Rng::seed_from_u64(8);
-        let main: Vec<f32> = (0..15 * 23 * 23)
-            .map(|_| rng.random_range(0.0..2.0))
-            .collect();
+        let main = random_planes(15 * 23 * 23, 8);
         let zeros = vec![0f32; 11 * ACTIONS];
         let a = model.q_values(&main, &zeros).unwrap();
         let net = WindowNet::new(&model.net).unwrap();
@@ -439,10 +403,7 @@ mod tests {
         let model = QModel::new(&Config::default(), 9, "test").unwrap();
         let net = WindowNet::new(&model.net).unwrap();
         let (h, w) = (31usize, 27usize);
-        let mut rng = ChaCha8Rng::seed_from_u64(3);
-        let canvas: Vec<f32> = (0..15 * h * w)
-            .map(|_| rng.random_range(0.0..2.0))
-            .collect();
+        let canvas = random_planes(15 * h * w, 3);
         // Widths whose layer rows (target width + 6, + 2, + 0) take every block width
         // (12, 8, 6, 4, 2, 1) and their mixtures.
         let rects = [
@@ -481,10 +442,7 @@ mod tests {
         let model = QModel::new(&config, 11, "test").unwrap();
         let net = WindowNet::new(&model.net).unwrap();
         let (h, w) = (29usize, 26usize);
-        let mut rng = ChaCha8Rng::seed_from_u64(8);
-        let canvas: Vec<f32> = (0..15 * h * w)
-            .map(|_| rng.random_range(0.0..2.0))
-            .collect();
+        let canvas = random_planes(15 * h * w, 8);
         for (y0, y1, x0, x1) in [
             (1usize, 20usize, 2usize, 13usize),
             (0, 6, 0, 9),
@@ -492,6 +450,12 @@ mod tests {
         ] {
             check_patch(&net, &canvas, (h, w), (y0, y1), (x0, x1));
         }
+    }
+
+    /// `n` inputs drawn uniformly from 0..2 with `seed`.
+    fn random_planes(n: usize, seed: u64) -> Vec<f32> {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        (0..n).map(|_| rng.random_range(0.0..2.0)).collect()
     }
 
     fn check_patch(

@@ -149,18 +149,37 @@ impl<'a> MovesAhead<'a> {
         (target.is_finite() && !near).then_some((from, to))
     }
 
-    /// Per vehicle id, the last slot announced for each vehicle's ends.
-    fn into_slots(self, fleet: usize) -> Vec<Option<(Vec2, Vec2, RouteSlot)>> {
-        let mut slots = vec![None; fleet];
-        let announced = self.state.into_inner().expect("route-ahead lock poisoned");
-        // The last batch is not handed out: the orders' own routing searches those.
-        for (v, from, to, slot) in announced.started {
-            if let Some(s) = slots.get_mut(v as usize) {
-                *s = Some((from, to, slot));
-            }
-        }
-        slots
+    /// The slots announced, the last one per vehicle, sorted by vehicle id (a vector the
+    /// fleet's size per decision tick would be written whether anything was announced or
+    /// not). The last batch is not handed out: the orders' own routing searches those.
+    fn into_slots(self) -> Vec<(u32, Vec2, Vec2, Option<RouteSlot>)> {
+        let mut started = self
+            .state
+            .into_inner()
+            .expect("route-ahead lock poisoned")
+            .started;
+        // Latest first, then a stable sort and dedup keep each vehicle's latest.
+        started.reverse();
+        started.sort_by_key(|s| s.0);
+        started.dedup_by_key(|s| s.0);
+        started
+            .into_iter()
+            .map(|(v, from, to, slot)| (v, from, to, Some(slot)))
+            .collect()
     }
+}
+
+/// The slot announced for `vehicle`'s route `from → to`, taken out of `slots` (sorted by
+/// vehicle, [`MovesAhead::into_slots`]); `None` if none was, or for other ends.
+fn take_slot(
+    slots: &mut [(u32, Vec2, Vec2, Option<RouteSlot>)],
+    vehicle: u32,
+    from: Vec2,
+    to: Vec2,
+) -> Option<RouteSlot> {
+    let i = slots.binary_search_by_key(&vehicle, |s| s.0).ok()?;
+    let (_, f, t, slot) = &mut slots[i];
+    (*f == from && *t == to).then(|| slot.take()).flatten()
 }
 
 impl RoutesAhead for MovesAhead<'_> {
@@ -189,15 +208,10 @@ impl RoutesAhead for MovesAhead<'_> {
     }
 }
 
-/// The route of `slot` if it is for exactly `from → to`, computed here if its job has not
-/// run; else a fresh search.
-fn take_route(
-    router: &Router,
-    slot: Option<(Vec2, Vec2, RouteSlot)>,
-    from: Vec2,
-    to: Vec2,
-) -> Route {
-    let Some((_, _, slot)) = slot.filter(|(f, t, _)| *f == from && *t == to) else {
+/// The route of `slot` (announced for these ends), computed here if its job has not run;
+/// without one, a fresh search.
+fn take_route(router: &Router, slot: Option<RouteSlot>, from: Vec2, to: Vec2) -> Route {
+    let Some(slot) = slot else {
         return router.route(from, to);
     };
     slot.get_or_init(|| router.route(from, to));
@@ -238,7 +252,7 @@ pub fn dispatch(
     let obs = observation(&clock, &space, &routing, &maps, &views, Some(&ahead));
     let calendar = obs.calendar;
     let decided = policy.0.decide(&obs, &mut rng.0);
-    let mut ahead = ahead.into_slots(ids.0.len());
+    let mut ahead = ahead.into_slots();
     let orders = match decided {
         Ok(o) => o,
         Err(e) => {
@@ -275,7 +289,8 @@ pub fn dispatch(
         else {
             continue;
         };
-        plans.push((order.vehicle, from, target, ahead[id].take()));
+        let slot = take_slot(&mut ahead, order.vehicle, from, target);
+        plans.push((order.vehicle, from, target, slot));
     }
     if invalid > 0 {
         dropped.write(DispatchCommandsDropped {
@@ -283,16 +298,11 @@ pub fn dispatch(
             count: invalid,
         });
     }
-    let (plans, slots): (Vec<(u32, Vec2, Vec2)>, Vec<_>) = plans
-        .into_iter()
-        .map(|(v, from, to, slot)| ((v, from, to), slot))
-        .unzip();
     let routes: Vec<Route> = plans
-        .par_iter()
-        .zip(slots)
-        .map(|(&(_, from, to), slot)| take_route(&routing.0, slot, from, to))
+        .par_iter_mut()
+        .map(|(_, from, to, slot)| take_route(&routing.0, slot.take(), *from, *to))
         .collect();
-    for (&(_, from, to), route) in plans.iter().zip(&routes) {
+    for (&(_, from, to, _), route) in plans.iter().zip(&routes) {
         legs.push(LegQuery {
             from,
             to,
@@ -309,7 +319,7 @@ pub fn dispatch(
     );
     let at = now as f64;
     let max_move_s = settings.config.dispatch.max_move_min as f64 * 60.0;
-    for (((vehicle_id, _, _), route), secs) in plans.into_iter().zip(routes).zip(times) {
+    for (((vehicle_id, _, _, _), route), secs) in plans.into_iter().zip(routes).zip(times) {
         assert!(
             secs.is_finite() && secs > 0.0,
             "travel-time provider gave {secs} s for a dispatch of vehicle {vehicle_id}"
@@ -393,30 +403,27 @@ mod tests {
             for id in 0..40 {
                 ahead.start(id, target(id));
             }
-            let slots = ahead.into_slots(views.len());
+            let mut slots = ahead.into_slots();
+            assert_eq!(slots.len(), 40);
+            let filled =
+                |s: &(u32, Vec2, Vec2, Option<RouteSlot>)| s.3.as_ref().unwrap().get().is_some();
             // Two full jobs of 16 were handed out; the last 8 are left to the orders.
             let waited = std::time::Instant::now();
-            while slots[..32]
-                .iter()
-                .any(|s| s.as_ref().unwrap().2.get().is_none())
-            {
+            while !slots[..32].iter().all(filled) {
                 assert!(waited.elapsed().as_secs() < 60, "the jobs never ran");
                 std::thread::yield_now();
             }
-            assert!(
-                slots[32..]
-                    .iter()
-                    .all(|s| s.as_ref().unwrap().2.get().is_none())
-            );
-            for (id, slot) in slots.into_iter().enumerate() {
-                let (from, to, cell) = slot.clone().unwrap();
-                assert_eq!((from, to), (views[id].pos, target(id as u32)));
+            assert!(!slots[32..].iter().any(filled));
+            for id in 0..40u32 {
+                let (from, to) = (views[id as usize].pos, target(id));
+                // Other ends are never served from the slot, and do not take it.
+                assert!(take_slot(&mut slots, id, to, from).is_none());
+                let slot = take_slot(&mut slots, id, from, to);
+                assert!(slot.is_some(), "vehicle {id}'s slot");
                 let want = router.route(from, to);
                 let got = take_route(&router, slot, from, to);
                 assert_eq!((got.points, got.cum_time_s), (want.points, want.cum_time_s));
-                // Other ends are never served from the slot.
-                let other = take_route(&router, Some((from, to, cell)), to, from);
-                assert_eq!(other.points, router.route(to, from).points);
+                assert!(take_slot(&mut slots, id, from, to).is_none(), "taken once");
             }
         });
     }

@@ -68,10 +68,10 @@ impl Lanes for pulp::x86::V3 {
 /// instead of a copy of the patch's input.
 #[derive(Clone, Copy)]
 pub(super) struct Planes<'a> {
-    pub(super) data: &'a [f32],
-    pub(super) start: usize,
-    pub(super) plane: usize,
-    pub(super) row: usize,
+    data: &'a [f32],
+    start: usize,
+    plane: usize,
+    row: usize,
 }
 
 impl<'a> Planes<'a> {
@@ -94,7 +94,7 @@ impl<'a> Planes<'a> {
     }
 
     /// The planes copied out contiguously.
-    fn to_dense(self, inp: usize, (sh, sw): (usize, usize)) -> Vec<f32> {
+    pub(super) fn to_dense(self, inp: usize, (sh, sw): (usize, usize)) -> Vec<f32> {
         let mut out = Vec::with_capacity(inp * sh * sw);
         for c in 0..inp {
             for y in 0..sh {
@@ -155,26 +155,30 @@ fn conv_block<const P: usize, F: Lanes>(
     P
 }
 
-/// The input planes under outputs `[y0, y1) × [x0, x1)` of a canvas `h × w`.
-pub(super) fn patch_input(
+/// The input planes under outputs `[y0, y1) × [x0, x1)` of a canvas of the main planes,
+/// `h × w` each, read in place, and their size.
+pub(super) fn patch_view(
     canvas: &[f32],
     (h, w): (usize, usize),
     (y0, y1): (usize, usize),
     (x0, x1): (usize, usize),
-) -> (Vec<f32>, usize, usize) {
+) -> (Planes<'_>, (usize, usize)) {
     let m = RECEPTIVE - 1;
     assert!(
         y0 < y1 && x0 < x1 && y1 + m <= h && x1 + m <= w,
         "patch inside the canvas"
     );
-    let (ih, iw) = (y1 - y0 + m, x1 - x0 + m);
-    let mut input = Vec::with_capacity(MAIN_PLANES.len() * ih * iw);
-    for p in 0..MAIN_PLANES.len() {
-        for y in y0..y0 + ih {
-            input.extend_from_slice(&canvas[p * h * w + y * w + x0..][..iw]);
-        }
-    }
-    (input, ih, iw)
+    assert!(
+        canvas.len() >= MAIN_PLANES.len() * h * w,
+        "a canvas of the main planes"
+    );
+    let view = Planes {
+        data: canvas,
+        start: y0 * w + x0,
+        plane: h * w,
+        row: w,
+    };
+    (view, (y1 - y0 + m, x1 - x0 + m))
 }
 
 /// The block at `(r, x0)`: the widest of 12, 8, 6, 4, 2 and 1 columns that fits in the
@@ -292,7 +296,7 @@ pub(super) fn conv_layer(
 
 /// One layer over a rectangle in the reference's loop order (bias, then planes, kernel
 /// rows and columns, then ReLU), for channel counts the blocks do not divide.
-fn conv_plain(
+pub(super) fn conv_plain(
     x: &[f32],
     (sh, sw): (usize, usize),
     l: &DirectConv,
