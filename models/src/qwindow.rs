@@ -467,6 +467,15 @@ mod tests {
     ) {
         let patch = net.patch(canvas, (h, w), (y0, y1), (x0, x1));
         assert_eq!(patch.len(), (y1 - y0) * (x1 - x0));
+        // The pass with error bounds gives the same values (the exact DQN takes a tick's
+        // first one as the reference's).
+        let (bounded, _) = net.patch_bounded(canvas, (h, w), (y0, y1), (x0, x1));
+        assert!(
+            patch
+                .iter()
+                .zip(&bounded)
+                .all(|(a, b)| a.to_bits() == b.to_bits())
+        );
         let mut checked = 0;
         for (wy, wx) in [(0usize, 0usize), (5, 3), (h - 23, w - 23)] {
             let mut crop = Vec::new();

@@ -1,12 +1,13 @@
 //! The exact sequential update of Algorithm 2 without a window pass per decision.
 //!
-//! The reference is what the exact mode always computed: before a tick's first move,
-//! candle's whole-map pass; after a move, a pass over the deciding vehicle's 23 × 23
-//! window of the updated canvas (`WindowNet::main_q`). A decision only needs the best
-//! sensible move, and a move shifts the maps by one vehicle at two regions. So each
-//! target region keeps a value of moving into it (`base`: the tick's whole-map pass
-//! through [`WindowNet::patch_bounded`], or the last exact pass over it) and a bound on
-//! how far the reference can be from it:
+//! The reference is a pass over the deciding vehicle's 23 × 23 window of the current
+//! canvas (`WindowNet::main_q`) for every decision. (Until 2026-12-18 a tick's decisions
+//! before its first move read candle's whole-map pass instead: the same values to
+//! rounding, summed in another order.) A decision only needs the best sensible move, and
+//! a move shifts the maps by one vehicle at two regions. So each target region keeps a
+//! value of moving into it (`base`: the tick's whole-map pass through
+//! [`WindowNet::patch_bounded`], bit for bit the windows' values before the first move,
+//! or the last exact pass over it) and a bound on how far the reference can be from it:
 //!
 //! - the change since: the first layer is linear, so a unit change of one feature map
 //!   at one region moves its units by known amounts (signs kept); ReLU moves a unit by at
@@ -17,10 +18,9 @@
 //!   its values through the absolute network.
 //!
 //! When the best move's lower bound beats every other sensible move's upper bound, it is
-//! the move the reference picks; otherwise, after a move, the targets the decision reads
-//! are recomputed exactly (`WindowNet::patch`: bit for bit the window pass's values) and
-//! the decision is the reference's, ties and all; before any move, the caller falls back
-//! to candle's whole-map pass.
+//! the move the reference picks; otherwise the targets the decision reads are recomputed
+//! exactly (`WindowNet::patch`: bit for bit the window pass's values) and the decision is
+//! the reference's, ties and all.
 //!
 //! Translation equivariance makes all of this per target region, not per deciding vehicle:
 //! the main-branch value of a move into region T is the same output element of the
@@ -200,8 +200,8 @@ pub struct Tracker {
 
 impl Tracker {
     /// At a tick's first decision: the base is a whole-map pass over `canvas` with
-    /// error bounds (no target is exact: before a move the reference is candle's
-    /// whole-map pass, after one the window pass over the current maps).
+    /// error bounds, and every target is exact (the pass's values are, bit for bit, the
+    /// reference's window passes over the tick's first maps).
     pub fn start(cert: &Certifier, layout: &RegionLayout, canvas: &Canvas) -> Self {
         let (rows, cols) = (layout.rows, layout.cols);
         let n = rows * cols;
@@ -239,7 +239,7 @@ impl Tracker {
             rows,
             cols,
             base,
-            exact: vec![false; n],
+            exact: vec![true; n],
             bound: vec![0.0; n],
             drift: vec![0.0; n],
             abs0,

@@ -14,14 +14,15 @@
 //! The network is convolutional, so at the start of a tick one pass over the whole padded
 //! region map gives every region's Q-map (see `movi_models::qnet`); each vehicle adds only
 //! its auxiliary term. After a move the supply maps differ, and the exact mode's reference
-//! is a pass over the vehicle's own 23 × 23 window of the updated canvas. [`exact`] keeps
-//! the same decisions without most of those passes: it bounds how far a move can have
-//! moved each target region's value and decides from the bounds when they settle the best
-//! move, recomputing exactly (bit for bit the window pass) only the targets a decision
-//! reads when they do not; before a tick's first move it needs candle's whole-map pass
-//! only when its own bounded pass does not settle a decision. The window pass per region
-//! after every move is kept behind [`Dqn::with_reference_windows`], the reference the
-//! tests compare decisions against.
+//! is a pass over the vehicle's own 23 × 23 window of the updated canvas — for every
+//! decision: the whole-map pass at the tick's start is `WindowNet`'s, whose values are the
+//! windows' bit for bit. [`exact`] keeps the same decisions without most of those passes:
+//! it bounds how far a move can have moved each target region's value and decides from the
+//! bounds when they settle the best move, recomputing exactly (bit for bit the window
+//! pass) only the targets a decision reads when they do not. The window pass per region
+//! for every decision is kept behind [`Dqn::with_reference_windows`], the reference the
+//! tests compare decisions against. The approximate mode (`dqn.refresh_after_moves` > 1)
+//! refreshes with candle's whole-map pass.
 
 //! ## Learning
 //! Under `movi train dqn` the same policy acts with exploration and the α schedule, turns
@@ -78,9 +79,11 @@ pub struct DecisionCounts {
     pub decisions: u64,
     /// Of which moved.
     pub moves: u64,
-    /// Whole-map forward passes.
+    /// Whole-map forward passes (the exact mode's one per tick, `WindowNet`'s; candle's
+    /// in the approximate mode).
     pub map_passes: u64,
-    /// Single-window forward passes (after a move).
+    /// Window passes: the reference's per region, the exact mode's over the targets a
+    /// decision reads (after a move).
     pub window_passes: u64,
     /// Vehicles that were due but sat their action cycle out (training's α draw).
     pub sat_out: u64,
@@ -261,8 +264,9 @@ impl Dqn {
     }
 
     /// Runs the exact mode (`dqn.refresh_after_moves = 1`) with one window pass per
-    /// region after every move, the way it was before the bounds of [`exact`]: the
-    /// reference their tests compare against (same decisions, much slower).
+    /// region before the first move and after every move, without the bounds of
+    /// [`exact`]: the reference their tests compare against (same decisions, much
+    /// slower).
     #[doc(hidden)]
     pub fn with_reference_windows(mut self) -> Self {
         self.reference_windows = true;
@@ -507,7 +511,10 @@ impl Dqn {
         let mut transitions = Vec::new();
         // Whole-map passes at the start and, when refreshing every k > 1 moves, after each
         // refresh; window passes after every move in the exact mode (k = 1).
-        let mut map_mode = true;
+        // The exact mode's reference is a window pass for every decision, the first ones
+        // too (the whole-map pass of candle sums in another order: the same values to
+        // rounding, not the same bits).
+        let mut map_mode = self.refresh_after_moves > 1;
         let mut moves_since_refresh = 0u32;
 
         for &i in due {
@@ -553,8 +560,10 @@ impl Dqn {
             let mut pick = None;
             let mut drew = false;
             if let Some(cert) = certifier.as_ref() {
-                let tr =
-                    tracker.get_or_insert_with(|| exact::Tracker::start(cert, layout, &canvas));
+                let tr = tracker.get_or_insert_with(|| {
+                    tick.map_passes += 1;
+                    exact::Tracker::start(cert, layout, &canvas)
+                });
                 drew = true;
                 pick = if epsilon > 0.0 && rng.random::<f64>() < epsilon {
                     Some(legal[rng.random_range(0..legal.len())])
@@ -562,14 +571,13 @@ impl Dqn {
                     match tr.certify(cert, layout, region, legal, aux_q) {
                         exact::Verdict::Settled(a) => Some(a),
                         // Only the moves the bounds cannot rule out need exact values.
-                        exact::Verdict::Contenders(contenders) if tick.moves > 0 => {
+                        exact::Verdict::Contenders(contenders) => {
                             if let Some(targets) = tr.stale_targets(layout, region, &contenders) {
                                 current_canvas!(targets.canvas_rect());
                                 tr.refresh(cert, &canvas, targets);
                             }
                             Some(tr.exact_best(layout, region, &contenders, aux_q))
                         }
-                        exact::Verdict::Contenders(_) => None,
                     }
                 };
             }
