@@ -95,6 +95,22 @@ fn qnet(c: &mut Criterion) {
         b.iter(|| window.patch(black_box(&small), (sh, sw), (14, 29), (7, 13)))
     });
     let mut buffers = movi_models::qwindow::PassBuffers::default();
+    // Narrow passes, the most common: a decision's few contenders.
+    for (rows, cols) in [(2usize, 2usize), (5, 3), (8, 6)] {
+        g.bench_function(format!("patch_{rows}x{cols}_targets_reused_buffers"), |b| {
+            b.iter(|| {
+                window
+                    .patch_with(
+                        black_box(&small),
+                        (sh, sw),
+                        (14, 14 + rows),
+                        (7, 7 + cols),
+                        &mut buffers,
+                    )
+                    .len()
+            })
+        });
+    }
     g.bench_function("patch_15x6_targets_reused_buffers", |b| {
         b.iter(|| {
             window

@@ -278,25 +278,19 @@ impl WindowNet {
     /// can move per unit change of the input at that offset from its receptive field's
     /// corner.
     pub fn abs_kernel(&self) -> Vec<f32> {
-        self.abs_kernel_from(0)
-    }
-
-    /// [`WindowNet::abs_kernel`] from hidden layer `from`'s input on: per input channel
-    /// of that layer, a square kernel of side `1 + Σ (k − 1)` over the layers from it.
-    pub fn abs_kernel_from(&self, from: usize) -> Vec<f32> {
-        self.abs_kernel_from_f64(from)
+        self.abs_kernel_f64()
             .into_iter()
             .map(|v| v as f32)
             .collect()
     }
 
-    /// [`WindowNet::abs_kernel_from`] as summed, in f64 (its own rounding far below f32's).
-    pub fn abs_kernel_from_f64(&self, from: usize) -> Vec<f64> {
+    /// [`WindowNet::abs_kernel`] as summed, in f64 (its own rounding far below f32's).
+    fn abs_kernel_f64(&self) -> Vec<f64> {
         // Backwards from the output layer: `g` holds, per input channel of the layer
         // below, the absolute weight paths to the output over an `s × s` footprint.
         let mut g: Vec<f64> = self.out_w.iter().map(|w| f64::from(w.abs())).collect();
         let mut s = 1usize;
-        for l in self.layers[from..].iter().rev() {
+        for l in self.layers.iter().rev() {
             let t = s + l.k - 1;
             let mut next = vec![0f64; l.inp * t * t];
             for o in 0..l.out {
@@ -320,10 +314,14 @@ impl WindowNet {
         g
     }
 
-    /// The first hidden layer: weights `(out, in, k, k)`, out, in, k.
-    pub fn first_layer(&self) -> (&[f32], usize, usize, usize) {
-        let l = &self.layers[0];
-        (&l.w, l.out, l.inp, l.k)
+    /// The hidden layers' weights, first to last: `(weights (out, in, k, k), out, in, k)`.
+    pub fn hidden_layers(&self) -> impl Iterator<Item = (&[f32], usize, usize, usize)> {
+        self.layers.iter().map(|l| (&l.w[..], l.out, l.inp, l.k))
+    }
+
+    /// The 1 × 1 output layer's weights, one per channel of the last hidden layer.
+    pub fn output_weights(&self) -> &[f32] {
+        &self.out_w
     }
 
     /// The absolute network's output on zero inputs (its biases carried through).

@@ -7,12 +7,14 @@
 //! a move shifts the maps by one vehicle at two regions. So each target region keeps a
 //! value of moving into it (`base`: the tick's whole-map pass through
 //! [`WindowNet::patch_bounded`], bit for bit the windows' values before the first move,
-//! or the last exact pass over it) and a bound on how far the reference can be from it:
+//! or the last exact pass over it) and a range the reference lies in around it:
 //!
 //! - the change since: the first layer is linear, so a unit change of one feature map
-//!   at one region moves its units by known amounts (signs kept); ReLU moves a unit by at
-//!   most its input's change, and the composed absolute weights of the layers above bound
-//!   the rest — one table per feature ([`response`]), added per move;
+//!   at one region moves its units by known amounts (signs kept); ReLU moves a unit in
+//!   the direction of its input's change and by at most as much, so each layer above
+//!   carries an interval of change through its signed weights — one range per feature
+//!   and offset for a unit increase ([`response`]; a decrease swaps its ends), added per
+//!   move;
 //! - rounding: both evaluations are within the running error bound of the tick's first
 //!   pass (which grows with the change), and the canvas's own f32 rounding adds 2⁻²⁴ of
 //!   its values through the absolute network.
@@ -44,7 +46,7 @@ const OFF: usize = REACH as usize;
 pub struct Certifier {
     net: WindowNet,
     kernel: Vec<f32>,
-    resp: [Vec<f64>; MAIN_FEATURES],
+    resp: [Response; MAIN_FEATURES],
     abs_bias: f64,
     /// How the rounding of two evaluations grows with the input's change (per unit of
     /// the change's bound).
@@ -76,18 +78,30 @@ impl Certifier {
     }
 }
 
-/// How far every output (by its offset from the region) can move per unit change of
-/// feature map `f` at one region. The first layer is linear, so its change is computed with
-/// its signs (a constant change over a 30 × 30 box moves a first-layer unit by the
-/// constant times the signed sum of its kernel); from there on, ReLU moves a unit by at
-/// most its input's change and the composed absolute weights bound the rest.
-fn response(net: &WindowNet, f: usize) -> Vec<f64> {
-    let (w1, out1, in1, k1) = net.first_layer();
-    // In f64: summed in f32 the composition's own rounding (hundreds of terms per
-    // element, three layers) could exceed the slack below.
-    let rest = net.abs_kernel_from_f64(1);
-    let rs = (rest.len() / out1).isqrt();
-    let (h1, hr) = ((k1 / 2) as i64, (rs / 2) as i64);
+/// How far every output can move per unit change (+1) of one feature map at one region.
+#[derive(Debug, Clone)]
+struct Response {
+    /// The change's lower bound per output, by its offset from the region (`RSIDE` ×
+    /// `RSIDE`, row-major); never positive.
+    lo: Vec<f64>,
+    /// Its upper bound; never negative.
+    hi: Vec<f64>,
+}
+
+/// The [`Response`] to feature map `f`, layer by layer as intervals. The first layer is
+/// linear, so its change is computed with its signs (a constant change over a 30 × 30 box
+/// moves a first-layer unit by the constant times the signed sum of its kernel). ReLU
+/// moves a unit in the direction of its input's change and by at most as much, so a unit
+/// whose input moves within `[a, b]` moves within `[min(a, 0), max(b, 0)]`, whatever its
+/// value; each layer above sums its inputs' intervals through its signed weights. The
+/// interval's width is the composed absolute weights' bound on the change's size, but it
+/// is not centred on zero: a value's range is half as wide as `±` that bound.
+fn response(net: &WindowNet, f: usize) -> Response {
+    let layers: Vec<(&[f32], usize, usize, usize)> = net.hidden_layers().collect();
+    let halves: Vec<i64> = layers.iter().map(|l| (l.3 / 2) as i64).collect();
+    // How far from the changed region a layer's units can change: the output's reach,
+    // less the kernels above it.
+    let reach = |l: usize| REACH_OUT - halves[l + 1..].iter().sum::<i64>();
     // The change of the planes of `f` at offset `e` from the changed region.
     let unit = |plane: usize, ey: i64, ex: i64| -> f64 {
         match plane / MAIN_FEATURES {
@@ -103,13 +117,19 @@ fn response(net: &WindowNet, f: usize) -> Vec<f64> {
     let planes: Vec<usize> = (0..MAIN_PLANES.len())
         .filter(|p| p % MAIN_FEATURES == f)
         .collect();
-    // First-layer change at offset d1 (units of the changed map), |·|.
-    let r1 = REACH_OUT - hr;
-    let s1 = 2 * r1 as usize + 1;
-    let mut first = vec![0f64; out1 * s1 * s1];
+    // In f64: summed in f32 the intervals' own rounding (hundreds of terms per element,
+    // three layers) could exceed the slack below.
+    let (w1, out1, in1, k1) = layers[0];
+    let h1 = halves[0];
+    let mut r = reach(0);
+    let mut side = 2 * r as usize + 1;
+    let (mut lo, mut hi) = (
+        vec![0f64; out1 * side * side],
+        vec![0f64; out1 * side * side],
+    );
     for o in 0..out1 {
-        for dy in -r1..=r1 {
-            for dx in -r1..=r1 {
+        for dy in -r..=r {
+            for dx in -r..=r {
                 let mut z = 0f64;
                 for &p in &planes {
                     for ky in 0..k1 {
@@ -121,30 +141,70 @@ fn response(net: &WindowNet, f: usize) -> Vec<f64> {
                         }
                     }
                 }
-                first[(o * s1 + (dy + r1) as usize) * s1 + (dx + r1) as usize] = z.abs();
+                let i = (o * side + (dy + r) as usize) * side + (dx + r) as usize;
+                (lo[i], hi[i]) = (z.min(0.0), z.max(0.0));
             }
         }
     }
-    let mut t = vec![0f64; RSIDE * RSIDE];
-    for dy in -REACH_OUT..=REACH_OUT {
-        for dx in -REACH_OUT..=REACH_OUT {
-            let mut s = 0f64;
-            for o in 0..out1 {
-                for jy in 0..rs {
-                    for jx in 0..rs {
-                        let (ey, ex) = (dy + jy as i64 - hr, dx + jx as i64 - hr);
-                        if ey.abs() <= r1 && ex.abs() <= r1 {
-                            let z = first[(o * s1 + (ey + r1) as usize) * s1 + (ex + r1) as usize];
-                            s += rest[(o * rs + jy) * rs + jx] * z;
+    // Each layer's weights applied to its inputs' intervals (zero beyond their reach).
+    let through = |w: f32, (a, b): (f64, f64)| {
+        let w = f64::from(w);
+        if w >= 0.0 {
+            (w * a, w * b)
+        } else {
+            (w * b, w * a)
+        }
+    };
+    for (l, &(w, out, inp, k)) in layers.iter().enumerate().skip(1) {
+        let (below, below_side) = (r, side);
+        (r, side) = (reach(l), 2 * reach(l) as usize + 1);
+        let h = halves[l];
+        let (mut nlo, mut nhi) = (vec![0f64; out * side * side], vec![0f64; out * side * side]);
+        for o in 0..out {
+            for dy in -r..=r {
+                for dx in -r..=r {
+                    let (mut a, mut b) = (0f64, 0f64);
+                    for c in 0..inp {
+                        for ky in 0..k {
+                            let ey = dy + ky as i64 - h;
+                            for kx in 0..k {
+                                let ex = dx + kx as i64 - h;
+                                if ey.abs() > below || ex.abs() > below {
+                                    continue;
+                                }
+                                let j = (c * below_side + (ey + below) as usize) * below_side
+                                    + (ex + below) as usize;
+                                let (p, q) =
+                                    through(w[((o * inp + c) * k + ky) * k + kx], (lo[j], hi[j]));
+                                (a, b) = (a + p, b + q);
+                            }
                         }
                     }
+                    let i = (o * side + (dy + r) as usize) * side + (dx + r) as usize;
+                    (nlo[i], nhi[i]) = (a.min(0.0), b.max(0.0));
                 }
             }
-            // Slack for the f32 weights summed here and the canvas's divisions.
-            t[(dy + REACH_OUT) as usize * RSIDE + (dx + REACH_OUT) as usize] = s * (1.0 + 1e-5);
         }
+        (lo, hi) = (nlo, nhi);
     }
-    t
+    debug_assert_eq!(r, REACH_OUT);
+    // The 1 × 1 output layer (no ReLU).
+    let out_w = net.output_weights();
+    let mut resp = Response {
+        lo: vec![0f64; RSIDE * RSIDE],
+        hi: vec![0f64; RSIDE * RSIDE],
+    };
+    for i in 0..RSIDE * RSIDE {
+        let (mut a, mut b) = (0f64, 0f64);
+        for (c, &w) in out_w.iter().enumerate() {
+            let (p, q) = through(w, (lo[c * RSIDE * RSIDE + i], hi[c * RSIDE * RSIDE + i]));
+            (a, b) = (a + p, b + q);
+        }
+        // Slack for the f32 weights summed here and the canvas's divisions.
+        let slack = (b - a) * 1e-5;
+        (resp.lo[i], resp.hi[i]) = (a - slack, b + slack);
+    }
+    resp
 }
 
 /// A rectangle of target regions (rows, columns; ends exclusive).
@@ -184,9 +244,12 @@ pub struct Tracker {
     base: Vec<f32>,
     /// Whether `base` is the reference's value for the current maps, bit for bit.
     exact: Vec<bool>,
-    /// Bound on how far the exact value has moved since `base` was computed.
-    bound: Vec<f64>,
-    /// The same since the tick started (for the absolute network's growth).
+    /// Bounds on how far the exact value has moved since `base` was computed: it lies in
+    /// `base + [lo, hi]`.
+    lo: Vec<f64>,
+    hi: Vec<f64>,
+    /// The width of that range summed since the tick started (a bound on the size of the
+    /// change, for the absolute network's growth).
     drift: Vec<f64>,
     /// The absolute network's output at the tick's start.
     abs0: Vec<f64>,
@@ -240,7 +303,8 @@ impl Tracker {
             cols,
             base,
             exact: vec![true; n],
-            bound: vec![0.0; n],
+            lo: vec![0.0; n],
+            hi: vec![0.0; n],
             drift: vec![0.0; n],
             abs0,
             err0,
@@ -252,9 +316,14 @@ impl Tracker {
     /// A move changed feature map `feature` at `region` by `change` (scaled units, any
     /// sign): every output it reaches may have moved, and none is exact any more.
     pub fn changed(&mut self, cert: &Certifier, feature: usize, region: usize, change: f64) {
-        let change = change.abs();
         let (zr, zc) = ((region / self.cols) as i64, (region % self.cols) as i64);
         let resp = &cert.resp[feature];
+        // A unit change's range, scaled: a decrease swaps its ends.
+        let (lo_t, hi_t) = if change >= 0.0 {
+            (&resp.lo, &resp.hi)
+        } else {
+            (&resp.hi, &resp.lo)
+        };
         let r0 = (zr - REACH_OUT).max(0) as usize;
         let r1 = ((zr + REACH_OUT + 1) as usize).min(self.rows);
         let c0 = (zc - REACH_OUT).max(0) as usize;
@@ -262,32 +331,33 @@ impl Tracker {
         for r in r0..r1 {
             let dy = (r as i64 - zr + REACH_OUT) as usize;
             for c in c0..c1 {
-                let dx = (c as i64 - zc + REACH_OUT) as usize;
-                let v = change * resp[dy * RSIDE + dx];
+                let i = dy * RSIDE + (c as i64 - zc + REACH_OUT) as usize;
+                let (a, b) = (change * lo_t[i], change * hi_t[i]);
                 let t = r * self.cols + c;
-                self.bound[t] += v;
-                self.drift[t] += v;
+                self.lo[t] += a;
+                self.hi[t] += b;
+                self.drift[t] += b - a;
             }
         }
         self.exact.iter_mut().for_each(|e| *e = false);
     }
 
-    /// Bounds `(lo, hi, mid)` on the reference's value of action `a` moving into target `t`
+    /// Bounds `(lo, hi)` on the reference's value of action `a` moving into target `t`
     /// (`aux` its auxiliary term): the value itself where `t` is exact.
-    fn interval(&self, cert: &Certifier, t: usize, aux: f32) -> (f64, f64, f64) {
+    fn interval(&self, cert: &Certifier, t: usize, aux: f32) -> (f64, f64) {
         if self.exact[t] {
             let q = f64::from(self.base[t] + aux);
-            return (q, q, q);
+            return (q, q);
         }
-        let r = (self.bound[t]
-            + TWO_EVALUATIONS * self.err0[t]
+        let r = (TWO_EVALUATIONS * self.err0[t]
             + cert.rounding * self.drift[t]
             + CANVAS_ROUNDING * (self.abs0[t] + self.drift[t]))
             * (1.0 + 1e-9);
         let m = f64::from(self.base[t]) + f64::from(aux);
+        let (l, h) = ((m + self.lo[t]) - r, (m + self.hi[t]) + r);
         // The reference adds in f32: allow its last rounding, and f64's here.
         let slack = |v: f64| v.abs() * (f64::from(f32::EPSILON) + 1e-12) + 1e-38;
-        ((m - r) - slack(m - r), (m + r) + slack(m + r), m)
+        (l - slack(l), h + slack(h))
     }
 
     /// What the bounds say about the `legal` moves from `region` (`aux` holds each action's
@@ -305,15 +375,16 @@ impl Tracker {
         aux: &[f32; ACTIONS],
     ) -> Verdict {
         let mut bounds = [(0f64, 0f64); ACTIONS];
+        // Only the move with the highest lower bound can be settled as the best.
         let mut best: Option<(usize, f64)> = None;
         for &a in legal {
             let t = layout
                 .target(region, a)
                 .expect("sensible moves stay on the map");
-            let (l, h, mid) = self.interval(cert, t, aux[a]);
+            let (l, h) = self.interval(cert, t, aux[a]);
             bounds[a] = (l, h);
-            if best.is_none_or(|(_, v)| mid > v) {
-                best = Some((a, mid));
+            if best.is_none_or(|(_, v)| l > v) {
+                best = Some((a, l));
             }
         }
         match best {
@@ -376,7 +447,7 @@ impl Tracker {
                 let t = r * self.cols + c;
                 self.base[t] = q[(r - r0) * pw + c - c0];
                 self.exact[t] = true;
-                self.bound[t] = 0.0;
+                (self.lo[t], self.hi[t]) = (0.0, 0.0);
             }
         }
     }
@@ -423,7 +494,7 @@ const _: () = assert!(PAD == 11 && OFF == 7);
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::policies::dqn::features::{RegionMaps, SUPPLY_0, SUPPLY_30, Scaling};
+    use crate::policies::dqn::features::{RegionMaps, SUPPLY_0, SUPPLY_15, SUPPLY_30, Scaling};
     use movi_models::qnet::{Config, QModel};
 
     #[test]
@@ -481,17 +552,23 @@ mod tests {
             cols,
             base: before.clone(),
             exact: vec![true; rows * cols],
-            bound: vec![0.0; rows * cols],
+            lo: vec![0.0; rows * cols],
+            hi: vec![0.0; rows * cols],
             drift: vec![0.0; rows * cols],
             abs0: vec![0.0; rows * cols],
             err0: vec![0.0; rows * cols],
             passes: 0,
             buffers: PassBuffers::default(),
         };
+        let mut moved = 0;
+        // Decreases and increases (a decrease swaps a range's ends), checked after each.
         for (f, region, n) in [
             (SUPPLY_0, 40, -1.0),
             (SUPPLY_30, 40, -1.0),
             (SUPPLY_30, 52, 1.0),
+            (SUPPLY_15, 100, 1.0),
+            (SUPPLY_0, 7, -1.0),
+            (SUPPLY_0, 150, 1.0),
         ] {
             let old = maps.maps[f][region];
             maps.add(f, region, n);
@@ -502,21 +579,22 @@ mod tests {
                 f64::from(maps.maps[f][region]) - f64::from(old),
             );
             canvas.refill(&maps, rows, cols, f);
-        }
-        assert!(t.exact.iter().all(|e| !e));
-        let after = cert
-            .net
-            .patch(&canvas.data, (h, w), (OFF, rows + OFF), (OFF, cols + OFF));
-        let mut moved = 0;
-        for i in 0..rows * cols {
-            let change = f64::from((after[i] - before[i]).abs());
-            // Rounding of the two evaluations: far below the bound here.
-            assert!(
-                change <= t.bound[i] + 1e-4,
-                "target {i}: {change} > {}",
-                t.bound[i]
-            );
-            moved += usize::from(change > 0.0);
+            assert!(t.exact.iter().all(|e| !e));
+            let after = cert
+                .net
+                .patch(&canvas.data, (h, w), (OFF, rows + OFF), (OFF, cols + OFF));
+            for i in 0..rows * cols {
+                let change = f64::from(after[i]) - f64::from(before[i]);
+                // Rounding of the two evaluations: far below the bounds here.
+                assert!(
+                    t.lo[i] - 1e-4 <= change && change <= t.hi[i] + 1e-4,
+                    "target {i}: {change} outside [{}, {}]",
+                    t.lo[i],
+                    t.hi[i]
+                );
+                assert!((t.drift[i] - (t.hi[i] - t.lo[i])).abs() <= 1e-9 * t.drift[i]);
+                moved += usize::from(change != 0.0);
+            }
         }
         assert!(moved > 0, "the change reached no target");
     }
