@@ -248,9 +248,10 @@ pub struct Tracker {
     /// `base + [lo, hi]`.
     lo: Vec<f64>,
     hi: Vec<f64>,
-    /// The width of that range summed since the tick started (a bound on the size of the
-    /// change, for the absolute network's growth).
-    drift: Vec<f64>,
+    /// The widths of those ranges before `base` was last computed, summed since the tick
+    /// started: with the current width, a bound on the size of the change since then
+    /// ([`Tracker::drift`], for the absolute network's growth).
+    width_before: Vec<f64>,
     /// The absolute network's output at the tick's start.
     abs0: Vec<f64>,
     /// Bound on the rounding of the tick's first evaluation (`base` at the start).
@@ -305,7 +306,7 @@ impl Tracker {
             exact: vec![true; n],
             lo: vec![0.0; n],
             hi: vec![0.0; n],
-            drift: vec![0.0; n],
+            width_before: vec![0.0; n],
             abs0,
             err0,
             passes: 0,
@@ -328,18 +329,29 @@ impl Tracker {
         let r1 = ((zr + REACH_OUT + 1) as usize).min(self.rows);
         let c0 = (zc - REACH_OUT).max(0) as usize;
         let c1 = ((zc + REACH_OUT + 1) as usize).min(self.cols);
+        let n = c1 - c0;
         for r in r0..r1 {
-            let dy = (r as i64 - zr + REACH_OUT) as usize;
-            for c in c0..c1 {
-                let i = dy * RSIDE + (c as i64 - zc + REACH_OUT) as usize;
-                let (a, b) = (change * lo_t[i], change * hi_t[i]);
-                let t = r * self.cols + c;
-                self.lo[t] += a;
-                self.hi[t] += b;
-                self.drift[t] += b - a;
+            let i = (r as i64 - zr + REACH_OUT) as usize * RSIDE
+                + (c0 as i64 - zc + REACH_OUT) as usize;
+            let t = r * self.cols + c0;
+            // Rows cut to length first: no bounds checks in the loop.
+            let (lo, hi) = (&mut self.lo[t..][..n], &mut self.hi[t..][..n]);
+            for (((lo, hi), a), b) in lo
+                .iter_mut()
+                .zip(hi)
+                .zip(&lo_t[i..][..n])
+                .zip(&hi_t[i..][..n])
+            {
+                *lo += change * a;
+                *hi += change * b;
             }
         }
         self.exact.iter_mut().for_each(|e| *e = false);
+    }
+
+    /// A bound on how far target `t`'s exact value has moved since the tick started.
+    fn drift(&self, t: usize) -> f64 {
+        self.width_before[t] + (self.hi[t] - self.lo[t])
     }
 
     /// Bounds `(lo, hi)` on the reference's value of action `a` moving into target `t`
@@ -349,9 +361,10 @@ impl Tracker {
             let q = f64::from(self.base[t] + aux);
             return (q, q);
         }
+        let drift = self.drift(t);
         let r = (TWO_EVALUATIONS * self.err0[t]
-            + cert.rounding * self.drift[t]
-            + CANVAS_ROUNDING * (self.abs0[t] + self.drift[t]))
+            + cert.rounding * drift
+            + CANVAS_ROUNDING * (self.abs0[t] + drift))
             * (1.0 + 1e-9);
         let m = f64::from(self.base[t]) + f64::from(aux);
         let (l, h) = ((m + self.lo[t]) - r, (m + self.hi[t]) + r);
@@ -447,6 +460,7 @@ impl Tracker {
                 let t = r * self.cols + c;
                 self.base[t] = q[(r - r0) * pw + c - c0];
                 self.exact[t] = true;
+                self.width_before[t] += self.hi[t] - self.lo[t];
                 (self.lo[t], self.hi[t]) = (0.0, 0.0);
             }
         }
@@ -554,7 +568,7 @@ mod tests {
             exact: vec![true; rows * cols],
             lo: vec![0.0; rows * cols],
             hi: vec![0.0; rows * cols],
-            drift: vec![0.0; rows * cols],
+            width_before: vec![0.0; rows * cols],
             abs0: vec![0.0; rows * cols],
             err0: vec![0.0; rows * cols],
             passes: 0,
@@ -592,7 +606,6 @@ mod tests {
                     t.lo[i],
                     t.hi[i]
                 );
-                assert!((t.drift[i] - (t.hi[i] - t.lo[i])).abs() <= 1e-9 * t.drift[i]);
                 moved += usize::from(change != 0.0);
             }
         }
