@@ -271,33 +271,60 @@ impl Sat {
     }
 
     /// Writes `box sum / area` into `plane` (row stride `stride`, from index `start`) for
-    /// every pair of a row's and a column's clamped box. Positions whose boxes clamp alike
-    /// get the same value, computed once: the canvas is mostly padding around a small map
-    /// (the synthetic city is 6 regions wide on a canvas of 28 columns), where whole runs
-    /// of columns, and whole rows, clamp to the same box.
+    /// every pair of a row's clamped box and a run of columns' (`cols`: runs of equal
+    /// clamped boxes, [`runs`]). Positions whose boxes clamp alike get the same value,
+    /// computed once: the canvas is mostly padding around a small map (the synthetic city
+    /// is 6 regions wide on a canvas of 28 columns), where whole runs of columns, and whole
+    /// rows, clamp to the same box. A row's quotients are computed before any is written,
+    /// so that its divisions overlap (one after another, each waited on the last's latency).
     fn fill_averages(
         &self,
         plane: &mut [f32],
         (start, stride): (usize, usize),
-        (rows, cols): (&[Span], &[Span]),
+        (rows, cols): (&[Span], &[Run]),
         area: f64,
     ) {
-        let n = cols.len();
+        let n = cols.last().map_or(0, |run| run.end);
+        let mut quotients = vec![0f32; cols.len()];
         for (k, row) in rows.iter().enumerate() {
             let i0 = start + k * stride;
             if k > 0 && rows[k - 1] == *row {
                 plane.copy_within(i0 - stride..i0 - stride + n, i0);
                 continue;
             }
+            for (q, run) in quotients.iter_mut().zip(cols) {
+                *q = (self.boxed(*row, run.span) / area) as f32;
+            }
             let out = &mut plane[i0..i0 + n];
-            let mut x = 0;
-            while x < n {
-                let end = x + cols[x..].iter().take_while(|c| **c == cols[x]).count();
-                out[x..end].fill((self.boxed(*row, cols[x]) / area) as f32);
-                x = end;
+            for (q, run) in quotients.iter().zip(cols) {
+                out[run.start..run.end].fill(*q);
             }
         }
     }
+}
+
+/// Consecutive positions `start..end` whose boxes clamp to the same `span`.
+#[derive(Debug, Clone, Copy)]
+struct Run {
+    start: usize,
+    end: usize,
+    span: Span,
+}
+
+/// The runs of equal spans in `spans`, in order.
+fn runs(spans: impl Iterator<Item = Span>) -> Vec<Run> {
+    let mut out: Vec<Run> = Vec::new();
+    for (i, span) in spans.enumerate() {
+        match out.last_mut() {
+            Some(run) if run.span == span => run.end = i + 1,
+            _ => out.push(Run {
+                start: i,
+                end: i + 1,
+                span,
+            }),
+        }
+    }
+    out
 }
 
 impl Canvas {
@@ -346,8 +373,8 @@ impl Canvas {
             let r = y as i64 - PAD as i64;
             (clamp(r - before, len), clamp(r + after, len))
         };
-        let cols15: Vec<(usize, usize)> = (x0..x1).map(|x| span(x, cols, 7, 8)).collect();
-        let cols30: Vec<(usize, usize)> = (x0..x1).map(|x| span(x, cols, 15, 15)).collect();
+        let cols15 = runs((x0..x1).map(|x| span(x, cols, 7, 8)));
+        let cols30 = runs((x0..x1).map(|x| span(x, cols, 15, 15)));
         let rows15: Vec<(usize, usize)> = (y0..y1).map(|y| span(y, rows, 7, 8)).collect();
         let rows30: Vec<(usize, usize)> = (y0..y1).map(|y| span(y, rows, 15, 15)).collect();
         let (crop, avg15, avg30) = {
