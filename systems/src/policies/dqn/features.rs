@@ -228,7 +228,7 @@ pub fn apply_move(
 pub const MOVED_FEATURES: [usize; 4] = [SUPPLY_0, SUPPLY_15, SUPPLY_30, IDLE];
 
 /// The padded canvas of the 15 main planes: `(15, rows + 22, cols + 22)`, row-major.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone)]
 pub struct Canvas {
     /// Canvas rows.
     pub h: usize,
@@ -236,21 +236,49 @@ pub struct Canvas {
     pub w: usize,
     /// The planes.
     pub data: Vec<f32>,
+    /// Memory the refills reuse (the exact DQN refills after most moves: allocating and
+    /// zeroing a summed-area table each time was a fifth of the refill).
+    scratch: Scratch,
+}
+
+/// Canvases are equal when their planes are (whatever their scratch memory holds).
+impl PartialEq for Canvas {
+    fn eq(&self, other: &Self) -> bool {
+        (self.h, self.w, &self.data) == (other.h, other.w, &other.data)
+    }
+}
+
+/// A refill's working memory.
+#[derive(Debug, Clone, Default)]
+struct Scratch {
+    sat: Sat,
+    /// Row spans and column runs of the 15 × 15 and the 30 × 30 boxes.
+    rows: [Vec<Span>; 2],
+    cols: [Vec<Run>; 2],
+    quotients: Vec<f32>,
 }
 
 /// A box's clamped bounds along one axis, `start..end`.
 type Span = (usize, usize);
 
 /// Box sums over a map: its summed-area table.
+#[derive(Debug, Clone, Default)]
 struct Sat {
     w: usize,
     sums: Vec<f64>,
 }
 
 impl Sat {
-    fn new(map: &[f32], rows: usize, cols: usize) -> Self {
+    /// The table of `map` (`rows × cols`), in this one's memory.
+    fn fill(&mut self, map: &[f32], rows: usize, cols: usize) {
         let w = cols + 1;
-        let mut sums = vec![0f64; (rows + 1) * w];
+        let sums = &mut self.sums;
+        if sums.len() != (rows + 1) * w || self.w != w {
+            sums.clear();
+            sums.resize((rows + 1) * w, 0.0);
+            self.w = w;
+        }
+        // Row 0 and column 0 stay zero; every other entry is written below.
         for r in 0..rows {
             let mut run = 0f64;
             for c in 0..cols {
@@ -258,7 +286,6 @@ impl Sat {
                 sums[(r + 1) * w + c + 1] = sums[r * w + c + 1] + run;
             }
         }
-        Sat { w, sums }
     }
 
     /// The sum over rows `r0..r1` and columns `c0..c1` of the map (zero if empty).
@@ -283,9 +310,11 @@ impl Sat {
         (start, stride): (usize, usize),
         (rows, cols): (&[Span], &[Run]),
         area: f64,
+        quotients: &mut Vec<f32>,
     ) {
         let n = cols.last().map_or(0, |run| run.end);
-        let mut quotients = vec![0f32; cols.len()];
+        quotients.clear();
+        quotients.resize(cols.len(), 0.0);
         for (k, row) in rows.iter().enumerate() {
             let i0 = start + k * stride;
             if k > 0 && rows[k - 1] == *row {
@@ -311,9 +340,9 @@ struct Run {
     span: Span,
 }
 
-/// The runs of equal spans in `spans`, in order.
-fn runs(spans: impl Iterator<Item = Span>) -> Vec<Run> {
-    let mut out: Vec<Run> = Vec::new();
+/// The runs of equal spans in `spans`, in order, into `out`.
+fn runs(spans: impl Iterator<Item = Span>, out: &mut Vec<Run>) {
+    out.clear();
     for (i, span) in spans.enumerate() {
         match out.last_mut() {
             Some(run) if run.span == span => run.end = i + 1,
@@ -324,7 +353,6 @@ fn runs(spans: impl Iterator<Item = Span>) -> Vec<Run> {
             }),
         }
     }
-    out
 }
 
 impl Canvas {
@@ -335,6 +363,7 @@ impl Canvas {
             h,
             w,
             data: vec![0f32; MAIN_PLANES.len() * h * w],
+            scratch: Scratch::default(),
         };
         for f in 0..MAIN_FEATURES {
             canvas.refill(maps, rows, cols, f);
@@ -366,17 +395,25 @@ impl Canvas {
         debug_assert!(y0 <= y1 && y1 <= h && x0 <= x1 && x1 <= w);
         let plane = h * w;
         let m = &maps.maps[f];
-        let sat = Sat::new(m, rows, cols);
+        let Scratch {
+            sat,
+            rows: [rows15, rows30],
+            cols: [cols15, cols30],
+            quotients,
+        } = &mut self.scratch;
+        sat.fill(m, rows, cols);
         // A box's clamped bounds depend on its row alone and its column alone.
         let clamp = |v: i64, len: usize| v.clamp(0, len as i64) as usize;
         let span = |y: usize, len: usize, before: i64, after: i64| -> (usize, usize) {
             let r = y as i64 - PAD as i64;
             (clamp(r - before, len), clamp(r + after, len))
         };
-        let cols15 = runs((x0..x1).map(|x| span(x, cols, 7, 8)));
-        let cols30 = runs((x0..x1).map(|x| span(x, cols, 15, 15)));
-        let rows15: Vec<(usize, usize)> = (y0..y1).map(|y| span(y, rows, 7, 8)).collect();
-        let rows30: Vec<(usize, usize)> = (y0..y1).map(|y| span(y, rows, 15, 15)).collect();
+        runs((x0..x1).map(|x| span(x, cols, 7, 8)), cols15);
+        runs((x0..x1).map(|x| span(x, cols, 15, 15)), cols30);
+        rows15.clear();
+        rows15.extend((y0..y1).map(|y| span(y, rows, 7, 8)));
+        rows30.clear();
+        rows30.extend((y0..y1).map(|y| span(y, rows, 15, 15)));
         let (crop, avg15, avg30) = {
             let d = &mut self.data;
             let (a, rest) = d.split_at_mut(MAIN_FEATURES * plane);
@@ -388,8 +425,8 @@ impl Canvas {
             )
         };
         let at = (y0 * w + x0, w);
-        sat.fill_averages(avg15, at, (&rows15, &cols15), 225.0);
-        sat.fill_averages(avg30, at, (&rows30, &cols30), 900.0);
+        sat.fill_averages(avg15, at, (rows15, cols15), 225.0, quotients);
+        sat.fill_averages(avg30, at, (rows30, cols30), 900.0, quotients);
         for r in 0..rows {
             crop[(r + PAD) * w + PAD..][..cols].copy_from_slice(&m[r * cols..(r + 1) * cols]);
         }
@@ -494,7 +531,8 @@ mod tests {
         let plane = h * w;
         let mut data = vec![0f32; MAIN_PLANES.len() * plane];
         for (f, m) in maps.maps.iter().enumerate() {
-            let sat = Sat::new(m, rows, cols);
+            let mut sat = Sat::default();
+            sat.fill(m, rows, cols);
             let sum = |r0: i64, r1: i64, c0: i64, c1: i64| -> f64 {
                 let (r0, r1) = (r0.clamp(0, rows as i64), r1.clamp(0, rows as i64));
                 let (c0, c1) = (c0.clamp(0, cols as i64), c1.clamp(0, cols as i64));

@@ -68,7 +68,7 @@ struct RegionTick {
     sensible: [bool; ACTIONS],
     /// The sensible moves, in action order.
     legal: Vec<usize>,
-    /// Every move's auxiliary Q-term ([`aux_q`]).
+    /// Each sensible move's auxiliary Q-term ([`aux_q`]; zero for the others).
     aux_q: [f32; ACTIONS],
 }
 
@@ -532,7 +532,14 @@ impl Dqn {
                 aux_planes(layout, region, calendar, &sensible, &mut aux);
                 Box::new(RegionTick {
                     legal: (0..ACTIONS).filter(|&a| sensible[a]).collect(),
-                    aux_q: std::array::from_fn(|a| self::aux_q(&aux_w, &aux, a)),
+                    // Only sensible moves are ever read (every pick is among them).
+                    aux_q: std::array::from_fn(|a| {
+                        if sensible[a] {
+                            self::aux_q(&aux_w, &aux, a)
+                        } else {
+                            0.0
+                        }
+                    }),
                     sensible,
                 })
             });
