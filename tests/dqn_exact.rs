@@ -1,23 +1,24 @@
-//! The DQN's exact sequential update decides from bounds after a move (see
+//! The DQN's exact sequential update decides from bounds (see
 //! `movi_systems::policies::dqn::exact`); its decisions must be the ones of a window pass
-//! per region after every move, the way the exact mode ran before. Compared command by
-//! command on short synthetic days, with the shipped network and with an untrained one
-//! that moves often.
+//! for every decision over the maps as they are then (the reference mode: one per region
+//! before a tick's first move and after every move). Compared command by command on short
+//! synthetic days, with the shipped network and with an untrained one that moves often.
 
 use movi_engine::config::SimConfig;
 use movi_engine::policy::{DispatchCommand, DispatchPolicy, FleetObservation, PolicyError};
 use movi_engine::scenario::Scenario;
 use movi_models::qnet::{Config, QModel};
 use movi_systems::SimulationBuilder;
-use movi_systems::policies::dqn::{self, Dqn};
+use movi_systems::policies::dqn::{self, DecisionCounts, Dqn};
 use rand_chacha::ChaCha8Rng;
 use std::sync::{Arc, Mutex};
 
 type Log = Arc<Mutex<Vec<(i64, DispatchCommand)>>>;
 
-/// Forwards to a policy and records its commands; says it reads moving vehicles'
-/// positions (the default) unless `forwards` (then the DQN's own answer, no).
-struct Recorder(Dqn, Log, bool);
+/// Forwards to a policy and records its commands and its decision counts; says it reads
+/// moving vehicles' positions (the default) unless `forwards` (then the DQN's own answer,
+/// no).
+struct Recorder(Dqn, Log, bool, Arc<Mutex<DecisionCounts>>);
 
 impl DispatchPolicy for Recorder {
     fn name(&self) -> &str {
@@ -32,25 +33,30 @@ impl DispatchPolicy for Recorder {
         rng: &mut ChaCha8Rng,
     ) -> Result<Vec<DispatchCommand>, PolicyError> {
         let out = self.0.decide(obs, rng)?;
+        *self.3.lock().unwrap() = self.0.counts();
         let mut log = self.1.lock().unwrap();
         log.extend(out.iter().map(|c| (obs.now_s, *c)));
         Ok(out)
     }
 }
 
-fn run(c: &SimConfig, s: &Scenario, policy: Dqn) -> (Vec<(i64, DispatchCommand)>, String, u64) {
+/// A run's commands, summary, dispatches and the policy's decision counts.
+type Run = (Vec<(i64, DispatchCommand)>, String, u64, DecisionCounts);
+
+fn run(c: &SimConfig, s: &Scenario, policy: Dqn) -> Run {
     run_forwarding(c, s, policy, false)
 }
 
-fn run_forwarding(
-    c: &SimConfig,
-    s: &Scenario,
-    policy: Dqn,
-    forwards: bool,
-) -> (Vec<(i64, DispatchCommand)>, String, u64) {
+fn run_forwarding(c: &SimConfig, s: &Scenario, policy: Dqn, forwards: bool) -> Run {
     let log = Log::default();
+    let counts = Arc::new(Mutex::new(DecisionCounts::default()));
     let mut sim = SimulationBuilder::new(c, s)
-        .policy(Box::new(Recorder(policy, log.clone(), forwards)))
+        .policy(Box::new(Recorder(
+            policy,
+            log.clone(),
+            forwards,
+            counts.clone(),
+        )))
         .build()
         .unwrap();
     sim.run(|_| {}).unwrap();
@@ -60,18 +66,26 @@ fn run_forwarding(
         commands,
         format!("{:?}", out.summary),
         out.summary.dispatches,
+        *counts.lock().unwrap(),
     )
 }
 
 fn compare(c: &SimConfig, model: impl Fn(&Scenario) -> QModel) {
     let s = Scenario::synthetic(c).unwrap();
-    let (fast, fast_summary, moves) = run(c, &s, Dqn::new(c, &s, model(&s), false));
-    let (slow, slow_summary, _) = run(
+    let (fast, fast_summary, moves, fast_counts) = run(c, &s, Dqn::new(c, &s, model(&s), false));
+    let (slow, slow_summary, _, slow_counts) = run(
         c,
         &s,
         Dqn::new(c, &s, model(&s), false).with_reference_windows(),
     );
     assert!(moves > 50, "too few moves to compare: {moves}");
+    // The reference runs window passes only (candle's whole-map pass sums in another
+    // order); the bounds one whole-map pass of their own per tick at most.
+    assert_eq!(slow_counts.map_passes, 0);
+    assert!(slow_counts.window_passes > 0);
+    let ticks = c.sim.duration_min as u64 * 60 / c.sim.step_s as u64;
+    assert!(fast_counts.map_passes > 0 && fast_counts.map_passes <= ticks);
+    assert_eq!(fast_counts.decisions, slow_counts.decisions);
     assert_eq!(fast.len(), slow.len());
     for (i, (a, b)) in fast.iter().zip(&slow).enumerate() {
         assert_eq!(a, b, "command {i} differs");
@@ -80,7 +94,7 @@ fn compare(c: &SimConfig, model: impl Fn(&Scenario) -> QModel) {
 }
 
 #[test]
-fn bounds_decide_as_a_window_pass_per_move_with_the_shipped_network() {
+fn bounds_decide_as_a_window_pass_per_decision_with_the_shipped_network() {
     let mut c = SimConfig::default();
     c.sim.duration_min = 150;
     c.output.requests = false;
@@ -90,7 +104,7 @@ fn bounds_decide_as_a_window_pass_per_move_with_the_shipped_network() {
 }
 
 #[test]
-fn bounds_decide_as_a_window_pass_per_move_with_an_untrained_network() {
+fn bounds_decide_as_a_window_pass_per_decision_with_an_untrained_network() {
     let mut c = SimConfig::default();
     c.sim.duration_min = 120;
     c.output.requests = false;
@@ -113,9 +127,9 @@ fn dqn_decides_the_same_without_the_positions_of_moving_vehicles() {
     let s = Scenario::synthetic(&c).unwrap();
     let model = || dqn::load_model(&c, &s).unwrap();
     assert!(!Dqn::new(&c, &s, model(), false).reads_moving_positions());
-    let (skipped, skipped_summary, moves) =
+    let (skipped, skipped_summary, moves, _) =
         run_forwarding(&c, &s, Dqn::new(&c, &s, model(), false), true);
-    let (all, all_summary, _) = run(&c, &s, Dqn::new(&c, &s, model(), false));
+    let (all, all_summary, _, _) = run(&c, &s, Dqn::new(&c, &s, model(), false));
     assert!(moves > 50, "too few moves to compare: {moves}");
     assert_eq!(skipped, all);
     assert_eq!(skipped_summary, all_summary);
@@ -139,7 +153,7 @@ fn sequential_agents_env_with_greedy_picks_orders_what_dqn_orders() {
     // The env runs the config's move limit; the policy the network's.
     c.dqn.max_move_min = Some(dqn::network::max_move_for(&model, &c));
     let policy = Dqn::new(&c, &s, dqn::load_model(&c, &s).unwrap(), false);
-    let (expected, _, moves) = run(&c, &s, policy);
+    let (expected, _, moves, _) = run(&c, &s, policy);
     assert!(moves > 20, "too few moves to compare: {moves}");
 
     let net = WindowNet::new(&model.net).unwrap();

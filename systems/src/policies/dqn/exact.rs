@@ -47,17 +47,21 @@ pub struct Certifier {
     net: WindowNet,
     kernel: Vec<f32>,
     resp: [Response; MAIN_FEATURES],
+    /// Per feature, how much a unit change of its map at one region can raise the
+    /// absolute network's output, by offset ([`growth_response`]; the rounding bounds
+    /// scale with it).
+    growth: [Vec<f64>; MAIN_FEATURES],
     abs_bias: f64,
-    /// How the rounding of two evaluations grows with the input's change (per unit of
-    /// the change's bound).
+    /// How the rounding of two evaluations grows with the absolute network's output (per
+    /// unit of its growth).
     rounding: f64,
 }
 
 /// The canvas's own rounding (f32 of exact sums): 2⁻²⁴ of each of two canvases' values,
 /// through the absolute weights (per unit of the absolute network's output).
 const CANVAS_ROUNDING: f64 = 1.0 / (1u64 << 22) as f64;
-/// The base's error bound covers this evaluation; the reference's (candle's before a
-/// move, the window pass's after) is of the same size to first order.
+/// The base's error bound covers its own evaluation; the reference's (a window pass over
+/// the current maps, the same loops) is of the same size to first order.
 const TWO_EVALUATIONS: f64 = 2.1;
 
 impl Certifier {
@@ -66,13 +70,16 @@ impl Certifier {
         let net = WindowNet::new(net)?;
         let kernel = net.abs_kernel();
         let resp = std::array::from_fn(|f| response(&net, f));
-        // Each evaluation's error can grow by `rounding` per unit of the input's change.
+        let growth = std::array::from_fn(|f| growth_response(&kernel, f));
+        // Each evaluation's error can grow by `rounding` per unit of the absolute
+        // network's growth.
         let rounding = 2.0 * f64::from(net.rounding()) * 1.01;
         Ok(Certifier {
             abs_bias: f64::from(net.abs_bias()),
             net,
             kernel,
             resp,
+            growth,
             rounding,
         })
     }
@@ -86,6 +93,56 @@ struct Response {
     lo: Vec<f64>,
     /// Its upper bound; never negative.
     hi: Vec<f64>,
+}
+
+/// How much canvas plane `plane` changes at offset `(ey, ex)` from a region whose map
+/// changed by one unit: its crop there, its 15 × 15 and 30 × 30 averages over their boxes.
+fn unit_change(plane: usize, ey: i64, ex: i64) -> f64 {
+    match plane / MAIN_FEATURES {
+        0 => f64::from(u8::from(ey == 0 && ex == 0)),
+        1 => f64::from(u8::from(ey.abs() <= 7 && ex.abs() <= 7)) / 225.0,
+        _ => {
+            f64::from(u8::from(
+                (-14..=15).contains(&ey) && (-14..=15).contains(&ex),
+            )) / 900.0
+        }
+    }
+}
+
+/// The canvas planes of feature map `f` (its crop and averages).
+fn planes_of(f: usize) -> Vec<usize> {
+    (0..MAIN_PLANES.len())
+        .filter(|p| p % MAIN_FEATURES == f)
+        .collect()
+}
+
+/// How much a unit change of feature map `f` at one region can raise the absolute
+/// network's output, by the output's offset from the region (`RSIDE` × `RSIDE`): the
+/// absolute network is linear in |x| through the composed absolute kernel `G`
+/// (`kernel`, 15 × 9 × 9), so a change Δ raises it by at most `G ⊛ |Δ|`.
+fn growth_response(kernel: &[f32], f: usize) -> Vec<f64> {
+    let half = (RECEPTIVE / 2) as i64;
+    let planes = planes_of(f);
+    let mut out = vec![0f64; RSIDE * RSIDE];
+    for dy in -REACH_OUT..=REACH_OUT {
+        for dx in -REACH_OUT..=REACH_OUT {
+            let mut s = 0f64;
+            for &p in &planes {
+                for jy in 0..RECEPTIVE {
+                    for jx in 0..RECEPTIVE {
+                        let u = unit_change(p, dy + jy as i64 - half, dx + jx as i64 - half);
+                        if u != 0.0 {
+                            let g = kernel[(p * RECEPTIVE + jy) * RECEPTIVE + jx];
+                            s += f64::from(g) * u;
+                        }
+                    }
+                }
+            }
+            // Slack for the f32 kernel's own rounding.
+            out[(dy + REACH_OUT) as usize * RSIDE + (dx + REACH_OUT) as usize] = s * (1.0 + 1e-5);
+        }
+    }
+    out
 }
 
 /// The [`Response`] to feature map `f`, layer by layer as intervals. The first layer is
@@ -102,21 +159,8 @@ fn response(net: &WindowNet, f: usize) -> Response {
     // How far from the changed region a layer's units can change: the output's reach,
     // less the kernels above it.
     let reach = |l: usize| REACH_OUT - halves[l + 1..].iter().sum::<i64>();
-    // The change of the planes of `f` at offset `e` from the changed region.
-    let unit = |plane: usize, ey: i64, ex: i64| -> f64 {
-        match plane / MAIN_FEATURES {
-            0 => f64::from(u8::from(ey == 0 && ex == 0)),
-            1 => f64::from(u8::from(ey.abs() <= 7 && ex.abs() <= 7)) / 225.0,
-            _ => {
-                f64::from(u8::from(
-                    (-14..=15).contains(&ey) && (-14..=15).contains(&ex),
-                )) / 900.0
-            }
-        }
-    };
-    let planes: Vec<usize> = (0..MAIN_PLANES.len())
-        .filter(|p| p % MAIN_FEATURES == f)
-        .collect();
+    let unit = unit_change;
+    let planes = planes_of(f);
     // In f64: summed in f32 the intervals' own rounding (hundreds of terms per element,
     // three layers) could exceed the slack below.
     let (w1, out1, in1, k1) = layers[0];
@@ -235,7 +279,7 @@ pub enum Verdict {
     Contenders(Vec<usize>),
 }
 
-/// One tick's bounds, from its first move on.
+/// One tick's bounds, from its first decision on.
 #[derive(Debug, Clone)]
 pub struct Tracker {
     rows: usize,
@@ -248,10 +292,9 @@ pub struct Tracker {
     /// `base + [lo, hi]`.
     lo: Vec<f64>,
     hi: Vec<f64>,
-    /// The widths of those ranges before `base` was last computed, summed since the tick
-    /// started: with the current width, a bound on the size of the change since then
-    /// ([`Tracker::drift`], for the absolute network's growth).
-    width_before: Vec<f64>,
+    /// How much the absolute network's output can have grown at each target since the
+    /// tick started (the rounding bounds scale with it).
+    growth: Vec<f64>,
     /// The absolute network's output at the tick's start.
     abs0: Vec<f64>,
     /// Bound on the rounding of the tick's first evaluation (`base` at the start).
@@ -306,7 +349,7 @@ impl Tracker {
             exact: vec![true; n],
             lo: vec![0.0; n],
             hi: vec![0.0; n],
-            width_before: vec![0.0; n],
+            growth: vec![0.0; n],
             abs0,
             err0,
             passes: 0,
@@ -319,6 +362,7 @@ impl Tracker {
     pub fn changed(&mut self, cert: &Certifier, feature: usize, region: usize, change: f64) {
         let (zr, zc) = ((region / self.cols) as i64, (region % self.cols) as i64);
         let resp = &cert.resp[feature];
+        let (growth, size) = (&cert.growth[feature], change.abs());
         // A unit change's range, scaled: a decrease swaps its ends.
         let (lo_t, hi_t) = if change >= 0.0 {
             (&resp.lo, &resp.hi)
@@ -345,13 +389,11 @@ impl Tracker {
                 *lo += change * a;
                 *hi += change * b;
             }
+            for (g, d) in self.growth[t..][..n].iter_mut().zip(&growth[i..][..n]) {
+                *g += size * d;
+            }
         }
         self.exact.iter_mut().for_each(|e| *e = false);
-    }
-
-    /// A bound on how far target `t`'s exact value has moved since the tick started.
-    fn drift(&self, t: usize) -> f64 {
-        self.width_before[t] + (self.hi[t] - self.lo[t])
     }
 
     /// Bounds `(lo, hi)` on the reference's value of action `a` moving into target `t`
@@ -361,10 +403,9 @@ impl Tracker {
             let q = f64::from(self.base[t] + aux);
             return (q, q);
         }
-        let drift = self.drift(t);
         let r = (TWO_EVALUATIONS * self.err0[t]
-            + cert.rounding * drift
-            + CANVAS_ROUNDING * (self.abs0[t] + drift))
+            + cert.rounding * self.growth[t]
+            + CANVAS_ROUNDING * (self.abs0[t] + self.growth[t]))
             * (1.0 + 1e-9);
         let m = f64::from(self.base[t]) + f64::from(aux);
         let (l, h) = ((m + self.lo[t]) - r, (m + self.hi[t]) + r);
@@ -460,7 +501,6 @@ impl Tracker {
                 let t = r * self.cols + c;
                 self.base[t] = q[(r - r0) * pw + c - c0];
                 self.exact[t] = true;
-                self.width_before[t] += self.hi[t] - self.lo[t];
                 (self.lo[t], self.hi[t]) = (0.0, 0.0);
             }
         }
@@ -561,6 +601,27 @@ mod tests {
         let before = cert
             .net
             .patch(&canvas.data, (h, w), (OFF, rows + OFF), (OFF, cols + OFF));
+        // The absolute network's output per target (bias aside), as `Tracker::start`.
+        let abs_net = |canvas: &Canvas| -> Vec<f64> {
+            let rf = RECEPTIVE * RECEPTIVE;
+            (0..rows * cols)
+                .map(|t| {
+                    let (r, c) = (t / cols, t % cols);
+                    let mut s = 0f64;
+                    for p in 0..MAIN_PLANES.len() {
+                        for ky in 0..RECEPTIVE {
+                            for kx in 0..RECEPTIVE {
+                                let v = canvas.data[p * h * w + (r + OFF + ky) * w + c + OFF + kx];
+                                s += f64::from(cert.kernel[p * rf + ky * RECEPTIVE + kx])
+                                    * f64::from(v.abs());
+                            }
+                        }
+                    }
+                    s
+                })
+                .collect()
+        };
+        let abs_before = abs_net(&canvas);
         let mut t = Tracker {
             rows,
             cols,
@@ -568,7 +629,7 @@ mod tests {
             exact: vec![true; rows * cols],
             lo: vec![0.0; rows * cols],
             hi: vec![0.0; rows * cols],
-            width_before: vec![0.0; rows * cols],
+            growth: vec![0.0; rows * cols],
             abs0: vec![0.0; rows * cols],
             err0: vec![0.0; rows * cols],
             passes: 0,
@@ -601,12 +662,17 @@ mod tests {
                 let change = f64::from(after[i]) - f64::from(before[i]);
                 // Rounding of the two evaluations: far below the bounds here.
                 assert!(
-                    t.lo[i] - 1e-4 <= change && change <= t.hi[i] + 1e-4,
+                    t.lo[i] - 1e-5 <= change && change <= t.hi[i] + 1e-5,
                     "target {i}: {change} outside [{}, {}]",
                     t.lo[i],
                     t.hi[i]
                 );
                 moved += usize::from(change != 0.0);
+            }
+            // The rounding bounds' growth covers the absolute network's.
+            for (i, (a, b)) in abs_net(&canvas).iter().zip(&abs_before).enumerate() {
+                let g = t.growth[i];
+                assert!(a - b <= g, "target {i}: grew {} > {g}", a - b);
             }
         }
         assert!(moved > 0, "the change reached no target");

@@ -509,11 +509,10 @@ impl Dqn {
         let mut per_region: Vec<Option<Box<RegionTick>>> = Vec::new();
         per_region.resize_with(layout.regions.len(), || None);
         let mut transitions = Vec::new();
-        // Whole-map passes at the start and, when refreshing every k > 1 moves, after each
-        // refresh; window passes after every move in the exact mode (k = 1).
-        // The exact mode's reference is a window pass for every decision, the first ones
-        // too (the whole-map pass of candle sums in another order: the same values to
-        // rounding, not the same bits).
+        // Refreshing every k > 1 moves: candle's whole-map passes at the start and after
+        // each refresh. The exact mode (k = 1): its reference is a window pass for every
+        // decision, the first ones too (candle's whole-map pass sums in another order: the
+        // same values to rounding, not the same bits).
         let mut map_mode = self.refresh_after_moves > 1;
         let mut moves_since_refresh = 0u32;
 
@@ -562,16 +561,13 @@ impl Dqn {
                 continue;
             }
             // Under the bounds: the pick they settle, a random one when exploring, or the
-            // reference's after an exact pass; before the tick's first move the reference
-            // is candle's whole-map pass, computed only when the bounds do not settle it.
+            // reference's after an exact pass over the targets it reads.
             let mut pick = None;
-            let mut drew = false;
             if let Some(cert) = certifier.as_ref() {
                 let tr = tracker.get_or_insert_with(|| {
                     tick.map_passes += 1;
                     exact::Tracker::start(cert, layout, &canvas)
                 });
-                drew = true;
                 pick = if epsilon > 0.0 && rng.random::<f64>() < epsilon {
                     Some(legal[rng.random_range(0..legal.len())])
                 } else {
@@ -591,6 +587,7 @@ impl Dqn {
             let action = if let Some(a) = pick {
                 a
             } else {
+                debug_assert!(certifier.is_none(), "the bounds always pick");
                 // The main-branch Q-map of this region, current with every earlier move.
                 if cache.windows[region].is_none() {
                     let q_main: Vec<f32> = if let Some((map, mw)) = &cache.map {
@@ -621,7 +618,7 @@ impl Dqn {
                 }
                 let q_main = cache.windows[region].as_ref().expect("just filled");
                 let q: Vec<f32> = (0..ACTIONS).map(|a| q_main[a] + aux_q[a]).collect();
-                if !drew && epsilon > 0.0 && rng.random::<f64>() < epsilon {
+                if epsilon > 0.0 && rng.random::<f64>() < epsilon {
                     legal[rng.random_range(0..legal.len())]
                 } else {
                     *legal
