@@ -70,6 +70,19 @@ fn run_forwarding(c: &SimConfig, s: &Scenario, policy: Dqn, forwards: bool) -> R
     )
 }
 
+/// A synthetic day of `minutes` from midnight with `fleet` vehicles, no requests table, at
+/// `lambda` where given (the shipped network's λ), else the config's.
+fn short_day(minutes: u32, fleet: u32, lambda: Option<f32>) -> SimConfig {
+    let mut c = SimConfig::default();
+    c.sim.duration_min = minutes;
+    c.output.requests = false;
+    c.fleet.size = fleet;
+    if let Some(l) = lambda {
+        c.dispatch.lambda = l;
+    }
+    c
+}
+
 fn compare(c: &SimConfig, model: impl Fn(&Scenario) -> QModel) {
     let s = Scenario::synthetic(c).unwrap();
     let (fast, fast_summary, moves, fast_counts) = run(c, &s, Dqn::new(c, &s, model(&s), false));
@@ -95,20 +108,13 @@ fn compare(c: &SimConfig, model: impl Fn(&Scenario) -> QModel) {
 
 #[test]
 fn bounds_decide_as_a_window_pass_per_decision_with_the_shipped_network() {
-    let mut c = SimConfig::default();
-    c.sim.duration_min = 150;
-    c.output.requests = false;
-    c.fleet.size = 300;
-    c.dispatch.lambda = 10.0;
+    let c = short_day(150, 300, Some(10.0));
     compare(&c, |s| dqn::load_model(&c, s).unwrap());
 }
 
 #[test]
 fn bounds_decide_as_a_window_pass_per_decision_with_an_untrained_network() {
-    let mut c = SimConfig::default();
-    c.sim.duration_min = 120;
-    c.output.requests = false;
-    c.fleet.size = 300;
+    let mut c = short_day(120, 300, None);
     // The mean scaling makes an untrained network move (see tests/dqn.rs).
     c.dqn.feature_scale = movi_engine::config::FeatureScale::Mean;
     compare(&c, |_| QModel::new(&Config::default(), 5, "test").unwrap());
@@ -119,11 +125,7 @@ fn bounds_decide_as_a_window_pass_per_decision_with_an_untrained_network() {
 /// position is brought up to date.
 #[test]
 fn dqn_decides_the_same_without_the_positions_of_moving_vehicles() {
-    let mut c = SimConfig::default();
-    c.sim.duration_min = 180;
-    c.output.requests = false;
-    c.fleet.size = 300;
-    c.dispatch.lambda = 10.0;
+    let c = short_day(180, 300, Some(10.0));
     let s = Scenario::synthetic(&c).unwrap();
     let model = || dqn::load_model(&c, &s).unwrap();
     assert!(!Dqn::new(&c, &s, model(), false).reads_moving_positions());
@@ -142,12 +144,8 @@ fn dqn_decides_the_same_without_the_positions_of_moving_vehicles() {
 fn sequential_agents_env_with_greedy_picks_orders_what_dqn_orders() {
     use movi_models::qnet::{ACTIONS, WindowNet};
     use movi_systems::env::agents::VehicleAgents;
-    let mut c = SimConfig::default();
     // Four hours from midnight: the shipped network moves little at night.
-    c.sim.duration_min = 240;
-    c.output.requests = false;
-    c.fleet.size = 200;
-    c.dispatch.lambda = 10.0;
+    let mut c = short_day(240, 200, Some(10.0));
     let s = Scenario::synthetic(&c).unwrap();
     let model = dqn::load_model(&c, &s).unwrap();
     // The env runs the config's move limit; the policy the network's.

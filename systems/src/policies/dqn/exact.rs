@@ -109,6 +109,30 @@ fn unit_change(plane: usize, ey: i64, ex: i64) -> f64 {
     }
 }
 
+/// `Σ w(plane, ky, kx) · unit_change(plane, dy + ky − k/2, dx + kx − k/2)` over `planes`
+/// and a `k × k` kernel: how much an output centred at offset `(dy, dx)` from a region
+/// moves when that region's map changes by one unit, through the weights `w`.
+fn through_unit_change(
+    planes: &[usize],
+    k: usize,
+    (dy, dx): (i64, i64),
+    w: impl Fn(usize, usize, usize) -> f32,
+) -> f64 {
+    let h = (k / 2) as i64;
+    let mut s = 0f64;
+    for &p in planes {
+        for ky in 0..k {
+            for kx in 0..k {
+                let u = unit_change(p, dy + ky as i64 - h, dx + kx as i64 - h);
+                if u != 0.0 {
+                    s += f64::from(w(p, ky, kx)) * u;
+                }
+            }
+        }
+    }
+    s
+}
+
 /// The canvas planes of feature map `f` (its crop and averages).
 fn planes_of(f: usize) -> Vec<usize> {
     (0..MAIN_PLANES.len())
@@ -121,23 +145,13 @@ fn planes_of(f: usize) -> Vec<usize> {
 /// absolute network is linear in |x| through the composed absolute kernel `G`
 /// (`kernel`, 15 × 9 × 9), so a change Δ raises it by at most `G ⊛ |Δ|`.
 fn growth_response(kernel: &[f32], f: usize) -> Vec<f64> {
-    let half = (RECEPTIVE / 2) as i64;
     let planes = planes_of(f);
     let mut out = vec![0f64; RSIDE * RSIDE];
     for dy in -REACH_OUT..=REACH_OUT {
         for dx in -REACH_OUT..=REACH_OUT {
-            let mut s = 0f64;
-            for &p in &planes {
-                for jy in 0..RECEPTIVE {
-                    for jx in 0..RECEPTIVE {
-                        let u = unit_change(p, dy + jy as i64 - half, dx + jx as i64 - half);
-                        if u != 0.0 {
-                            let g = kernel[(p * RECEPTIVE + jy) * RECEPTIVE + jx];
-                            s += f64::from(g) * u;
-                        }
-                    }
-                }
-            }
+            let s = through_unit_change(&planes, RECEPTIVE, (dy, dx), |p, jy, jx| {
+                kernel[(p * RECEPTIVE + jy) * RECEPTIVE + jx]
+            });
             // Slack for the f32 kernel's own rounding.
             out[(dy + REACH_OUT) as usize * RSIDE + (dx + REACH_OUT) as usize] = s * (1.0 + 1e-5);
         }
@@ -159,12 +173,10 @@ fn response(net: &WindowNet, f: usize) -> Response {
     // How far from the changed region a layer's units can change: the output's reach,
     // less the kernels above it.
     let reach = |l: usize| REACH_OUT - halves[l + 1..].iter().sum::<i64>();
-    let unit = unit_change;
     let planes = planes_of(f);
     // In f64: summed in f32 the intervals' own rounding (hundreds of terms per element,
     // three layers) could exceed the slack below.
     let (w1, out1, in1, k1) = layers[0];
-    let h1 = halves[0];
     let mut r = reach(0);
     let mut side = 2 * r as usize + 1;
     let (mut lo, mut hi) = (
@@ -174,17 +186,9 @@ fn response(net: &WindowNet, f: usize) -> Response {
     for o in 0..out1 {
         for dy in -r..=r {
             for dx in -r..=r {
-                let mut z = 0f64;
-                for &p in &planes {
-                    for ky in 0..k1 {
-                        for kx in 0..k1 {
-                            let u = unit(p, dy + ky as i64 - h1, dx + kx as i64 - h1);
-                            if u != 0.0 {
-                                z += f64::from(w1[((o * in1 + p) * k1 + ky) * k1 + kx]) * u;
-                            }
-                        }
-                    }
-                }
+                let z = through_unit_change(&planes, k1, (dy, dx), |p, ky, kx| {
+                    w1[((o * in1 + p) * k1 + ky) * k1 + kx]
+                });
                 let i = (o * side + (dy + r) as usize) * side + (dx + r) as usize;
                 (lo[i], hi[i]) = (z.min(0.0), z.max(0.0));
             }
@@ -249,6 +253,33 @@ fn response(net: &WindowNet, f: usize) -> Response {
         (resp.lo[i], resp.hi[i]) = (a - slack, b + slack);
     }
     resp
+}
+
+/// The absolute network's output at every target region of a `rows × cols` map on
+/// `canvas` (an upper bound: with slack for the f32 kernel's own rounding).
+fn abs_outputs(cert: &Certifier, canvas: &Canvas, rows: usize, cols: usize) -> Vec<f64> {
+    let plane = canvas.h * canvas.w;
+    let rf = RECEPTIVE * RECEPTIVE;
+    let mut out = vec![0f64; rows * cols];
+    for r in 0..rows {
+        for c in 0..cols {
+            let mut s = cert.abs_bias;
+            for p in 0..MAIN_PLANES.len() {
+                for ky in 0..RECEPTIVE {
+                    let row = &canvas.data[p * plane + (r + OFF + ky) * canvas.w + c + OFF..]
+                        [..RECEPTIVE];
+                    let g = &cert.kernel[p * rf + ky * RECEPTIVE..][..RECEPTIVE];
+                    s += g
+                        .iter()
+                        .zip(row)
+                        .map(|(g, v)| f64::from(*g) * f64::from(v.abs()))
+                        .sum::<f64>();
+                }
+            }
+            out[r * cols + c] = s * (1.0 + 1e-5);
+        }
+    }
+    out
 }
 
 /// A rectangle of target regions (rows, columns; ends exclusive).
@@ -319,29 +350,7 @@ impl Tracker {
             (OFF, cols + OFF),
         );
         let err0 = err.iter().map(|&e| f64::from(e)).collect();
-        let mut abs0 = vec![0f64; n];
-        let plane = canvas.h * canvas.w;
-        let rf = RECEPTIVE * RECEPTIVE;
-        for r in 0..rows {
-            for c in 0..cols {
-                let t = r * cols + c;
-                let mut s = cert.abs_bias;
-                for p in 0..MAIN_PLANES.len() {
-                    for ky in 0..RECEPTIVE {
-                        let row = &canvas.data[p * plane + (r + OFF + ky) * canvas.w + c + OFF..]
-                            [..RECEPTIVE];
-                        let g = &cert.kernel[p * rf + ky * RECEPTIVE..][..RECEPTIVE];
-                        s += g
-                            .iter()
-                            .zip(row)
-                            .map(|(g, v)| f64::from(*g) * f64::from(v.abs()))
-                            .sum::<f64>();
-                    }
-                }
-                // Slack for the f32 kernel's own rounding.
-                abs0[t] = s * (1.0 + 1e-5);
-            }
-        }
+        let abs0 = abs_outputs(cert, canvas, rows, cols);
         Tracker {
             rows,
             cols,
@@ -601,27 +610,7 @@ mod tests {
         let before = cert
             .net
             .patch(&canvas.data, (h, w), (OFF, rows + OFF), (OFF, cols + OFF));
-        // The absolute network's output per target (bias aside), as `Tracker::start`.
-        let abs_net = |canvas: &Canvas| -> Vec<f64> {
-            let rf = RECEPTIVE * RECEPTIVE;
-            (0..rows * cols)
-                .map(|t| {
-                    let (r, c) = (t / cols, t % cols);
-                    let mut s = 0f64;
-                    for p in 0..MAIN_PLANES.len() {
-                        for ky in 0..RECEPTIVE {
-                            for kx in 0..RECEPTIVE {
-                                let v = canvas.data[p * h * w + (r + OFF + ky) * w + c + OFF + kx];
-                                s += f64::from(cert.kernel[p * rf + ky * RECEPTIVE + kx])
-                                    * f64::from(v.abs());
-                            }
-                        }
-                    }
-                    s
-                })
-                .collect()
-        };
-        let abs_before = abs_net(&canvas);
+        let abs_before = abs_outputs(&cert, &canvas, rows, cols);
         let mut t = Tracker {
             rows,
             cols,
@@ -670,7 +659,11 @@ mod tests {
                 moved += usize::from(change != 0.0);
             }
             // The rounding bounds' growth covers the absolute network's.
-            for (i, (a, b)) in abs_net(&canvas).iter().zip(&abs_before).enumerate() {
+            for (i, (a, b)) in abs_outputs(&cert, &canvas, rows, cols)
+                .iter()
+                .zip(&abs_before)
+                .enumerate()
+            {
                 let g = t.growth[i];
                 assert!(a - b <= g, "target {i}: grew {} > {g}", a - b);
             }
