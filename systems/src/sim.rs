@@ -459,6 +459,12 @@ impl Simulation {
         }
         self.paused = false;
         self.post.run(&mut self.world);
+        // bevy_ecs keeps a message per despawned entity's component (its
+        // `RemovedComponents`) until the world's trackers are cleared — once a frame in an
+        // app, never in a plain loop unless asked. Nothing here reads them; uncleared they
+        // held two for every request of the day (at ten times the paper's city, tens of
+        // millions, reallocated as they grew: 4 % of the day in page faults and copies).
+        self.world.clear_trackers();
         self.take_fault()?;
         self.world.resource_mut::<SimClock>().advance();
         Ok(())
