@@ -147,8 +147,24 @@ impl BucketIndex {
                 if self.bucket_distance(x, y, q) > bound {
                     return;
                 }
+                // A point whose squared distance exceeds the bound's square by more than
+                // the roundings of both square roots (an f32 ulp is 1.2e-7 of a value)
+                // lies strictly farther once rooted, so it can be neither nearer nor tied:
+                // only the others pay for a square root, and they are compared exactly as
+                // before (rooted distances, ties to the smaller id).
+                // (Not where the square underflows: there every point takes the exact path.)
+                let cut = bound * bound * (1.0 + 1e-6);
+                let cut = if cut >= f32::MIN_POSITIVE {
+                    cut
+                } else {
+                    f32::INFINITY
+                };
                 for &(id, p) in bucket {
-                    let d = p.distance(q);
+                    let d2 = (p - q).length_squared();
+                    if d2 > cut {
+                        continue;
+                    }
+                    let d = d2.sqrt();
                     if d > radius {
                         continue;
                     }
@@ -242,6 +258,50 @@ mod tests {
                 }
             }
         }
+    }
+
+    #[test]
+    fn rooted_ties_with_different_squares_still_go_to_the_smaller_id() {
+        // Points about 700 m from the query whose squared distances differ by an ulp or
+        // two but whose square roots round to the same f32: the nearest is decided on
+        // rooted distances (ties to the smaller id), so a point with the larger square
+        // and the smaller id must win — the squared-distance shortcut must not skip it.
+        let q = Vec2::new(5_000.0, 5_000.0);
+        let mut ties = 0;
+        for k in 0..2000u32 {
+            let mut idx = BucketIndex::new(Vec2::ZERO, Vec2::splat(10_000.0), 250.0);
+            let a = k as f32 * 0.0157;
+            let base = q + Vec2::new(a.cos(), a.sin()) * 700.0;
+            // Neighbours of `base` a few ulps away, smaller ids first.
+            let pts: Vec<Vec2> = (0..8u32)
+                .map(|i| {
+                    let step = (i as f32 - 4.0) * 1e-4;
+                    Vec2::new(base.x + step, base.y - step * 0.5)
+                })
+                .collect();
+            // Larger ids first: the least square is met before the winner.
+            for (i, p) in pts.iter().enumerate().rev() {
+                idx.insert(i as u32, *p);
+            }
+            let brute = pts
+                .iter()
+                .enumerate()
+                .map(|(i, p)| (i as u32, p.distance(q)))
+                .min_by(|a, b| a.1.total_cmp(&b.1).then(a.0.cmp(&b.0)))
+                .unwrap();
+            let min_sq = pts
+                .iter()
+                .map(|p| (*p - q).length_squared())
+                .fold(f32::MAX, f32::min);
+            if (pts[brute.0 as usize] - q).length_squared() > min_sq {
+                ties += 1;
+            }
+            assert_eq!(idx.nearest_within(q, 1_000.0), Some(brute), "case {k}");
+        }
+        assert!(
+            ties > 20,
+            "only {ties} cases where the winner's square is not the least"
+        );
     }
 
     #[test]

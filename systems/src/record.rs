@@ -446,10 +446,23 @@ pub fn record(
         }
     }
     if (t_end - rec.bin.start_s) >= rec.bin_s || t_end >= clock.end {
+        // From the ledger (kept by the state changes above), not the fleet: with a bin a
+        // tick long the fleet's statuses were read every tick (2 % of ten times the
+        // paper's New York).
         let mut counts = [0u32; 4];
-        for (_, s) in vehicles.iter() {
-            counts[s.state.index()] += 1;
+        for s in &rec.state {
+            counts[s.index()] += 1;
         }
+        debug_assert!(
+            {
+                let mut seen = [0u32; 4];
+                for (_, s) in vehicles.iter() {
+                    seen[s.state.index()] += 1;
+                }
+                seen == counts
+            },
+            "the state ledger disagrees with the fleet"
+        );
         if let Err(e) = rec.emit_bin(t_end, counts) {
             fault.raise(e);
         }
