@@ -147,24 +147,8 @@ impl BucketIndex {
                 if self.bucket_distance(x, y, q) > bound {
                     return;
                 }
-                // A point whose squared distance exceeds the bound's square by more than
-                // the roundings of both square roots (an f32 ulp is 1.2e-7 of a value)
-                // lies strictly farther once rooted, so it can be neither nearer nor tied:
-                // only the others pay for a square root, and they are compared exactly as
-                // before (rooted distances, ties to the smaller id).
-                // (Not where the square underflows: there every point takes the exact path.)
-                let cut = bound * bound * (1.0 + 1e-6);
-                let cut = if cut >= f32::MIN_POSITIVE {
-                    cut
-                } else {
-                    f32::INFINITY
-                };
                 for &(id, p) in bucket {
-                    let d2 = (p - q).length_squared();
-                    if d2 > cut {
-                        continue;
-                    }
-                    let d = d2.sqrt();
+                    let d = p.distance(q);
                     if d > radius {
                         continue;
                     }

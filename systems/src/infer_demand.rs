@@ -12,7 +12,7 @@
 use crate::resources::Space;
 use bevy_ecs::prelude::*;
 use movi_engine::clock::SimClock;
-use movi_engine::components::{Position, Vehicle, VehicleStatus};
+use movi_engine::components::{Position, VehicleStatus};
 use movi_engine::config::VehicleStateKind;
 use movi_engine::demand::{Demand, DemandInput, DemandMaps};
 
@@ -26,41 +26,6 @@ pub struct ForecastCadence {
     pub read: bool,
 }
 
-/// Idle vehicles per cell, kept from the vehicles whose position or state changed since
-/// the last tick (bevy's change ticks) rather than counted over the fleet every tick (a
-/// cell lookup per vehicle per tick: 5 % of ten times the paper's New York, 11 × from 1×
-/// to 10×). Integer counts: the same maps as a recount.
-#[derive(Debug, Default)]
-pub struct IdleCounts {
-    /// The cell each vehicle (by id) is counted in, if idle.
-    cell_of: Vec<Option<u32>>,
-    counts: Vec<u32>,
-}
-
-impl IdleCounts {
-    fn update<'a>(
-        &mut self,
-        grid: &movi_engine::grid::ServiceGrid,
-        changed: impl Iterator<Item = (&'a Vehicle, &'a Position, &'a VehicleStatus)>,
-    ) {
-        self.counts.resize(grid.len(), 0);
-        for (v, pos, status) in changed {
-            let i = v.id as usize;
-            if i >= self.cell_of.len() {
-                self.cell_of.resize(i + 1, None);
-            }
-            let now = (status.state == VehicleStateKind::Idle).then(|| grid.cell_of_clamped(pos.0));
-            if let Some(c) = self.cell_of[i] {
-                self.counts[c as usize] -= 1;
-            }
-            if let Some(c) = now {
-                self.counts[c as usize] += 1;
-            }
-            self.cell_of[i] = now;
-        }
-    }
-}
-
 /// Refreshes the demand and supply maps, and the forecast when due.
 pub fn infer_demand(
     clock: Res<SimClock>,
@@ -68,12 +33,7 @@ pub fn infer_demand(
     cadence: Res<ForecastCadence>,
     mut maps: ResMut<DemandMaps>,
     mut model: ResMut<Demand>,
-    mut idle: Local<IdleCounts>,
-    vehicles: Query<(&Vehicle, &Position, &VehicleStatus)>,
-    changed: Query<
-        (&Vehicle, &Position, &VehicleStatus),
-        Or<(Changed<Position>, Changed<VehicleStatus>)>,
-    >,
+    vehicles: Query<(&Position, &VehicleStatus)>,
 ) {
     let maps = &mut *maps;
     let arrivals = std::mem::take(&mut maps.arrivals);
@@ -96,20 +56,12 @@ pub fn infer_demand(
         }
     }
 
-    idle.update(&space.grid, changed.iter());
-    maps.idle.copy_from_slice(&idle.counts);
-    debug_assert!(
-        {
-            let mut seen = vec![0u32; maps.idle.len()];
-            for (_, pos, status) in vehicles.iter() {
-                if status.state == VehicleStateKind::Idle {
-                    seen[space.grid.cell_of_clamped(pos.0) as usize] += 1;
-                }
-            }
-            seen == maps.idle
-        },
-        "the idle counts lost a vehicle"
-    );
+    maps.idle.iter_mut().for_each(|x| *x = 0);
+    for (pos, status) in vehicles.iter() {
+        if status.state == VehicleStateKind::Idle {
+            maps.idle[space.grid.cell_of_clamped(pos.0) as usize] += 1;
+        }
+    }
 
     let t = clock.tick_end();
     if cadence.read && (maps.forecast_at_s < 0 || t % cadence.update_s == 0) {

@@ -48,60 +48,29 @@ pub fn match_requests(
     ids: Res<VehicleEntities>,
     mut index: ResMut<MatchIndex>,
     mut ride_routes: ResMut<RideRoutes>,
-    mut vehicles: ParamSet<(
-        Query<(&Vehicle, &Position, &mut VehicleStatus, &mut Motion)>,
-        Query<
-            (&Vehicle, &Position, &VehicleStatus),
-            Or<(Changed<Position>, Changed<VehicleStatus>)>,
-        >,
-    )>,
-    mut requests: ParamSet<(
-        Query<&mut RequestState>,
-        Query<(Entity, &Request, &RequestState), Added<Request>>,
-    )>,
+    mut vehicles: Query<(&Vehicle, &Position, &mut VehicleStatus, &mut Motion)>,
+    mut requests: Query<(Entity, &Request, &mut RequestState)>,
     mut commands: Commands,
     mut assigned: MessageWriter<RequestAssigned>,
     mut rejected: MessageWriter<RequestRejected>,
     mut changed: MessageWriter<VehicleStateChanged>,
 ) {
-    // Every waiting request arrived since the last Match (each Match settles all it sees:
-    // assigned or rejected), so only those added since are read, not every request still
-    // riding (tens of thousands at ten times the paper's city).
     let mut waiting: Vec<(Entity, Trip)> = requests
-        .p1()
         .iter()
         .filter(|(_, _, s)| matches!(s, RequestState::Waiting))
         .map(|(e, r, _)| (e, r.trip))
         .collect();
-    debug_assert_eq!(
-        requests
-            .p0()
-            .iter()
-            .filter(|s| matches!(s, RequestState::Waiting))
-            .count(),
-        waiting.len(),
-        "a waiting request was not added since the last Match"
-    );
-    // The index follows the vehicles whose position or state changed since the last
-    // Match (bevy's change ticks); its own takings are put back below.
-    for (v, pos, status) in vehicles.p1().iter() {
+    if waiting.is_empty() {
+        return;
+    }
+    waiting.sort_by(|a, b| a.1.request_s.cmp(&b.1.request_s).then(a.1.id.cmp(&b.1.id)));
+
+    for (v, pos, status, _) in vehicles.iter() {
         index.set(
             v.id,
             settings.matchable.contains(&status.state).then_some(pos.0),
         );
     }
-    debug_assert!(
-        vehicles
-            .p0()
-            .iter()
-            .all(|(v, pos, status, _)| index.holds(v.id)
-                == settings.matchable.contains(&status.state).then_some(pos.0)),
-        "the match index lost a vehicle"
-    );
-    if waiting.is_empty() {
-        return;
-    }
-    waiting.sort_by(|a, b| a.1.request_s.cmp(&b.1.request_s).then(a.1.id.cmp(&b.1.id)));
 
     let mut tentative = Vec::with_capacity(waiting.len());
     for (request, trip) in waiting {
@@ -178,14 +147,10 @@ pub fn match_requests(
                 reason: RejectReason::PickupTooFar,
             });
             commands.entity(t.request).despawn();
-            // Not offered again this tick, matchable again from the next (its state did
-            // not change, so no change tick would bring it back).
-            index.set(t.vehicle_id, Some(t.from));
             continue;
         }
         let pickup_s = at + eta as f64;
-        let mut fleet = vehicles.p0();
-        let (_, _, mut status, mut motion) = fleet
+        let (_, _, mut status, mut motion) = vehicles
             .get_mut(t.vehicle)
             .expect("tentative vehicles are live");
         let from = status.state;
@@ -206,7 +171,7 @@ pub fn match_requests(
             at,
             eta as f64,
         ));
-        if let Ok(mut state) = requests.p0().get_mut(t.request) {
+        if let Ok((_, _, mut state)) = requests.get_mut(t.request) {
             *state = RequestState::Assigned {
                 vehicle: t.vehicle_id,
                 pickup_s,

@@ -105,11 +105,6 @@ impl MatchIndex {
         self.held[i] = at;
     }
 
-    /// Where vehicle `id` is in the index, if it is.
-    pub fn holds(&self, id: u32) -> Option<Vec2> {
-        self.held[id as usize]
-    }
-
     /// The index.
     pub fn index(&self) -> &BucketIndex {
         &self.index

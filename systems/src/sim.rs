@@ -13,7 +13,7 @@ use crate::error::SystemsError;
 use crate::infer_demand::{ForecastCadence, infer_demand};
 use crate::load_requests::load_requests;
 use crate::matching::match_requests;
-use crate::movement::{MoveQueue, PositionReaders, move_vehicles};
+use crate::movement::{PositionReaders, move_vehicles};
 use crate::record::{OutputMode, RecordOutcome, Recorder, RunLabels, Writers, record};
 use crate::resources::{
     MatchIndex, RideRoutes, Routing, RunFault, Settings, Space, TripFeed, VehicleEntities,
@@ -307,7 +307,6 @@ impl<'a> SimulationBuilder<'a> {
         ));
         world.insert_resource(RunFault::default());
         world.insert_resource(RideRoutes::default());
-        world.insert_resource(MoveQueue::default());
         world.insert_resource(Demand(demand));
         world.insert_resource(TravelTimes(travel));
         world.insert_resource(Policy(policy));
