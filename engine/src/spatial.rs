@@ -249,7 +249,7 @@ mod tests {
         // Points about 700 m from the query whose squared distances differ by an ulp or
         // two but whose square roots round to the same f32: the nearest is decided on
         // rooted distances (ties to the smaller id), so a point with the larger square
-        // and the smaller id must win — the squared-distance shortcut must not skip it.
+        // and the smaller id must win: a search comparing squares would pick the other.
         let q = Vec2::new(5_000.0, 5_000.0);
         let mut ties = 0;
         for k in 0..2000u32 {
