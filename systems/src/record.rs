@@ -449,24 +449,25 @@ pub fn record(
         // From the ledger (kept by the state changes above), not the fleet: with a bin a
         // tick long the fleet's statuses were read every tick (2 % of ten times the
         // paper's New York).
-        let mut counts = [0u32; 4];
-        for s in &rec.state {
-            counts[s.index()] += 1;
-        }
-        debug_assert!(
-            {
-                let mut seen = [0u32; 4];
-                for (_, s) in vehicles.iter() {
-                    seen[s.state.index()] += 1;
-                }
-                seen == counts
-            },
+        let counts = state_counts(rec.state.iter().copied());
+        debug_assert_eq!(
+            counts,
+            state_counts(vehicles.iter().map(|(_, s)| s.state)),
             "the state ledger disagrees with the fleet"
         );
         if let Err(e) = rec.emit_bin(t_end, counts) {
             fault.raise(e);
         }
     }
+}
+
+/// How many vehicles are in each state, by [`VehicleStateKind::index`].
+fn state_counts(states: impl Iterator<Item = VehicleStateKind>) -> [u32; 4] {
+    let mut counts = [0u32; 4];
+    for s in states {
+        counts[s.index()] += 1;
+    }
+    counts
 }
 
 /// What a finished run produced.
