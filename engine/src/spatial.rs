@@ -4,20 +4,56 @@
 //! Scanning the fleet per request is O(requests × vehicles); this index answers in a few
 //! buckets. Matching keeps it between ticks, moving in it only the vehicles whose matchable
 //! position changed, and takes vehicles out as they are matched. Ties in distance are
-//! broken by the smaller vehicle id, so the answer never depends on insertion order.
+//! broken by the smaller vehicle id, so the answer never depends on insertion order, on
+//! the order a search visits points in, or on the bucket size.
 
 use glam::Vec2;
+use std::cmp::Ordering;
 
 /// Uniform buckets of `(id, position)` pairs over a rectangle. Points outside the
 /// rectangle go to the nearest edge bucket (their exact distance is still used).
+///
+/// Two things keep a search short where the fleet is uneven. Each bucket is sorted by x
+/// (then id), so a search scans a bucket outward from the query's x and stops where the
+/// x gap alone exceeds its best distance: idle vehicles pile up where rides end and
+/// few start, and at ten times the paper's fleet in New York 5 % of searches met piles
+/// of over a thousand vehicles, two thirds of every point the searches read. And a count
+/// of points per block of buckets lets a search step over empty space a block at a time:
+/// a request nothing can serve walks every ring out to its radius.
 #[derive(Debug, Clone)]
 pub struct BucketIndex {
     min: Vec2,
     bucket_m: f32,
     cols: i32,
     rows: i32,
+    /// Row-major; each sorted by [`by_x_then_id`].
     buckets: Vec<Vec<(u32, Vec2)>>,
+    /// Points per block of `BLOCK × BLOCK` buckets, row-major over `block_cols` columns.
+    blocks: Vec<u32>,
+    block_cols: i32,
     len: usize,
+}
+
+/// Side, in buckets, of the blocks whose point counts let a search skip empty space.
+const BLOCK: i32 = 8;
+
+/// A lower bound's allowance for rounding, metres: f32 distances of points tens of
+/// kilometres apart round by millimetres, and a bucket's edges by less.
+const ROUNDING_M: f32 = 0.1;
+
+/// The order of a bucket's points: by x, then by id (positions are finite, so
+/// `total_cmp` is the numeric order but for the sign of zero, which only has to be
+/// consistent).
+fn by_x_then_id(a: (u32, Vec2), b: (u32, Vec2)) -> Ordering {
+    a.1.x.total_cmp(&b.1.x).then(a.0.cmp(&b.0))
+}
+
+/// Whether `(id, d)` is nearer than `best`, ties going to the smaller id.
+fn nearer(id: u32, d: f32, best: Option<(u32, Vec2, f32)>) -> bool {
+    match best {
+        None => true,
+        Some((bid, _, bd)) => d < bd || (d == bd && id < bid),
+    }
 }
 
 impl BucketIndex {
@@ -29,12 +65,16 @@ impl BucketIndex {
         );
         let cols = (((max.x - min.x) / bucket_m).ceil() as i32).max(1);
         let rows = (((max.y - min.y) / bucket_m).ceil() as i32).max(1);
+        let block_cols = (cols + BLOCK - 1) / BLOCK;
+        let block_rows = (rows + BLOCK - 1) / BLOCK;
         BucketIndex {
             min,
             bucket_m,
             cols,
             rows,
             buckets: vec![Vec::new(); (cols * rows) as usize],
+            blocks: vec![0; (block_cols * block_rows) as usize],
+            block_cols,
             len: 0,
         }
     }
@@ -59,29 +99,80 @@ impl BucketIndex {
         )
     }
 
+    fn block_of(&self, x: i32, y: i32) -> usize {
+        ((y / BLOCK) * self.block_cols + x / BLOCK) as usize
+    }
+
     /// Adds a point.
     pub fn insert(&mut self, id: u32, p: Vec2) {
         let (x, y) = self.bucket_xy(p);
-        self.buckets[(y * self.cols + x) as usize].push((id, p));
+        let bucket = &mut self.buckets[(y * self.cols + x) as usize];
+        let at = bucket.partition_point(|&e| by_x_then_id(e, (id, p)) == Ordering::Less);
+        bucket.insert(at, (id, p));
+        let block = self.block_of(x, y);
+        self.blocks[block] += 1;
         self.len += 1;
     }
 
-    /// Removes a point previously inserted at `p`; returns whether it was there.
+    /// Removes point `id` inserted at `p` (the same position, bit for bit); returns
+    /// whether it was there.
     pub fn remove(&mut self, id: u32, p: Vec2) -> bool {
         let (x, y) = self.bucket_xy(p);
-        let b = &mut self.buckets[(y * self.cols + x) as usize];
-        if let Some(i) = b.iter().position(|(j, _)| *j == id) {
-            b.swap_remove(i);
-            self.len -= 1;
-            true
-        } else {
-            false
+        let bucket = &mut self.buckets[(y * self.cols + x) as usize];
+        match bucket.binary_search_by(|&e| by_x_then_id(e, (id, p))) {
+            Ok(i) if bucket[i].1 == p => {
+                bucket.remove(i);
+                let block = self.block_of(x, y);
+                self.blocks[block] -= 1;
+                self.len -= 1;
+                true
+            }
+            _ => false,
+        }
+    }
+
+    /// Calls `f` on the buckets of the square ring at Chebyshev distance `r` around
+    /// `(cx, cy)` (a bucket of the grid) that lie in the grid and in a block holding a
+    /// point, each once.
+    fn for_each_held_ring_bucket(&self, cx: i32, cy: i32, r: i32, mut f: impl FnMut(i32, i32)) {
+        if r == 0 {
+            f(cx, cy);
+            return;
+        }
+        let held = |x: i32, y: i32| self.blocks[self.block_of(x, y)] > 0;
+        let (x0, x1) = ((cx - r).max(0), (cx + r).min(self.cols - 1));
+        for y in [cy - r, cy + r] {
+            if (0..self.rows).contains(&y) {
+                let mut x = x0;
+                while x <= x1 {
+                    if held(x, y) {
+                        f(x, y);
+                        x += 1;
+                    } else {
+                        x = (x / BLOCK + 1) * BLOCK;
+                    }
+                }
+            }
+        }
+        let (y0, y1) = ((cy - r + 1).max(0), (cy + r - 1).min(self.rows - 1));
+        for x in [cx - r, cx + r] {
+            if (0..self.cols).contains(&x) {
+                let mut y = y0;
+                while y <= y1 {
+                    if held(x, y) {
+                        f(x, y);
+                        y += 1;
+                    } else {
+                        y = (y / BLOCK + 1) * BLOCK;
+                    }
+                }
+            }
         }
     }
 
     /// A lower bound on the distance from `q` to any point of bucket `(x, y)`: to its
     /// rectangle (edge buckets reach out to infinity, as they hold the points beyond the
-    /// grid), less 10 cm for the rounding of bucket edges and of distances.
+    /// grid), less [`ROUNDING_M`].
     fn bucket_distance(&self, x: i32, y: i32, q: Vec2) -> f32 {
         let gap = |i: i32, n: i32, lo: f32, v: f32| {
             let a = lo + i as f32 * self.bucket_m;
@@ -97,7 +188,7 @@ impl BucketIndex {
             gap(x, self.cols, self.min.x, q.x),
             gap(y, self.rows, self.min.y, q.y),
         );
-        (dx * dx + dy * dy).sqrt() - 0.1
+        (dx * dx + dy * dy).sqrt() - ROUNDING_M
     }
 
     /// The nearest point within `radius` metres of `q`, as `(id, distance)`; ties go to the
@@ -121,47 +212,43 @@ impl BucketIndex {
             .min(self.cols.max(self.rows) as f32) as i32)
             + 1;
         let mut best: Option<(u32, Vec2, f32)> = None;
+        // Nothing farther than this can be the answer (a point at the best's exact
+        // distance can: ties are still seen).
+        let bound = |best: Option<(u32, Vec2, f32)>| best.map_or(radius, |(_, _, d)| d.min(radius));
         for ring in 0..=max_ring {
             // Every point in ring r lies at least (r - 1) buckets away from q's bucket edge.
             let lower = (ring - 1).max(0) as f32 * self.bucket_m;
-            if lower > radius {
-                break;
-            }
-            if let Some((_, _, d)) = best
-                && lower > d
-            {
+            if lower > bound(best) {
                 break;
             }
             let visit = |x: i32, y: i32| {
-                if x < 0 || y < 0 || x >= self.cols || y >= self.rows {
-                    return;
-                }
                 let bucket = &self.buckets[(y * self.cols + x) as usize];
-                if bucket.is_empty() {
+                if bucket.is_empty() || self.bucket_distance(x, y, q) > bound(best) {
                     return;
                 }
-                // A bucket wholly farther than the radius, or than the best so far, holds
-                // nothing better (a point at the best's exact distance is no farther than
-                // its bucket, so ties are still seen).
-                let bound = best.map_or(radius, |(_, _, d)| d.min(radius));
-                if self.bucket_distance(x, y, q) > bound {
-                    return;
-                }
-                for &(id, p) in bucket {
+                let offer = |best: &mut Option<(u32, Vec2, f32)>, id: u32, p: Vec2| {
                     let d = p.distance(q);
-                    if d > radius {
-                        continue;
+                    if d <= radius && nearer(id, d, *best) {
+                        *best = Some((id, p, d));
                     }
-                    let better = match best {
-                        None => true,
-                        Some((bid, _, bd)) => d < bd || (d == bd && id < bid),
-                    };
-                    if better {
-                        best = Some((id, p, d));
+                };
+                // Outward from q's x: a point whose x gap alone, less the rounding of its
+                // distance, exceeds the bound is farther, and so is every point beyond it.
+                let mid = bucket.partition_point(|(_, p)| p.x < q.x);
+                for &(id, p) in &bucket[mid..] {
+                    if p.x - q.x - ROUNDING_M > bound(best) {
+                        break;
                     }
+                    offer(&mut best, id, p);
+                }
+                for &(id, p) in bucket[..mid].iter().rev() {
+                    if q.x - p.x - ROUNDING_M > bound(best) {
+                        break;
+                    }
+                    offer(&mut best, id, p);
                 }
             };
-            for_each_ring_cell(cx, cy, ring, visit);
+            self.for_each_held_ring_bucket(cx, cy, ring, visit);
         }
         best
     }
@@ -286,6 +373,61 @@ mod tests {
             ties > 20,
             "only {ties} cases where the winner's square is not the least"
         );
+    }
+
+    #[test]
+    fn agrees_with_a_brute_force_scan_over_piles_empty_blocks_and_removals() {
+        // Piles of hundreds of points a few metres across (points sharing an x, and
+        // exact duplicates with different ids), whole blocks of buckets empty or emptied
+        // by removals, and queries in the piles, between them and far out: the x-sorted
+        // scan and the block skips must still find the brute-force answer.
+        let mut idx = BucketIndex::new(Vec2::ZERO, Vec2::splat(20_000.0), 100.0);
+        let centres = [(3_000.0, 3_000.0), (3_050.0, 3_020.0), (15_000.0, 9_000.0)];
+        let mut held: Vec<Option<Vec2>> = Vec::new();
+        for i in 0..1_500u32 {
+            let (cx, cy) = centres[i as usize % 3];
+            let a = (i as f32 * 0.618_034).fract() * 40.0;
+            let b = (i as f32 * 0.414_214).fract() * 40.0;
+            let p = match i % 10 {
+                0 => Vec2::new(cx, cy + b),         // a shared x
+                1 => Vec2::new(cx + 7.0, cy + 7.0), // duplicates
+                _ => Vec2::new(cx + a, cy + b),
+            };
+            idx.insert(i, p);
+            held.push(Some(p));
+        }
+        // Empty the third pile (its blocks' counts back to zero) and half of the others.
+        for i in 0..1_500u32 {
+            if i % 3 == 2 || i % 2 == 0 {
+                let p = held[i as usize].take().expect("held");
+                assert!(
+                    !idx.remove(i, p + Vec2::new(0.5, 0.0)),
+                    "not at that position"
+                );
+                assert!(idx.remove(i, p), "point {i}");
+                assert!(!idx.remove(i, p), "point {i} already gone");
+            }
+        }
+        assert_eq!(idx.len(), held.iter().flatten().count());
+        for k in 0..600u32 {
+            let q = match k % 3 {
+                0 => Vec2::new(
+                    2_990.0 + (k * 7 % 80) as f32,
+                    2_990.0 + (k * 13 % 60) as f32,
+                ),
+                1 => Vec2::new(15_010.0, 9_010.0),
+                _ => Vec2::new((k * 53 % 20_000) as f32, (k * 97 % 20_000) as f32),
+            };
+            for radius in [5.0, 60.0, 5_000.0] {
+                let brute = held
+                    .iter()
+                    .enumerate()
+                    .filter_map(|(i, p)| p.map(|p| (i as u32, p.distance(q))))
+                    .filter(|(_, d)| *d <= radius)
+                    .min_by(|a, b| a.1.total_cmp(&b.1).then(a.0.cmp(&b.0)));
+                assert_eq!(idx.nearest_within(q, radius), brute, "query {q} r {radius}");
+            }
+        }
     }
 
     #[test]
