@@ -19,7 +19,7 @@
 //! fleet.
 
 use crate::dispatch::decision_due;
-use crate::resources::{RideRoutes, RouteSlot, Routing, Settings};
+use crate::resources::{RideRoutes, Routing, Settings};
 use bevy_ecs::prelude::*;
 use glam::Vec2;
 use movi_engine::clock::SimClock;
@@ -28,7 +28,6 @@ use movi_engine::config::VehicleStateKind;
 use movi_engine::events::{PassengerDroppedOff, PassengerPickedUp, VehicleStateChanged};
 use movi_engine::policy::Policy;
 use movi_engine::road::Route;
-use rayon::prelude::*;
 use std::sync::Arc;
 
 /// Who reads the position of a vehicle that is neither matchable nor idle.
@@ -56,8 +55,27 @@ impl PositionReaders {
     }
 }
 
-/// Up to how many ride routes not computed ahead Move computes on its own thread.
-const INLINE_RIDES: usize = 16;
+/// The ride route of `vehicle` from its pickup `from` to `to`: the one Match started on
+/// the pool for these ends (waited for if its job is running, computed here if it has not
+/// run), or computed here if none was started — on a pool of one thread, for straight
+/// lines, and for the vehicles of a restored snapshot, whose rides start after it.
+fn ride_route(
+    rides: &mut RideRoutes,
+    routing: &Routing,
+    vehicle: u32,
+    from: Vec2,
+    to: Vec2,
+) -> Route {
+    let Some(slot) = rides.take(vehicle, from, to) else {
+        return routing.0.route(from, to);
+    };
+    slot.get_or_init(|| routing.0.route(from, to));
+    match Arc::try_unwrap(slot) {
+        Ok(cell) => cell.into_inner().expect("initialised above"),
+        // The pool's job may hold it for a moment (while it searches).
+        Err(shared) => shared.get().expect("initialised above").clone(),
+    }
+}
 
 /// Moves every vehicle to the end of the tick.
 #[allow(clippy::too_many_arguments)]
@@ -81,66 +99,17 @@ pub fn move_vehicles(
     if !all_read {
         readers.stale = true;
     }
-    // Rides that start this tick: a vehicle reaches at most one pickup per tick (after a
-    // drop-off it is idle until the next Match). Match started their searches on the pool
-    // ([`RideRoutes`]); those not done yet are computed here in parallel (pure functions of
-    // their ends, collected in a fixed order), then applied.
-    let mut boarding: Vec<(u32, Vec2, Vec2)> = vehicles
-        .iter()
-        .filter(|(_, _, s, m)| {
-            s.state == VehicleStateKind::EnRoute
-                && m.0.as_ref().is_some_and(|t| t.arrive_s() <= t_end)
-        })
-        .map(|(v, _, s, m)| {
-            let job = s
-                .job
-                .unwrap_or_else(|| panic!("vehicle {} en route without a job", v.id));
-            let pickup = m.0.as_ref().expect("filtered on a trajectory").end();
-            (v.id, pickup, job.trip.dest)
-        })
-        .collect();
-    boarding.sort_by_key(|b| b.0);
-    // Most were started ticks ago and are done. From outside the pool (the Python module,
-    // the tests) a call into it here would queue behind the searches Match has just
-    // started, this tick's, and wait for them; so the few not done are computed on this
-    // thread, unless there are many (a run restored from a snapshot starts with none).
-    let started: Vec<Option<RouteSlot>> = boarding
-        .iter()
-        .map(|&(v, from, to)| ride_routes.take(v, from, to))
-        .collect();
-    let ride = |(&(v, from, to), slot): (&(u32, Vec2, Vec2), Option<RouteSlot>)| {
-        let Some(slot) = slot else {
-            return (v, Some(routing.0.route(from, to)));
-        };
-        slot.get_or_init(|| routing.0.route(from, to));
-        let route = match Arc::try_unwrap(slot) {
-            Ok(cell) => cell.into_inner().expect("initialised above"),
-            // The pool's job may hold it for a moment (while it searches).
-            Err(shared) => shared.get().expect("initialised above").clone(),
-        };
-        (v, Some(route))
-    };
-    let missing = started
-        .iter()
-        .filter(|s| s.as_ref().is_none_or(|s| s.get().is_none()))
-        .count();
-    // By vehicle id, as `boarding` is sorted: a binary search per boarding vehicle (a
-    // BTreeMap's removals were 4 % of a paper-scale day's main thread).
-    let mut rides: Vec<(u32, Option<Route>)> = if missing > INLINE_RIDES {
-        boarding.par_iter().zip(started).map(ride).collect()
-    } else {
-        boarding.iter().zip(started).map(ride).collect()
-    };
     for (vehicle, mut pos, mut status, mut motion) in vehicles.iter_mut() {
-        while let Some(traj) = motion.0.as_mut() {
-            if traj.arrive_s() > t_end {
+        // Looked at before taken mutably: that marks the component changed, a write per
+        // vehicle per tick, and most vehicles neither arrive nor are read.
+        while let Some((at, here)) = motion.0.as_ref().map(|t| (t.arrive_s(), t.end())) {
+            if at > t_end {
                 if all_read || settings.matchable.contains(&status.state) {
+                    let traj = motion.0.as_mut().expect("a trajectory");
                     pos.0 = traj.position_at(t_end);
                 }
                 break;
             }
-            let at = traj.arrive_s();
-            let here = traj.end();
             pos.0 = here;
             let from = status.state;
             match from {
@@ -148,16 +117,12 @@ pub fn move_vehicles(
                     let job = status
                         .job
                         .unwrap_or_else(|| panic!("vehicle {} en route without a job", vehicle.id));
-                    let route = rides
-                        .binary_search_by_key(&vehicle.id, |r| r.0)
-                        .ok()
-                        .and_then(|i| rides[i].1.take())
-                        .unwrap_or_else(|| {
-                            panic!(
-                                "vehicle {} reached a pickup without a ride route",
-                                vehicle.id
-                            )
-                        });
+                    // Boarding here, rather than from a list gathered before the loop,
+                    // saves a pass over the fleet (5 % of New York at ten times the
+                    // paper's fleet); a restored run's first rides are not searched in
+                    // parallel, but there are few of them a tick.
+                    let route =
+                        ride_route(&mut ride_routes, &routing, vehicle.id, here, job.trip.dest);
                     motion.0 = Some(Trajectory::stretched(
                         route.points,
                         &route.cum_time_s,
