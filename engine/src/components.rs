@@ -76,21 +76,79 @@ pub struct Motion(pub Option<Trajectory>);
 
 /// A leg being driven: points with absolute times.
 ///
-/// The arrival time and end point are also kept inline: the Move stage asks every moving
-/// vehicle each tick whether it arrives, and reading them through the two heap vectors was
-/// a cache miss per vehicle per tick (5 % of a no-dispatch day, measured with `perf`).
+/// The points and their times live in one heap slice of knots, and the arrival time and
+/// end point are also kept inline, so that the component stays small (40 bytes, where two
+/// vectors made it 72): the Move stage asks every moving vehicle each tick whether it
+/// arrives, a stream through the whole fleet, and reading the arrival through the heap was
+/// a cache miss per vehicle per tick (5 % of a no-dispatch day, measured with `perf`). A
+/// snapshot stores it as before: points, times, arrival, end, cursor.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(into = "TrajectoryRecord", try_from = "TrajectoryRecord")]
 pub struct Trajectory {
-    /// Points, local metres (at least two).
-    points: Vec<Vec2>,
-    /// Time at each point, seconds since the run's start (non-decreasing).
-    times: Vec<f64>,
-    /// `times.last()`.
+    /// At least two, times non-decreasing.
+    knots: Box<[Knot]>,
+    /// The last knot's time.
     arrive_s: f64,
-    /// `points.last()`.
+    /// The last knot's point.
     end: Vec2,
     /// Index of the segment last used (positions are asked in increasing time).
+    cursor: u32,
+}
+
+/// A point of a trajectory, local metres, and when the vehicle is there, seconds since the
+/// run's start.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Knot {
+    at: Vec2,
+    t: f64,
+}
+
+/// How a snapshot stores a [`Trajectory`] (its layout before the knots were one slice).
+#[derive(serde::Serialize, serde::Deserialize)]
+struct TrajectoryRecord {
+    points: Vec<Vec2>,
+    times: Vec<f64>,
+    arrive_s: f64,
+    end: Vec2,
     cursor: usize,
+}
+
+impl From<Trajectory> for TrajectoryRecord {
+    fn from(t: Trajectory) -> Self {
+        TrajectoryRecord {
+            points: t.knots.iter().map(|k| k.at).collect(),
+            times: t.knots.iter().map(|k| k.t).collect(),
+            arrive_s: t.arrive_s,
+            end: t.end,
+            cursor: t.cursor as usize,
+        }
+    }
+}
+
+impl TryFrom<TrajectoryRecord> for Trajectory {
+    type Error = String;
+
+    fn try_from(r: TrajectoryRecord) -> Result<Self, String> {
+        let n = r.points.len();
+        if n < 2 || r.times.len() != n {
+            return Err(format!(
+                "a trajectory needs at least two points with one time each, got {n} points \
+                 and {} times",
+                r.times.len()
+            ));
+        }
+        if !r.times.windows(2).all(|w| w[0] <= w[1]) {
+            return Err("a trajectory's times must be non-decreasing".to_string());
+        }
+        let t = Trajectory::from_parts(r.points, r.times);
+        if t.arrive_s != r.arrive_s || t.end != r.end || r.cursor + 1 >= n {
+            return Err("a trajectory's arrival, end or cursor disagrees with its points".into());
+        }
+        Ok(Trajectory {
+            cursor: r.cursor as u32,
+            ..t
+        })
+    }
 }
 
 impl Trajectory {
@@ -111,45 +169,74 @@ impl Trajectory {
         );
         let total = *free_flow_times.last().expect("non-empty") as f64;
         let n = points.len() as f64 - 1.0;
-        let times = free_flow_times
+        let knots = points
             .iter()
+            .zip(free_flow_times)
             .enumerate()
-            .map(|(i, &t)| {
+            .map(|(i, (&at, &t))| {
                 // A zero-length route (start = end) spreads time evenly instead.
                 let share = if total > 0.0 {
                     t as f64 / total
                 } else {
                     i as f64 / n
                 };
-                depart_s + share * duration_s
+                Knot {
+                    at,
+                    t: depart_s + share * duration_s,
+                }
             })
             .collect();
-        Trajectory::from_parts(points, times)
+        Trajectory::from_knots(knots)
     }
 
     fn from_parts(points: Vec<Vec2>, times: Vec<f64>) -> Self {
+        Trajectory::from_knots(
+            points
+                .into_iter()
+                .zip(times)
+                .map(|(at, t)| Knot { at, t })
+                .collect(),
+        )
+    }
+
+    fn from_knots(knots: Box<[Knot]>) -> Self {
+        assert!(
+            knots.len() >= 2 && u32::try_from(knots.len()).is_ok(),
+            "a trajectory needs at least two points, got {}",
+            knots.len()
+        );
+        let last = knots[knots.len() - 1];
         Trajectory {
-            arrive_s: *times.last().expect("non-empty"),
-            end: *points.last().expect("non-empty"),
-            points,
-            times,
+            arrive_s: last.t,
+            end: last.at,
+            knots,
             cursor: 0,
         }
     }
 
+    /// How many points it has.
+    pub fn len(&self) -> usize {
+        self.knots.len()
+    }
+
+    /// Never: a trajectory has at least two points (for clippy's `len_without_is_empty`).
+    pub fn is_empty(&self) -> bool {
+        false
+    }
+
     /// The points, local metres.
-    pub fn points(&self) -> &[Vec2] {
-        &self.points
+    pub fn points(&self) -> impl ExactSizeIterator<Item = Vec2> + '_ {
+        self.knots.iter().map(|k| k.at)
     }
 
     /// Time at each point, seconds since the run's start.
-    pub fn times(&self) -> &[f64] {
-        &self.times
+    pub fn times(&self) -> impl ExactSizeIterator<Item = f64> + '_ {
+        self.knots.iter().map(|k| k.t)
     }
 
     /// Departure time.
     pub fn depart_s(&self) -> f64 {
-        self.times[0]
+        self.knots[0].t
     }
 
     /// Arrival time.
@@ -172,34 +259,36 @@ impl Trajectory {
             self.cursor = 0;
             self.position_at(t)
         };
-        let keep = self.times.iter().take_while(|&&x| x < t).count();
-        self.points.truncate(keep);
-        self.times.truncate(keep);
-        self.points.push(at);
-        self.times.push(t);
-        Trajectory::from_parts(self.points, self.times)
+        let mut knots = self.knots.into_vec();
+        let keep = knots.iter().take_while(|k| k.t < t).count();
+        knots.truncate(keep);
+        knots.push(Knot { at, t });
+        Trajectory::from_knots(knots.into_boxed_slice())
     }
 
     /// Position at time `t` (clamped to the ends), interpolated along the segment.
     /// Calls must come with non-decreasing `t` for the cursor to stay valid.
     pub fn position_at(&mut self, t: f64) -> Vec2 {
-        if t <= self.times[0] {
-            return self.points[0];
+        let k = &self.knots;
+        if t <= k[0].t {
+            return k[0].at;
         }
-        if t >= self.arrive_s() {
-            self.cursor = self.points.len() - 2;
-            return self.end();
+        if t >= self.arrive_s {
+            self.cursor = (k.len() - 2) as u32;
+            return self.end;
         }
-        while self.cursor + 1 < self.times.len() - 1 && self.times[self.cursor + 1] <= t {
-            self.cursor += 1;
+        let mut c = self.cursor as usize;
+        while c + 1 < k.len() - 1 && k[c + 1].t <= t {
+            c += 1;
         }
-        let (t0, t1) = (self.times[self.cursor], self.times[self.cursor + 1]);
-        let f = if t1 > t0 {
-            ((t - t0) / (t1 - t0)) as f32
+        self.cursor = c as u32;
+        let (a, b) = (k[c], k[c + 1]);
+        let f = if b.t > a.t {
+            ((t - a.t) / (b.t - a.t)) as f32
         } else {
             1.0
         };
-        self.points[self.cursor].lerp(self.points[self.cursor + 1], f)
+        a.at.lerp(b.at, f)
     }
 }
 
@@ -277,11 +366,44 @@ mod tests {
             "{}",
             c.end()
         );
-        assert_eq!(c.points.len(), 3);
+        assert_eq!(c.len(), 3);
         assert_eq!(t.clone().cut_at(400.0), t);
         let early = t.cut_at(100.0);
-        assert_eq!(early.points.len(), 2);
+        assert_eq!(early.len(), 2);
         assert!((early.end() - Vec2::new(50.0, 0.0)).length() < 1e-3);
+    }
+
+    #[test]
+    fn a_trajectory_is_stored_as_points_times_arrival_end_and_cursor() {
+        // The snapshot format (bincode, fields in order) predates the knots slice.
+        let pts = vec![Vec2::ZERO, Vec2::new(100.0, 0.0), Vec2::new(100.0, 100.0)];
+        let mut t = Trajectory::stretched(pts, &[0.0, 10.0, 30.0], 60.0, 300.0);
+        t.position_at(200.0);
+        let json = serde_json::to_value(&t).unwrap();
+        assert_eq!(
+            json,
+            serde_json::json!({
+                "points": [[0.0, 0.0], [100.0, 0.0], [100.0, 100.0]],
+                "times": [60.0, 160.0, 360.0],
+                "arrive_s": 360.0,
+                "end": [100.0, 100.0],
+                "cursor": 1,
+            })
+        );
+        let back: Trajectory = serde_json::from_value(json.clone()).unwrap();
+        assert_eq!(back, t);
+        for (field, bad) in [
+            ("times", serde_json::json!([60.0, 160.0])),
+            ("times", serde_json::json!([60.0, 400.0, 360.0])),
+            ("points", serde_json::json!([[0.0, 0.0]])),
+            ("cursor", serde_json::json!(2)),
+            ("arrive_s", serde_json::json!(300.0)),
+        ] {
+            let mut j = json.clone();
+            j[field] = bad;
+            let err = serde_json::from_value::<Trajectory>(j).unwrap_err().to_string();
+            assert!(err.contains("trajectory"), "{field}: {err}");
+        }
     }
 
     #[test]
