@@ -401,7 +401,9 @@ mod tests {
         ] {
             let mut j = json.clone();
             j[field] = bad;
-            let err = serde_json::from_value::<Trajectory>(j).unwrap_err().to_string();
+            let err = serde_json::from_value::<Trajectory>(j)
+                .unwrap_err()
+                .to_string();
             assert!(err.contains("trajectory"), "{field}: {err}");
         }
     }
