@@ -214,16 +214,6 @@ impl Trajectory {
         }
     }
 
-    /// How many points it has.
-    pub fn len(&self) -> usize {
-        self.knots.len()
-    }
-
-    /// Never: a trajectory has at least two points (for clippy's `len_without_is_empty`).
-    pub fn is_empty(&self) -> bool {
-        false
-    }
-
     /// The points, local metres.
     pub fn points(&self) -> impl ExactSizeIterator<Item = Vec2> + '_ {
         self.knots.iter().map(|k| k.at)
@@ -366,10 +356,10 @@ mod tests {
             "{}",
             c.end()
         );
-        assert_eq!(c.len(), 3);
+        assert_eq!(c.points().len(), 3);
         assert_eq!(t.clone().cut_at(400.0), t);
         let early = t.cut_at(100.0);
-        assert_eq!(early.len(), 2);
+        assert_eq!(early.points().len(), 2);
         assert!((early.end() - Vec2::new(50.0, 0.0)).length() < 1e-3);
     }
 

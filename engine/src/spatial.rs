@@ -143,29 +143,13 @@ impl BucketIndex {
         let (x0, x1) = ((cx - r).max(0), (cx + r).min(self.cols - 1));
         for y in [cy - r, cy + r] {
             if (0..self.rows).contains(&y) {
-                let mut x = x0;
-                while x <= x1 {
-                    if held(x, y) {
-                        f(x, y);
-                        x += 1;
-                    } else {
-                        x = (x / BLOCK + 1) * BLOCK;
-                    }
-                }
+                skipping_empty_blocks(x0, x1, |x| held(x, y), |x| f(x, y));
             }
         }
         let (y0, y1) = ((cy - r + 1).max(0), (cy + r - 1).min(self.rows - 1));
         for x in [cx - r, cx + r] {
             if (0..self.cols).contains(&x) {
-                let mut y = y0;
-                while y <= y1 {
-                    if held(x, y) {
-                        f(x, y);
-                        y += 1;
-                    } else {
-                        y = (y / BLOCK + 1) * BLOCK;
-                    }
-                }
+                skipping_empty_blocks(y0, y1, |y| held(x, y), |y| f(x, y));
             }
         }
     }
@@ -251,6 +235,20 @@ impl BucketIndex {
             self.for_each_held_ring_bucket(cx, cy, ring, visit);
         }
         best
+    }
+}
+
+/// Calls `visit` on each of `lo..=hi` (bucket coordinates along one side of a ring) whose
+/// block `held` says holds a point, stepping over the rest of a block that does not.
+fn skipping_empty_blocks(lo: i32, hi: i32, held: impl Fn(i32) -> bool, mut visit: impl FnMut(i32)) {
+    let mut i = lo;
+    while i <= hi {
+        if held(i) {
+            visit(i);
+            i += 1;
+        } else {
+            i = (i / BLOCK + 1) * BLOCK;
+        }
     }
 }
 
