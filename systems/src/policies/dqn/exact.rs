@@ -28,9 +28,12 @@
 //! the main-branch value of a move into region T is the same output element of the
 //! whole-map pass whichever region the move starts from.
 
-use super::features::{Canvas, MAIN_FEATURES, PAD, REACH, RegionLayout};
+use super::features::{Canvas, PAD, REACH, RegionLayout};
 use movi_models::qnet::{ACTIONS, MAIN_PLANES, QNetwork, WindowNet};
 use movi_models::qwindow::{PassBuffers, RECEPTIVE};
+use response::{GROUPS, Responses, Tables};
+
+mod response;
 
 /// How far (regions) one map change reaches an output: the receptive field's half-width
 /// plus the 30 × 30 average's reach.
@@ -41,16 +44,14 @@ const RSIDE: usize = 2 * REACH_OUT as usize + 1;
 const OFF: usize = REACH as usize;
 
 /// What one network gives the certificate: its plain-loop pass, the response of every
-/// output to a unit change of each feature map at a region, and the rounding terms.
+/// output to a unit change of each feature map (and of each group of maps a move changes
+/// together) at a region, how much such a change can raise the absolute network's output
+/// (the rounding bounds scale with it), and the rounding terms.
 #[derive(Debug, Clone)]
 pub struct Certifier {
     net: WindowNet,
     kernel: Vec<f32>,
-    resp: [Response; MAIN_FEATURES],
-    /// Per feature, how much a unit change of its map at one region can raise the
-    /// absolute network's output, by offset ([`growth_response`]; the rounding bounds
-    /// scale with it).
-    growth: [Vec<f64>; MAIN_FEATURES],
+    tables: Responses,
     abs_bias: f64,
     /// How the rounding of two evaluations grows with the absolute network's output (per
     /// unit of its growth).
@@ -65,12 +66,13 @@ const CANVAS_ROUNDING: f64 = 1.0 / (1u64 << 22) as f64;
 const TWO_EVALUATIONS: f64 = 2.1;
 
 impl Certifier {
-    /// Tables for `net`.
-    pub fn new(net: &QNetwork) -> candle_core::Result<Self> {
+    /// Tables for `net` on a map `cols` regions wide, with those of the groups of maps a
+    /// move changes together if `groups` (two more tables to build, worth it where the
+    /// certifier serves many ticks; a network in training is new every tick).
+    pub fn new(net: &QNetwork, cols: usize, groups: bool) -> candle_core::Result<Self> {
         let net = WindowNet::new(net)?;
         let kernel = net.abs_kernel();
-        let resp = std::array::from_fn(|f| response(&net, f));
-        let growth = std::array::from_fn(|f| growth_response(&kernel, f));
+        let tables = Responses::new(&net, &kernel, cols, groups);
         // Each evaluation's error can grow by `rounding` per unit of the absolute
         // network's growth.
         let rounding = 2.0 * f64::from(net.rounding()) * 1.01;
@@ -78,181 +80,10 @@ impl Certifier {
             abs_bias: f64::from(net.abs_bias()),
             net,
             kernel,
-            resp,
-            growth,
+            tables,
             rounding,
         })
     }
-}
-
-/// How far every output can move per unit change (+1) of one feature map at one region.
-#[derive(Debug, Clone)]
-struct Response {
-    /// The change's lower bound per output, by its offset from the region (`RSIDE` ×
-    /// `RSIDE`, row-major); never positive.
-    lo: Vec<f64>,
-    /// Its upper bound; never negative.
-    hi: Vec<f64>,
-}
-
-/// How much canvas plane `plane` changes at offset `(ey, ex)` from a region whose map
-/// changed by one unit: its crop there, its 15 × 15 and 30 × 30 averages over their boxes.
-fn unit_change(plane: usize, ey: i64, ex: i64) -> f64 {
-    match plane / MAIN_FEATURES {
-        0 => f64::from(u8::from(ey == 0 && ex == 0)),
-        1 => f64::from(u8::from(ey.abs() <= 7 && ex.abs() <= 7)) / 225.0,
-        _ => {
-            f64::from(u8::from(
-                (-14..=15).contains(&ey) && (-14..=15).contains(&ex),
-            )) / 900.0
-        }
-    }
-}
-
-/// `Σ w(plane, ky, kx) · unit_change(plane, dy + ky − k/2, dx + kx − k/2)` over `planes`
-/// and a `k × k` kernel: how much an output centred at offset `(dy, dx)` from a region
-/// moves when that region's map changes by one unit, through the weights `w`.
-fn through_unit_change(
-    planes: &[usize],
-    k: usize,
-    (dy, dx): (i64, i64),
-    w: impl Fn(usize, usize, usize) -> f32,
-) -> f64 {
-    let h = (k / 2) as i64;
-    let mut s = 0f64;
-    for &p in planes {
-        for ky in 0..k {
-            for kx in 0..k {
-                let u = unit_change(p, dy + ky as i64 - h, dx + kx as i64 - h);
-                if u != 0.0 {
-                    s += f64::from(w(p, ky, kx)) * u;
-                }
-            }
-        }
-    }
-    s
-}
-
-/// The canvas planes of feature map `f` (its crop and averages).
-fn planes_of(f: usize) -> Vec<usize> {
-    (0..MAIN_PLANES.len())
-        .filter(|p| p % MAIN_FEATURES == f)
-        .collect()
-}
-
-/// How much a unit change of feature map `f` at one region can raise the absolute
-/// network's output, by the output's offset from the region (`RSIDE` × `RSIDE`): the
-/// absolute network is linear in |x| through the composed absolute kernel `G`
-/// (`kernel`, 15 × 9 × 9), so a change Δ raises it by at most `G ⊛ |Δ|`.
-fn growth_response(kernel: &[f32], f: usize) -> Vec<f64> {
-    let planes = planes_of(f);
-    let mut out = vec![0f64; RSIDE * RSIDE];
-    for dy in -REACH_OUT..=REACH_OUT {
-        for dx in -REACH_OUT..=REACH_OUT {
-            let s = through_unit_change(&planes, RECEPTIVE, (dy, dx), |p, jy, jx| {
-                kernel[(p * RECEPTIVE + jy) * RECEPTIVE + jx]
-            });
-            // Slack for the f32 kernel's own rounding.
-            out[(dy + REACH_OUT) as usize * RSIDE + (dx + REACH_OUT) as usize] = s * (1.0 + 1e-5);
-        }
-    }
-    out
-}
-
-/// The [`Response`] to feature map `f`, layer by layer as intervals. The first layer is
-/// linear, so its change is computed with its signs (a constant change over a 30 × 30 box
-/// moves a first-layer unit by the constant times the signed sum of its kernel). ReLU
-/// moves a unit in the direction of its input's change and by at most as much, so a unit
-/// whose input moves within `[a, b]` moves within `[min(a, 0), max(b, 0)]`, whatever its
-/// value; each layer above sums its inputs' intervals through its signed weights. The
-/// interval's width is the composed absolute weights' bound on the change's size, but it
-/// is not centred on zero: a value's range is half as wide as `±` that bound.
-fn response(net: &WindowNet, f: usize) -> Response {
-    let layers: Vec<(&[f32], usize, usize, usize)> = net.hidden_layers().collect();
-    let halves: Vec<i64> = layers.iter().map(|l| (l.3 / 2) as i64).collect();
-    // How far from the changed region a layer's units can change: the output's reach,
-    // less the kernels above it.
-    let reach = |l: usize| REACH_OUT - halves[l + 1..].iter().sum::<i64>();
-    let planes = planes_of(f);
-    // In f64: summed in f32 the intervals' own rounding (hundreds of terms per element,
-    // three layers) could exceed the slack below.
-    let (w1, out1, in1, k1) = layers[0];
-    let mut r = reach(0);
-    let mut side = 2 * r as usize + 1;
-    let (mut lo, mut hi) = (
-        vec![0f64; out1 * side * side],
-        vec![0f64; out1 * side * side],
-    );
-    for o in 0..out1 {
-        for dy in -r..=r {
-            for dx in -r..=r {
-                let z = through_unit_change(&planes, k1, (dy, dx), |p, ky, kx| {
-                    w1[((o * in1 + p) * k1 + ky) * k1 + kx]
-                });
-                let i = (o * side + (dy + r) as usize) * side + (dx + r) as usize;
-                (lo[i], hi[i]) = (z.min(0.0), z.max(0.0));
-            }
-        }
-    }
-    // Each layer's weights applied to its inputs' intervals (zero beyond their reach).
-    let through = |w: f32, (a, b): (f64, f64)| {
-        let w = f64::from(w);
-        if w >= 0.0 {
-            (w * a, w * b)
-        } else {
-            (w * b, w * a)
-        }
-    };
-    for (l, &(w, out, inp, k)) in layers.iter().enumerate().skip(1) {
-        let (below, below_side) = (r, side);
-        (r, side) = (reach(l), 2 * reach(l) as usize + 1);
-        let h = halves[l];
-        let (mut nlo, mut nhi) = (vec![0f64; out * side * side], vec![0f64; out * side * side]);
-        for o in 0..out {
-            for dy in -r..=r {
-                for dx in -r..=r {
-                    let (mut a, mut b) = (0f64, 0f64);
-                    for c in 0..inp {
-                        for ky in 0..k {
-                            let ey = dy + ky as i64 - h;
-                            for kx in 0..k {
-                                let ex = dx + kx as i64 - h;
-                                if ey.abs() > below || ex.abs() > below {
-                                    continue;
-                                }
-                                let j = (c * below_side + (ey + below) as usize) * below_side
-                                    + (ex + below) as usize;
-                                let (p, q) =
-                                    through(w[((o * inp + c) * k + ky) * k + kx], (lo[j], hi[j]));
-                                (a, b) = (a + p, b + q);
-                            }
-                        }
-                    }
-                    let i = (o * side + (dy + r) as usize) * side + (dx + r) as usize;
-                    (nlo[i], nhi[i]) = (a.min(0.0), b.max(0.0));
-                }
-            }
-        }
-        (lo, hi) = (nlo, nhi);
-    }
-    debug_assert_eq!(r, REACH_OUT);
-    // The 1 × 1 output layer (no ReLU).
-    let out_w = net.output_weights();
-    let mut resp = Response {
-        lo: vec![0f64; RSIDE * RSIDE],
-        hi: vec![0f64; RSIDE * RSIDE],
-    };
-    for i in 0..RSIDE * RSIDE {
-        let (mut a, mut b) = (0f64, 0f64);
-        for (c, &w) in out_w.iter().enumerate() {
-            let (p, q) = through(w, (lo[c * RSIDE * RSIDE + i], hi[c * RSIDE * RSIDE + i]));
-            (a, b) = (a + p, b + q);
-        }
-        // Slack for the f32 weights summed here and the canvas's divisions.
-        let slack = (b - a) * 1e-5;
-        (resp.lo[i], resp.hi[i]) = (a - slack, b + slack);
-    }
-    resp
 }
 
 /// The absolute network's output at every target region of a `rows × cols` map on
@@ -369,39 +200,68 @@ impl Tracker {
     /// A move changed feature map `feature` at `region` by `change` (scaled units, any
     /// sign): every output it reaches may have moved, and none is exact any more.
     pub fn changed(&mut self, cert: &Certifier, feature: usize, region: usize, change: f64) {
-        let (zr, zc) = ((region / self.cols) as i64, (region % self.cols) as i64);
-        let resp = &cert.resp[feature];
-        let (growth, size) = (&cert.growth[feature], change.abs());
-        // A unit change's range, scaled: a decrease swaps its ends.
-        let (lo_t, hi_t) = if change >= 0.0 {
-            (&resp.lo, &resp.hi)
-        } else {
-            (&resp.hi, &resp.lo)
-        };
-        let r0 = (zr - REACH_OUT).max(0) as usize;
-        let r1 = ((zr + REACH_OUT + 1) as usize).min(self.rows);
-        let c0 = (zc - REACH_OUT).max(0) as usize;
-        let c1 = ((zc + REACH_OUT + 1) as usize).min(self.cols);
-        let n = c1 - c0;
-        for r in r0..r1 {
-            let i = (r as i64 - zr + REACH_OUT) as usize * RSIDE
-                + (c0 as i64 - zc + REACH_OUT) as usize;
-            let t = r * self.cols + c0;
-            // Rows cut to length first: no bounds checks in the loop.
-            let (lo, hi) = (&mut self.lo[t..][..n], &mut self.hi[t..][..n]);
-            for (((lo, hi), a), b) in lo
-                .iter_mut()
-                .zip(hi)
-                .zip(&lo_t[i..][..n])
-                .zip(&hi_t[i..][..n])
-            {
-                *lo += change * a;
-                *hi += change * b;
-            }
-            for (g, d) in self.growth[t..][..n].iter_mut().zip(&growth[i..][..n]) {
-                *g += size * d;
+        let tables = &cert.tables.single[feature];
+        self.add_change(tables, region, change, 0.0, change.abs());
+    }
+
+    /// A move's changes `(feature, region, change)`, as `features::apply_move` makes them:
+    /// the maps of a group of [`GROUPS`] changed at one region by the same amount (to the
+    /// maps' f32 rounding) are added through the group's table, the others one by one.
+    pub fn moved(&mut self, cert: &Certifier, changes: &[(usize, usize, f64)]) {
+        let mut rest = changes;
+        while let Some(&(_, region, c)) = rest.first() {
+            let here = rest.iter().take_while(|x| x.1 == region).count();
+            let (group, after) = rest.split_at(here);
+            rest = after;
+            let joint = GROUPS
+                .iter()
+                .position(|g| g.len() == group.len() && g.iter().zip(group).all(|(f, x)| *f == x.0))
+                .and_then(|k| cert.tables.groups.get(k));
+            // Each map's change is c + e with |e| ≤ `spread`: the group's range for c, widened
+            // by the absolute network's response to the residuals (`growth`: the residual's
+            // first-layer change moves every unit above by at most its absolute weights'
+            // share, which is what the growth table composes).
+            let spread = group.iter().map(|x| (x.2 - c).abs()).fold(0.0, f64::max);
+            match joint {
+                Some(tables) if c != 0.0 && spread <= c.abs() * 1e-3 => {
+                    let size = group.iter().map(|x| x.2.abs()).fold(0.0, f64::max);
+                    self.add_change(tables, region, c, spread, size);
+                }
+                _ => {
+                    for &(f, at, change) in group {
+                        self.changed(cert, f, at, change);
+                    }
+                }
             }
         }
+    }
+
+    /// Adds to every target a change at `region` reaches: `change` times the tables'
+    /// range (ends swapped for a decrease), widened by `widen` times their growth, and
+    /// `grow` times their growth to the rounding terms' growth. None is exact any more.
+    fn add_change(&mut self, tables: &Tables, region: usize, change: f64, widen: f64, grow: f64) {
+        let z = ((region / self.cols) as i64, (region % self.cols) as i64);
+        let (lo, hi, growth) = (&mut self.lo, &mut self.hi, &mut self.growth);
+        tables.each_run(
+            z,
+            (self.rows, self.cols),
+            change >= 0.0,
+            |t, lo_t, hi_t, g_t| {
+                let n = lo_t.len();
+                // Slices cut to length first: no bounds checks in the loops.
+                let (lo, hi, growth) =
+                    (&mut lo[t..][..n], &mut hi[t..][..n], &mut growth[t..][..n]);
+                for ((lo, a), g) in lo.iter_mut().zip(lo_t).zip(g_t) {
+                    *lo += change * a - widen * g;
+                }
+                for ((hi, b), g) in hi.iter_mut().zip(hi_t).zip(g_t) {
+                    *hi += change * b + widen * g;
+                }
+                for (gr, g) in growth.iter_mut().zip(g_t) {
+                    *gr += grow * g;
+                }
+            },
+        );
         self.exact.iter_mut().for_each(|e| *e = false);
     }
 
@@ -557,7 +417,9 @@ const _: () = assert!(PAD == 11 && OFF == 7);
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::policies::dqn::features::{RegionMaps, SUPPLY_0, SUPPLY_15, SUPPLY_30, Scaling};
+    use crate::policies::dqn::features::{
+        IDLE, MAIN_FEATURES, RegionMaps, SUPPLY_0, SUPPLY_15, SUPPLY_30, Scaling,
+    };
     use movi_models::qnet::{Config, QModel};
 
     #[test]
@@ -597,77 +459,231 @@ mod tests {
         }
     }
 
-    #[test]
-    fn a_moves_bound_covers_the_change_of_every_target() {
-        let (rows, cols) = (29usize, 6usize);
-        let model = QModel::new(&Config::default(), 3, "test").unwrap();
-        let cert = Certifier::new(&model.net).unwrap();
+    /// A tracker whose targets are all exact at `base`.
+    fn fresh(rows: usize, cols: usize, base: Vec<f32>) -> Tracker {
+        let n = rows * cols;
+        Tracker {
+            rows,
+            cols,
+            base,
+            exact: vec![true; n],
+            lo: vec![0.0; n],
+            hi: vec![0.0; n],
+            growth: vec![0.0; n],
+            abs0: vec![0.0; n],
+            err0: vec![0.0; n],
+            passes: 0,
+            buffers: PassBuffers::default(),
+        }
+    }
+
+    /// Applies `steps` (each a move's changes: feature, region, raw count) to a `rows ×
+    /// cols` map scaled by `scaling`, adding each step to the bounds through
+    /// [`Tracker::moved`] (or change by change), and checks after every step that each
+    /// target's true change lies within its range and the absolute network's growth within
+    /// the rounding terms'. Returns the tracker and the last step's true changes.
+    fn check_bounds(
+        (rows, cols): (usize, usize),
+        scaling: Scaling,
+        cert: &Certifier,
+        steps: &[&[(usize, usize, f32)]],
+        by_move: bool,
+    ) -> (Tracker, Vec<f64>) {
         let raw: [Vec<f32>; MAIN_FEATURES] =
             std::array::from_fn(|f| (0..rows * cols).map(|i| ((i * 5 + f) % 9) as f32).collect());
-        let mut maps = RegionMaps::new(raw, &vec![true; rows * cols], Scaling::Mean);
+        let mut maps = RegionMaps::new(raw, &vec![true; rows * cols], scaling);
         let mut canvas = Canvas::build(&maps, rows, cols);
         let (h, w) = (canvas.h, canvas.w);
         let before = cert
             .net
             .patch(&canvas.data, (h, w), (OFF, rows + OFF), (OFF, cols + OFF));
-        let abs_before = abs_outputs(&cert, &canvas, rows, cols);
-        let mut t = Tracker {
-            rows,
-            cols,
-            base: before.clone(),
-            exact: vec![true; rows * cols],
-            lo: vec![0.0; rows * cols],
-            hi: vec![0.0; rows * cols],
-            growth: vec![0.0; rows * cols],
-            abs0: vec![0.0; rows * cols],
-            err0: vec![0.0; rows * cols],
-            passes: 0,
-            buffers: PassBuffers::default(),
-        };
+        let abs_before = abs_outputs(cert, &canvas, rows, cols);
+        let mut t = fresh(rows, cols, before.clone());
         let mut moved = 0;
-        // Decreases and increases (a decrease swaps a range's ends), checked after each.
-        for (f, region, n) in [
-            (SUPPLY_0, 40, -1.0),
-            (SUPPLY_30, 40, -1.0),
-            (SUPPLY_30, 52, 1.0),
-            (SUPPLY_15, 100, 1.0),
-            (SUPPLY_0, 7, -1.0),
-            (SUPPLY_0, 150, 1.0),
-        ] {
-            let old = maps.maps[f][region];
-            maps.add(f, region, n);
-            t.changed(
-                &cert,
-                f,
-                region,
-                f64::from(maps.maps[f][region]) - f64::from(old),
-            );
-            canvas.refill(&maps, rows, cols, f);
+        let mut last = Vec::new();
+        for step in steps {
+            let mut changes = Vec::new();
+            for &(f, region, n) in *step {
+                let old = maps.maps[f][region];
+                maps.add(f, region, n);
+                changes.push((f, region, f64::from(maps.maps[f][region]) - f64::from(old)));
+                canvas.refill(&maps, rows, cols, f);
+            }
+            if by_move {
+                t.moved(cert, &changes);
+            } else {
+                for (f, region, change) in changes {
+                    t.changed(cert, f, region, change);
+                }
+            }
             assert!(t.exact.iter().all(|e| !e));
             let after = cert
                 .net
                 .patch(&canvas.data, (h, w), (OFF, rows + OFF), (OFF, cols + OFF));
             for i in 0..rows * cols {
                 let change = f64::from(after[i]) - f64::from(before[i]);
-                // Rounding of the two evaluations: far below the bounds here.
+                // Rounding of the two evaluations (a few of the outputs' ulps).
+                let tol = 1e-5 + 1e-6 * f64::from(before[i].abs());
                 assert!(
-                    t.lo[i] - 1e-5 <= change && change <= t.hi[i] + 1e-5,
+                    t.lo[i] - tol <= change && change <= t.hi[i] + tol,
                     "target {i}: {change} outside [{}, {}]",
                     t.lo[i],
                     t.hi[i]
                 );
                 moved += usize::from(change != 0.0);
             }
-            // The rounding bounds' growth covers the absolute network's.
-            for (i, (a, b)) in abs_outputs(&cert, &canvas, rows, cols)
+            last = (0..rows * cols)
+                .map(|i| f64::from(after[i]) - f64::from(before[i]))
+                .collect();
+            // The rounding bounds' growth covers the absolute network's (on canvases whose
+            // own f32 rounding the bounds allow for apart, `CANVAS_ROUNDING`).
+            for (i, (a, b)) in abs_outputs(cert, &canvas, rows, cols)
                 .iter()
                 .zip(&abs_before)
                 .enumerate()
             {
-                let g = t.growth[i];
+                let g = t.growth[i] + CANVAS_ROUNDING * (a + b);
                 assert!(a - b <= g, "target {i}: grew {} > {g}", a - b);
             }
         }
         assert!(moved > 0, "the change reached no target");
+        (t, last)
+    }
+
+    #[test]
+    fn a_moves_bound_covers_the_change_of_every_target() {
+        let model = QModel::new(&Config::default(), 3, "test").unwrap();
+        let cert = Certifier::new(&model.net, 6, false).unwrap();
+        // Decreases and increases (a decrease swaps a range's ends), checked after each.
+        let steps: Vec<&[(usize, usize, f32)]> = vec![
+            &[(SUPPLY_0, 40, -1.0)],
+            &[(SUPPLY_30, 40, -1.0)],
+            &[(SUPPLY_30, 52, 1.0)],
+            &[(SUPPLY_15, 100, 1.0)],
+            &[(SUPPLY_0, 7, -1.0)],
+            &[(SUPPLY_0, 150, 1.0)],
+        ];
+        check_bounds((29, 6), Scaling::Mean, &cert, &steps, false);
+    }
+
+    /// On a network whose weights are all positive and whose units never clip, a change's
+    /// range is exact at one end (ten vehicles, so that the outputs' f32 rounding is small
+    /// beside it) (every unit moves with the input, ReLUs included): a
+    /// group's table must give the true change of all its maps together, so a wrong
+    /// table, a missing map or a wrong sign shows.
+    #[test]
+    fn a_groups_range_is_the_true_change_where_no_unit_clips() {
+        let model = QModel::new(&Config::default(), 3, "test").unwrap();
+        let positive: Vec<_> = model
+            .weights()
+            .unwrap()
+            .into_iter()
+            .map(|(name, dims, w)| {
+                let w = if name.ends_with("bias") {
+                    vec![1.0; w.len()]
+                } else {
+                    w.iter().map(|v| v.abs()).collect()
+                };
+                (name, dims, w)
+            })
+            .collect();
+        model.set_weights(&positive).unwrap();
+        let leave = [
+            (SUPPLY_0, 40, -10.0),
+            (SUPPLY_15, 40, -10.0),
+            (SUPPLY_30, 40, -10.0),
+            (IDLE, 40, -10.0),
+        ];
+        let arrive = [(SUPPLY_15, 47, 10.0), (SUPPLY_30, 47, 10.0)];
+        for (rows, cols) in [(29, 6), (12, 30)] {
+            let cert = Certifier::new(&model.net, cols, true).unwrap();
+            for (step, up) in [(&leave[..], false), (&arrive[..], true)] {
+                let (t, change) =
+                    check_bounds((rows, cols), Scaling::Fixed(100.0), &cert, &[step], true);
+                let mut reached = 0;
+                for (i, c) in change.iter().enumerate() {
+                    let end = if up { t.hi[i] } else { t.lo[i] };
+                    assert!(
+                        (c - end).abs() <= 1e-2 * end.abs() + 1e-4,
+                        "target {i}: {c} against {end}"
+                    );
+                    reached += usize::from(*c != 0.0);
+                }
+                assert!(reached > 0);
+            }
+        }
+    }
+
+    /// Whole moves (four maps where a vehicle leaves, two where it arrives within 15
+    /// minutes, one beyond) through the groups' tables, on a narrow map (tables by source
+    /// column) and a wide one (by offset), under fixed scaling (every map changes by the
+    /// same amount: the groups' tables) and mean scaling (each by its own: map by map).
+    #[test]
+    fn whole_moves_bounds_cover_every_targets_change_narrow_or_wide_grouped_or_not() {
+        let model = QModel::new(&Config::default(), 3, "test").unwrap();
+        let leave = |r| {
+            [
+                (SUPPLY_0, r, -1.0),
+                (SUPPLY_15, r, -1.0),
+                (SUPPLY_30, r, -1.0),
+                (IDLE, r, -1.0),
+            ]
+        };
+        for (rows, cols) in [(29, 6), (12, 30)] {
+            let (a, b, c, d) = (40, 47, 100, 95);
+            let m1 = [&leave(a)[..], &[(SUPPLY_15, b, 1.0), (SUPPLY_30, b, 1.0)]].concat();
+            let m2 = [&leave(c)[..], &[(SUPPLY_30, d, 1.0)]].concat();
+            let m3 = [&leave(b)[..], &[(SUPPLY_15, a, 1.0), (SUPPLY_30, a, 1.0)]].concat();
+            let steps: Vec<&[(usize, usize, f32)]> = vec![&m1, &m2, &m3];
+            let grouped = Certifier::new(&model.net, cols, true).unwrap();
+            let single = Certifier::new(&model.net, cols, false).unwrap();
+            let scaling = Scaling::Fixed(100.0);
+            let (joint, _) = check_bounds((rows, cols), scaling, &grouped, &steps, true);
+            let (apart, _) = check_bounds((rows, cols), scaling, &single, &steps, true);
+            check_bounds((rows, cols), Scaling::Mean, &grouped, &steps, true);
+            // The groups' ranges are the narrower (the first layer sums a group's change
+            // with its signs before the ReLUs widen it).
+            let width = |t: &Tracker| t.hi.iter().zip(&t.lo).map(|(h, l)| h - l).sum::<f64>();
+            assert!(
+                width(&joint) < 0.95 * width(&apart),
+                "{} against {}",
+                width(&joint),
+                width(&apart)
+            );
+        }
+    }
+
+    /// A narrow map's tables laid out by source column give the bounds the tables by
+    /// offset give, bit for bit.
+    #[test]
+    fn tables_by_column_add_what_tables_by_offset_add() {
+        let model = QModel::new(&Config::default(), 5, "test").unwrap();
+        let narrow = Certifier::new(&model.net, 6, true).unwrap();
+        let by_offset = Certifier::new(&model.net, REACH_OUT as usize + 2, true).unwrap();
+        let mut a = fresh(29, 6, vec![0.0; 29 * 6]);
+        let mut b = fresh(29, 6, vec![0.0; 29 * 6]);
+        for (f, region, change) in [
+            (SUPPLY_0, 0, -0.01),
+            (IDLE, 173, 0.02),
+            (SUPPLY_15, 90, -0.03),
+        ] {
+            a.changed(&narrow, f, region, change);
+            b.changed(&by_offset, f, region, change);
+        }
+        let moves = [
+            (SUPPLY_0, 60, -0.01),
+            (SUPPLY_15, 60, -0.01),
+            (SUPPLY_30, 60, -0.01),
+            (IDLE, 60, -0.01),
+            (SUPPLY_15, 5, 0.01),
+            (SUPPLY_30, 5, 0.01),
+        ];
+        a.moved(&narrow, &moves);
+        b.moved(&by_offset, &moves);
+        assert_eq!((&a.lo, &a.hi, &a.growth), (&b.lo, &b.hi, &b.growth));
+        assert!(
+            a.hi.iter().all(|h| *h > 0.0),
+            "every target of the narrow map is within reach"
+        );
     }
 }

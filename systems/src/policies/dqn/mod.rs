@@ -469,7 +469,10 @@ impl Dqn {
         let certifier = match (bounded, &self.brain, self.certifier.take()) {
             (false, _, _) => None,
             (true, Brain::Fixed(_), Some(c)) => Some(c),
-            (true, _, _) => Some(exact::Certifier::new(&model.net).map_err(|e| fail(e.into()))?),
+            (true, brain, _) => Some(
+                exact::Certifier::new(&model.net, layout.cols, matches!(brain, Brain::Fixed(_)))
+                    .map_err(|e| fail(e.into()))?,
+            ),
         };
         let mut tracker: Option<exact::Tracker> = None;
         // Under the bounds the canvas is refilled only where something reads it: `None`
@@ -663,6 +666,9 @@ impl Dqn {
             if certifier.is_some() {
                 canvas_current = Some(((0, 0), (0, 0)));
             }
+            // At most six changes: four where it leaves, two where it arrives.
+            let mut changes = [(0, 0, 0f64); 6];
+            let mut n = 0;
             features::apply_move(
                 &mut maps,
                 layout,
@@ -670,11 +676,13 @@ impl Dqn {
                 target,
                 factor,
                 |f, at, change| {
-                    if let (Some(tr), Some(cert)) = (tracker.as_mut(), certifier.as_ref()) {
-                        tr.changed(cert, f, at, change);
-                    }
+                    changes[n] = (f, at, change);
+                    n += 1;
                 },
             );
+            if let (Some(tr), Some(cert)) = (tracker.as_mut(), certifier.as_ref()) {
+                tr.moved(cert, &changes[..n]);
+            }
             if certifier.is_some() {
                 continue;
             }

@@ -1,0 +1,333 @@
+//! How far a change of the maps at one region can move each output: the tables the
+//! exact mode's bounds are built from, once per network.
+//!
+//! A move changes several maps at once where the vehicle leaves (supply now, in 15 and in
+//! 30 minutes, idle: −1 each) and where it arrives within 15 minutes (supply in 15 and in
+//! 30 minutes: +1 each). Each such group has its own table besides the single maps': the
+//! first layer is linear, so the group's change is summed there with its signs before the
+//! intervals widen at the ReLUs above — a sixth narrower than the sum of its maps' ranges
+//! where the vehicle leaves — and a move adds two tables instead of six.
+//!
+//! On a map narrow enough that every column is within reach of every other (the synthetic
+//! city is 6 regions wide), each table is also laid out per source column as whole rows
+//! of targets, so that a change adds to one contiguous run of targets rather than a short
+//! run per row.
+
+use super::{REACH_OUT, RSIDE};
+use crate::policies::dqn::features::{IDLE, MAIN_FEATURES, SUPPLY_0, SUPPLY_15, SUPPLY_30};
+use movi_models::qnet::{MAIN_PLANES, WindowNet};
+use movi_models::qwindow::RECEPTIVE;
+
+/// The maps a move changes together at one region, in the order `features::apply_move`
+/// changes them: where a vehicle leaves, and where it arrives within 15 minutes.
+pub(super) const GROUPS: [&[usize]; 2] = [
+    &[SUPPLY_0, SUPPLY_15, SUPPLY_30, IDLE],
+    &[SUPPLY_15, SUPPLY_30],
+];
+
+/// One table of a change's effect by target, as [`Response`] and the growth tables hold
+/// it (by offset, `RSIDE` × `RSIDE`), and on a narrow map also per source column.
+#[derive(Debug, Clone)]
+pub(super) struct Table {
+    by_offset: Vec<f64>,
+    /// `[source column][(row offset + REACH_OUT) · cols + target column]`, where the map
+    /// is at most `REACH_OUT + 1` columns wide; else empty.
+    by_column: Vec<Vec<f64>>,
+}
+
+impl Table {
+    fn new(by_offset: Vec<f64>, cols: usize) -> Self {
+        let narrow = cols as i64 <= REACH_OUT + 1;
+        let by_column = if narrow {
+            (0..cols as i64)
+                .map(|zc| {
+                    let mut t = Vec::with_capacity(RSIDE * cols);
+                    for dy in 0..RSIDE {
+                        for c in 0..cols as i64 {
+                            t.push(by_offset[dy * RSIDE + (c - zc + REACH_OUT) as usize]);
+                        }
+                    }
+                    t
+                })
+                .collect()
+        } else {
+            Vec::new()
+        };
+        Table {
+            by_offset,
+            by_column,
+        }
+    }
+
+    /// The table's values along target row `r` (of a `cols`-wide map), columns
+    /// `c0..c0 + n`, for a change at region `(zr, zc)` (the row within reach).
+    fn row(&self, (zr, zc): (i64, i64), r: usize, c0: usize, n: usize) -> &[f64] {
+        let dy = (r as i64 - zr + REACH_OUT) as usize;
+        &self.by_offset[dy * RSIDE + (c0 as i64 - zc + REACH_OUT) as usize..][..n]
+    }
+}
+
+/// A change's three tables: its range's ends and the absolute network's growth.
+#[derive(Debug, Clone)]
+pub(super) struct Tables {
+    pub(super) lo: Table,
+    pub(super) hi: Table,
+    pub(super) growth: Table,
+}
+
+impl Tables {
+    fn new(resp: Response, growth: Vec<f64>, cols: usize) -> Self {
+        Tables {
+            lo: Table::new(resp.lo, cols),
+            hi: Table::new(resp.hi, cols),
+            growth: Table::new(growth, cols),
+        }
+    }
+
+    /// For each target within reach of region `(zr, zc)` of a `rows × cols` map, calls
+    /// `add(first target, lo, hi, growth)` with the tables' values over a run of targets
+    /// (whole rows at once on a narrow map); a decrease (`up` false) swaps the range's
+    /// ends.
+    pub(super) fn each_run(
+        &self,
+        (zr, zc): (i64, i64),
+        (rows, cols): (usize, usize),
+        up: bool,
+        mut add: impl FnMut(usize, &[f64], &[f64], &[f64]),
+    ) {
+        let (lo, hi) = if up {
+            (&self.lo, &self.hi)
+        } else {
+            (&self.hi, &self.lo)
+        };
+        let r0 = (zr - REACH_OUT).max(0) as usize;
+        let r1 = ((zr + REACH_OUT + 1) as usize).min(rows);
+        if !self.growth.by_column.is_empty() {
+            let (i, n) = (
+                (r0 as i64 - zr + REACH_OUT) as usize * cols,
+                (r1 - r0) * cols,
+            );
+            let col = zc as usize;
+            add(
+                r0 * cols,
+                &lo.by_column[col][i..][..n],
+                &hi.by_column[col][i..][..n],
+                &self.growth.by_column[col][i..][..n],
+            );
+            return;
+        }
+        let c0 = (zc - REACH_OUT).max(0) as usize;
+        let c1 = ((zc + REACH_OUT + 1) as usize).min(cols);
+        let n = c1 - c0;
+        for r in r0..r1 {
+            add(
+                r * cols + c0,
+                lo.row((zr, zc), r, c0, n),
+                hi.row((zr, zc), r, c0, n),
+                self.growth.row((zr, zc), r, c0, n),
+            );
+        }
+    }
+}
+
+/// Every table of one network for a map `cols` wide: per feature map, and per group of
+/// [`GROUPS`] (where asked for).
+#[derive(Debug, Clone)]
+pub(super) struct Responses {
+    pub(super) single: [Tables; MAIN_FEATURES],
+    /// Empty unless built with groups.
+    pub(super) groups: Vec<Tables>,
+}
+
+impl Responses {
+    /// The tables of `net` (`kernel` its composed absolute kernel) for a map `cols` wide,
+    /// with the groups' if `groups`.
+    pub(super) fn new(net: &WindowNet, kernel: &[f32], cols: usize, groups: bool) -> Self {
+        let tables = |features: &[usize]| {
+            Tables::new(
+                response(net, features),
+                growth_response(kernel, features),
+                cols,
+            )
+        };
+        Responses {
+            single: std::array::from_fn(|f| tables(&[f])),
+            groups: if groups {
+                GROUPS.iter().map(|g| tables(g)).collect()
+            } else {
+                Vec::new()
+            },
+        }
+    }
+}
+
+/// How far every output can move per unit change (+1) of some feature maps at one region.
+#[derive(Debug, Clone)]
+pub(super) struct Response {
+    /// The change's lower bound per output, by its offset from the region (`RSIDE` ×
+    /// `RSIDE`, row-major); never positive.
+    pub(super) lo: Vec<f64>,
+    /// Its upper bound; never negative.
+    pub(super) hi: Vec<f64>,
+}
+
+/// How much canvas plane `plane` changes at offset `(ey, ex)` from a region whose map
+/// changed by one unit: its crop there, its 15 × 15 and 30 × 30 averages over their boxes.
+fn unit_change(plane: usize, ey: i64, ex: i64) -> f64 {
+    match plane / MAIN_FEATURES {
+        0 => f64::from(u8::from(ey == 0 && ex == 0)),
+        1 => f64::from(u8::from(ey.abs() <= 7 && ex.abs() <= 7)) / 225.0,
+        _ => {
+            f64::from(u8::from(
+                (-14..=15).contains(&ey) && (-14..=15).contains(&ex),
+            )) / 900.0
+        }
+    }
+}
+
+/// `Σ w(plane, ky, kx) · unit_change(plane, dy + ky − k/2, dx + kx − k/2)` over `planes`
+/// and a `k × k` kernel: how much an output centred at offset `(dy, dx)` from a region
+/// moves when that region's map changes by one unit, through the weights `w`.
+fn through_unit_change(
+    planes: &[usize],
+    k: usize,
+    (dy, dx): (i64, i64),
+    w: impl Fn(usize, usize, usize) -> f32,
+) -> f64 {
+    let h = (k / 2) as i64;
+    let mut s = 0f64;
+    for &p in planes {
+        for ky in 0..k {
+            for kx in 0..k {
+                let u = unit_change(p, dy + ky as i64 - h, dx + kx as i64 - h);
+                if u != 0.0 {
+                    s += f64::from(w(p, ky, kx)) * u;
+                }
+            }
+        }
+    }
+    s
+}
+
+/// The canvas planes of feature maps `features` (their crops and averages).
+fn planes_of(features: &[usize]) -> Vec<usize> {
+    (0..MAIN_PLANES.len())
+        .filter(|p| features.contains(&(p % MAIN_FEATURES)))
+        .collect()
+}
+
+/// How much a unit change of feature maps `features` at one region can raise the absolute
+/// network's output, by the output's offset from the region (`RSIDE` × `RSIDE`): the
+/// absolute network is linear in |x| through the composed absolute kernel `G`
+/// (`kernel`, 15 × 9 × 9), so a change Δ raises it by at most `G ⊛ |Δ|`.
+pub(super) fn growth_response(kernel: &[f32], features: &[usize]) -> Vec<f64> {
+    let planes = planes_of(features);
+    let mut out = vec![0f64; RSIDE * RSIDE];
+    for dy in -REACH_OUT..=REACH_OUT {
+        for dx in -REACH_OUT..=REACH_OUT {
+            let s = through_unit_change(&planes, RECEPTIVE, (dy, dx), |p, jy, jx| {
+                kernel[(p * RECEPTIVE + jy) * RECEPTIVE + jx]
+            });
+            // Slack for the f32 kernel's own rounding.
+            out[(dy + REACH_OUT) as usize * RSIDE + (dx + REACH_OUT) as usize] = s * (1.0 + 1e-5);
+        }
+    }
+    out
+}
+
+/// The [`Response`] to a unit change of feature maps `features` together, layer by layer
+/// as intervals. The first layer is
+/// linear, so its change is computed with its signs (a constant change over a 30 × 30 box
+/// moves a first-layer unit by the constant times the signed sum of its kernel). ReLU
+/// moves a unit in the direction of its input's change and by at most as much, so a unit
+/// whose input moves within `[a, b]` moves within `[min(a, 0), max(b, 0)]`, whatever its
+/// value; each layer above sums its inputs' intervals through its signed weights. The
+/// interval's width is the composed absolute weights' bound on the change's size, but it
+/// is not centred on zero: a value's range is half as wide as `±` that bound.
+pub(super) fn response(net: &WindowNet, features: &[usize]) -> Response {
+    let layers: Vec<(&[f32], usize, usize, usize)> = net.hidden_layers().collect();
+    let halves: Vec<i64> = layers.iter().map(|l| (l.3 / 2) as i64).collect();
+    // How far from the changed region a layer's units can change: the output's reach,
+    // less the kernels above it.
+    let reach = |l: usize| REACH_OUT - halves[l + 1..].iter().sum::<i64>();
+    let planes = planes_of(features);
+    // In f64: summed in f32 the intervals' own rounding (hundreds of terms per element,
+    // three layers) could exceed the slack below.
+    let (w1, out1, in1, k1) = layers[0];
+    let mut r = reach(0);
+    let mut side = 2 * r as usize + 1;
+    let (mut lo, mut hi) = (
+        vec![0f64; out1 * side * side],
+        vec![0f64; out1 * side * side],
+    );
+    for o in 0..out1 {
+        for dy in -r..=r {
+            for dx in -r..=r {
+                let z = through_unit_change(&planes, k1, (dy, dx), |p, ky, kx| {
+                    w1[((o * in1 + p) * k1 + ky) * k1 + kx]
+                });
+                let i = (o * side + (dy + r) as usize) * side + (dx + r) as usize;
+                (lo[i], hi[i]) = (z.min(0.0), z.max(0.0));
+            }
+        }
+    }
+    // Each layer's weights applied to its inputs' intervals (zero beyond their reach).
+    let through = |w: f32, (a, b): (f64, f64)| {
+        let w = f64::from(w);
+        if w >= 0.0 {
+            (w * a, w * b)
+        } else {
+            (w * b, w * a)
+        }
+    };
+    for (l, &(w, out, inp, k)) in layers.iter().enumerate().skip(1) {
+        let (below, below_side) = (r, side);
+        (r, side) = (reach(l), 2 * reach(l) as usize + 1);
+        let h = halves[l];
+        let (mut nlo, mut nhi) = (vec![0f64; out * side * side], vec![0f64; out * side * side]);
+        for o in 0..out {
+            for dy in -r..=r {
+                for dx in -r..=r {
+                    let (mut a, mut b) = (0f64, 0f64);
+                    for c in 0..inp {
+                        for ky in 0..k {
+                            let ey = dy + ky as i64 - h;
+                            for kx in 0..k {
+                                let ex = dx + kx as i64 - h;
+                                if ey.abs() > below || ex.abs() > below {
+                                    continue;
+                                }
+                                let j = (c * below_side + (ey + below) as usize) * below_side
+                                    + (ex + below) as usize;
+                                let (p, q) =
+                                    through(w[((o * inp + c) * k + ky) * k + kx], (lo[j], hi[j]));
+                                (a, b) = (a + p, b + q);
+                            }
+                        }
+                    }
+                    let i = (o * side + (dy + r) as usize) * side + (dx + r) as usize;
+                    (nlo[i], nhi[i]) = (a.min(0.0), b.max(0.0));
+                }
+            }
+        }
+        (lo, hi) = (nlo, nhi);
+    }
+    debug_assert_eq!(r, REACH_OUT);
+    // The 1 × 1 output layer (no ReLU).
+    let out_w = net.output_weights();
+    let mut resp = Response {
+        lo: vec![0f64; RSIDE * RSIDE],
+        hi: vec![0f64; RSIDE * RSIDE],
+    };
+    for i in 0..RSIDE * RSIDE {
+        let (mut a, mut b) = (0f64, 0f64);
+        for (c, &w) in out_w.iter().enumerate() {
+            let (p, q) = through(w, (lo[c * RSIDE * RSIDE + i], hi[c * RSIDE * RSIDE + i]));
+            (a, b) = (a + p, b + q);
+        }
+        // Slack for the f32 weights summed here and the canvas's divisions.
+        let slack = (b - a) * 1e-5;
+        (resp.lo[i], resp.hi[i]) = (a - slack, b + slack);
+    }
+    resp
+}
