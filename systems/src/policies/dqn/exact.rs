@@ -165,6 +165,8 @@ pub struct Tracker {
     pub passes: u64,
     /// Their memory, reused from pass to pass.
     buffers: PassBuffers,
+    /// [`Tracker::certify`]'s bounds by action, reused from decision to decision.
+    bounds: Vec<(f64, f64)>,
 }
 
 impl Tracker {
@@ -194,6 +196,7 @@ impl Tracker {
             err0,
             passes: 0,
             buffers: PassBuffers::default(),
+            bounds: Vec::new(),
         }
     }
 
@@ -290,14 +293,17 @@ impl Tracker {
     /// contenders is the pick among all (ties included: those left out are strictly lower),
     /// and an exact pass needs only their targets.
     pub fn certify(
-        &self,
+        &mut self,
         cert: &Certifier,
         layout: &RegionLayout,
         region: usize,
         legal: &[usize],
         aux: &[f32; ACTIONS],
     ) -> Verdict {
-        let mut bounds = [(0f64, 0f64); ACTIONS];
+        // By action; only the legal ones are written and read (a fresh array per decision
+        // was a 3.6 kB memset each).
+        let mut bounds = std::mem::take(&mut self.bounds);
+        bounds.resize(ACTIONS, (0.0, 0.0));
         // Only the move with the highest lower bound can be settled as the best.
         let mut best: Option<(usize, f64)> = None;
         for &a in legal {
@@ -310,12 +316,14 @@ impl Tracker {
                 best = Some((a, l));
             }
         }
-        match best {
+        let verdict = match best {
             Some((b, _)) if legal.iter().all(|&a| a == b || bounds[a].1 < bounds[b].0) => {
                 Verdict::Settled(b)
             }
             _ => Verdict::Contenders(can_be_best(legal, &bounds)),
-        }
+        };
+        self.bounds = bounds;
+        verdict
     }
 
     /// The targets an exact pass for the `legal` moves from `region` recomputes (every
@@ -474,6 +482,7 @@ mod tests {
             err0: vec![0.0; n],
             passes: 0,
             buffers: PassBuffers::default(),
+            bounds: Vec::new(),
         }
     }
 

@@ -131,10 +131,18 @@ pub fn raw_maps(regions: &RegionGrid, obs: &FleetObservation<'_>) -> [Vec<f32>; 
             }
         }
     }
-    // The paper's idle map: every idle vehicle, deciding now or not.
+    // The paper's idle map: every idle vehicle, deciding now or not. A view's cell is its
+    // position's on the observation's grid: where that is the regions' grid, the region
+    // follows from the cell (`region_of` is the same lookup from the position).
+    let same_grid = *obs.grid == regions.cells;
     for v in obs.vehicles {
         if v.state == VehicleStateKind::Idle {
-            raw[IDLE][regions.region_of(v.pos) as usize] += 1.0;
+            let r = if same_grid {
+                regions.region_of_cell(v.cell)
+            } else {
+                regions.region_of(v.pos)
+            };
+            raw[IDLE][r as usize] += 1.0;
         }
     }
     raw
@@ -255,7 +263,7 @@ struct Scratch {
     /// Row spans and column runs of the 15 × 15 and the 30 × 30 boxes.
     rows: [Vec<Span>; 2],
     cols: [Vec<Run>; 2],
-    quotients: Vec<f32>,
+    quotients: Vec<f64>,
 }
 
 /// A box's clamped bounds along one axis, `start..end`.
@@ -302,31 +310,40 @@ impl Sat {
     /// clamped boxes, [`runs`]). Positions whose boxes clamp alike get the same value,
     /// computed once: the canvas is mostly padding around a small map (the synthetic city
     /// is 6 regions wide on a canvas of 28 columns), where whole runs of columns, and whole
-    /// rows, clamp to the same box. A row's quotients are computed before any is written,
-    /// so that its divisions overlap (one after another, each waited on the last's latency).
+    /// rows, clamp to the same box. Every distinct box's sum is taken first and all of
+    /// them divided in one loop, which the compiler vectorises: the same f64 divisions,
+    /// four to an instruction (one at a time they were most of a refill).
     fn fill_averages(
         &self,
         plane: &mut [f32],
         (start, stride): (usize, usize),
         (rows, cols): (&[Span], &[Run]),
         area: f64,
-        quotients: &mut Vec<f32>,
+        quotients: &mut Vec<f64>,
     ) {
         let n = cols.last().map_or(0, |run| run.end);
+        let repeats = |k: usize| k > 0 && rows[k - 1] == rows[k];
         quotients.clear();
-        quotients.resize(cols.len(), 0.0);
         for (k, row) in rows.iter().enumerate() {
+            if !repeats(k) {
+                quotients.extend(cols.iter().map(|run| self.boxed(*row, run.span)));
+            }
+        }
+        for q in quotients.iter_mut() {
+            *q /= area;
+        }
+        let mut next = quotients.iter();
+        for k in 0..rows.len() {
             let i0 = start + k * stride;
-            if k > 0 && rows[k - 1] == *row {
+            if repeats(k) {
                 plane.copy_within(i0 - stride..i0 - stride + n, i0);
                 continue;
             }
-            for (q, run) in quotients.iter_mut().zip(cols) {
-                *q = (self.boxed(*row, run.span) / area) as f32;
-            }
             let out = &mut plane[i0..i0 + n];
-            for (q, run) in quotients.iter().zip(cols) {
-                out[run.start..run.end].fill(*q);
+            // `cols` first: a zip takes from its first iterator before finding the second
+            // empty.
+            for (run, q) in cols.iter().zip(next.by_ref()) {
+                out[run.start..run.end].fill(*q as f32);
             }
         }
     }
