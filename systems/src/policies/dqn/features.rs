@@ -286,12 +286,15 @@ impl Sat {
             sums.resize((rows + 1) * w, 0.0);
             self.w = w;
         }
-        // Row 0 and column 0 stay zero; every other entry is written below.
+        // Row 0 and column 0 stay zero; every other entry is written below (rows cut to
+        // length first: no bounds checks in the loop).
         for r in 0..rows {
+            let (above, below) = sums.split_at_mut((r + 1) * w);
+            let (above, row) = (&above[r * w + 1..][..cols], &mut below[1..w]);
             let mut run = 0f64;
-            for c in 0..cols {
-                run += map[r * cols + c] as f64;
-                sums[(r + 1) * w + c + 1] = sums[r * w + c + 1] + run;
+            for ((s, a), v) in row.iter_mut().zip(above).zip(&map[r * cols..][..cols]) {
+                run += f64::from(*v);
+                *s = a + run;
             }
         }
     }
@@ -382,9 +385,8 @@ impl Canvas {
             data: vec![0f32; MAIN_PLANES.len() * h * w],
             scratch: Scratch::default(),
         };
-        for f in 0..MAIN_FEATURES {
-            canvas.refill(maps, rows, cols, f);
-        }
+        let features: [usize; MAIN_FEATURES] = std::array::from_fn(|f| f);
+        canvas.refill_rect(maps, rows, cols, &features, (0, h), (0, w));
         canvas
     }
 
@@ -392,33 +394,33 @@ impl Canvas {
     /// same values [`Canvas::build`] gives, bit for bit.
     pub fn refill(&mut self, maps: &RegionMaps, rows: usize, cols: usize, f: usize) {
         let (h, w) = (self.h, self.w);
-        self.refill_rect(maps, rows, cols, f, (0, h), (0, w));
+        self.refill_rect(maps, rows, cols, &[f], (0, h), (0, w));
     }
 
-    /// [`Canvas::refill`] of the averages inside canvas rows `ys` and columns `xs` only
-    /// (the crop plane is copied whole); outside the rectangle the averages keep their old
-    /// values. The exact DQN reads a rectangle of the canvas after a move: refilling the
-    /// whole canvas for it was a fifth of an exact-mode day, mostly its divisions.
+    /// [`Canvas::refill`] of features `features`, their averages inside canvas rows `ys`
+    /// and columns `xs` only (the crop planes are copied whole); outside the rectangle the
+    /// averages keep their old values. The exact DQN reads a rectangle of the canvas
+    /// after a move: refilling the whole canvas for it was a fifth of an exact-mode day,
+    /// mostly its divisions. The boxes' clamped bounds are the same for every feature:
+    /// found once.
     pub fn refill_rect(
         &mut self,
         maps: &RegionMaps,
         rows: usize,
         cols: usize,
-        f: usize,
+        features: &[usize],
         (y0, y1): (usize, usize),
         (x0, x1): (usize, usize),
     ) {
         let (h, w) = (self.h, self.w);
         debug_assert!(y0 <= y1 && y1 <= h && x0 <= x1 && x1 <= w);
         let plane = h * w;
-        let m = &maps.maps[f];
         let Scratch {
             sat,
             rows: [rows15, rows30],
             cols: [cols15, cols30],
             quotients,
         } = &mut self.scratch;
-        sat.fill(m, rows, cols);
         // A box's clamped bounds depend on its row alone and its column alone.
         let clamp = |v: i64, len: usize| v.clamp(0, len as i64) as usize;
         let span = |y: usize, len: usize, before: i64, after: i64| -> (usize, usize) {
@@ -431,21 +433,25 @@ impl Canvas {
         rows15.extend((y0..y1).map(|y| span(y, rows, 7, 8)));
         rows30.clear();
         rows30.extend((y0..y1).map(|y| span(y, rows, 15, 15)));
-        let (crop, avg15, avg30) = {
-            let d = &mut self.data;
-            let (a, rest) = d.split_at_mut(MAIN_FEATURES * plane);
-            let (b, c) = rest.split_at_mut(MAIN_FEATURES * plane);
-            (
-                &mut a[f * plane..(f + 1) * plane],
-                &mut b[f * plane..(f + 1) * plane],
-                &mut c[f * plane..(f + 1) * plane],
-            )
-        };
         let at = (y0 * w + x0, w);
-        sat.fill_averages(avg15, at, (rows15, cols15), 225.0, quotients);
-        sat.fill_averages(avg30, at, (rows30, cols30), 900.0, quotients);
-        for r in 0..rows {
-            crop[(r + PAD) * w + PAD..][..cols].copy_from_slice(&m[r * cols..(r + 1) * cols]);
+        for &f in features {
+            let m = &maps.maps[f];
+            sat.fill(m, rows, cols);
+            let (crop, avg15, avg30) = {
+                let d = &mut self.data;
+                let (a, rest) = d.split_at_mut(MAIN_FEATURES * plane);
+                let (b, c) = rest.split_at_mut(MAIN_FEATURES * plane);
+                (
+                    &mut a[f * plane..(f + 1) * plane],
+                    &mut b[f * plane..(f + 1) * plane],
+                    &mut c[f * plane..(f + 1) * plane],
+                )
+            };
+            sat.fill_averages(avg15, at, (rows15, cols15), 225.0, quotients);
+            sat.fill_averages(avg30, at, (rows30, cols30), 900.0, quotients);
+            for r in 0..rows {
+                crop[(r + PAD) * w + PAD..][..cols].copy_from_slice(&m[r * cols..(r + 1) * cols]);
+            }
         }
     }
 
@@ -604,7 +610,7 @@ mod tests {
         maps.add(SUPPLY_15, 100, 1.0);
         let full = build_per_position(&maps, rows, cols);
         let (ys, xs) = ((9, 40), (3, 21));
-        canvas.refill_rect(&maps, rows, cols, SUPPLY_15, ys, xs);
+        canvas.refill_rect(&maps, rows, cols, &[SUPPLY_15], ys, xs);
         let (h, w) = (canvas.h, canvas.w);
         let mut inside_changed = 0;
         for p in 0..MAIN_PLANES.len() {

@@ -487,9 +487,8 @@ impl Dqn {
                 let rect: Rect = $rect;
                 if canvas_current.is_some_and(|c| !within(rect, c)) {
                     // Moves change the supply and idle maps, never the forecast.
-                    for f in features::MOVED_FEATURES {
-                        canvas.refill_rect(&maps, layout.rows, layout.cols, f, rect.0, rect.1);
-                    }
+                    let moved = &features::MOVED_FEATURES;
+                    canvas.refill_rect(&maps, layout.rows, layout.cols, moved, rect.0, rect.1);
                     canvas_current = Some(rect);
                 }
             };
