@@ -299,15 +299,6 @@ impl Sat {
         }
     }
 
-    /// The sum over rows `r0..r1` and columns `c0..c1` of the map (zero if empty).
-    fn boxed(&self, (r0, r1): Span, (c0, c1): Span) -> f64 {
-        if r0 >= r1 || c0 >= c1 {
-            return 0.0;
-        }
-        let at = |r: usize, c: usize| self.sums[r * self.w + c];
-        at(r1, c1) - at(r0, c1) - at(r1, c0) + at(r0, c0)
-    }
-
     /// Writes `box sum / area` into `plane` (row stride `stride`, from index `start`) for
     /// every pair of a row's clamped box and a run of columns' (`cols`: runs of equal
     /// clamped boxes, [`runs`]). Positions whose boxes clamp alike get the same value,
@@ -324,12 +315,31 @@ impl Sat {
         area: f64,
         quotients: &mut Vec<f64>,
     ) {
-        let n = cols.last().map_or(0, |run| run.end);
+        let Some(n) = cols.last().map(|run| run.end) else {
+            return;
+        };
         let repeats = |k: usize| k > 0 && rows[k - 1] == rows[k];
+        let distinct = (0..rows.len()).filter(|&k| !repeats(k)).count();
         quotients.clear();
-        for (k, row) in rows.iter().enumerate() {
-            if !repeats(k) {
-                quotients.extend(cols.iter().map(|run| self.boxed(*row, run.span)));
+        quotients.resize(distinct * cols.len(), 0.0);
+        let mut sums = quotients.chunks_exact_mut(cols.len());
+        let w = self.w;
+        for (k, &(r0, r1)) in rows.iter().enumerate() {
+            if repeats(k) {
+                continue;
+            }
+            let out = sums.next().expect("a chunk per distinct row");
+            // An empty box sums to zero, as the chunk already holds.
+            if r0 >= r1 {
+                continue;
+            }
+            let (above, below) = (&self.sums[r0 * w..][..w], &self.sums[r1 * w..][..w]);
+            for (s, run) in out.iter_mut().zip(cols) {
+                let (c0, c1) = run.span;
+                if c0 < c1 {
+                    // The box over rows `r0..r1` and columns `c0..c1`, from its corners.
+                    *s = below[c1] - above[c1] - below[c0] + above[c0];
+                }
             }
         }
         for q in quotients.iter_mut() {
