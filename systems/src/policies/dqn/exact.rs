@@ -13,8 +13,8 @@
 //!   at one region moves its units by known amounts (signs kept); ReLU moves a unit in
 //!   the direction of its input's change and by at most as much, so each layer above
 //!   carries an interval of change through its signed weights — one range per feature
-//!   and offset for a unit increase ([`response`]; a decrease swaps its ends), added per
-//!   move;
+//!   and offset for a unit increase, and one per group of maps a move changes together at
+//!   one region (`response.rs`; a decrease swaps its ends), added per move;
 //! - rounding: both evaluations are within the running error bound of the tick's first
 //!   pass (which grows with the change), and the canvas's own f32 rounding adds 2⁻²⁴ of
 //!   its values through the absolute network.
@@ -202,14 +202,15 @@ impl Tracker {
 
     /// A move changed feature map `feature` at `region` by `change` (scaled units, any
     /// sign): every output it reaches may have moved, and none is exact any more.
-    pub fn changed(&mut self, cert: &Certifier, feature: usize, region: usize, change: f64) {
+    fn changed(&mut self, cert: &Certifier, feature: usize, region: usize, change: f64) {
         let tables = &cert.tables.single[feature];
         self.add_change(tables, region, change, 0.0, change.abs());
     }
 
     /// A move's changes `(feature, region, change)`, as `features::apply_move` makes them:
-    /// the maps of a group of [`GROUPS`] changed at one region by the same amount (to the
-    /// maps' f32 rounding) are added through the group's table, the others one by one.
+    /// the maps of a group of [`GROUPS`] changed at one region by amounts within 10⁻³ of
+    /// each other (they differ by the maps' f32 rounding) are added through the group's
+    /// table, widened by their differences; the others one by one.
     pub fn moved(&mut self, cert: &Certifier, changes: &[(usize, usize, f64)]) {
         let mut rest = changes;
         while let Some(&(_, region, c)) = rest.first() {
@@ -576,10 +577,15 @@ mod tests {
     }
 
     /// On a network whose weights are all positive and whose units never clip, a change's
-    /// range is exact at one end (ten vehicles, so that the outputs' f32 rounding is small
-    /// beside it) (every unit moves with the input, ReLUs included): a
-    /// group's table must give the true change of all its maps together, so a wrong
-    /// table, a missing map or a wrong sign shows.
+    /// range is exact at one end (every unit moves with the input, ReLUs included; ten
+    /// vehicles, so that the outputs' f32 rounding is small beside it): a group's table
+    /// must give the true change of all its maps together, so a wrong table, a missing map
+    /// or a wrong sign shows. (There a group's table is the sum of its maps' tables, so
+    /// this does not show whether groups are used: the widths in the test above do.) And
+    /// where a group's maps change by slightly different amounts, its range and growth
+    /// must still cover the map-by-map ones, whose ends are exact here: without the
+    /// widening by the differences, or with the first change's size as the growth's,
+    /// they would not.
     #[test]
     fn a_groups_range_is_the_true_change_where_no_unit_clips() {
         let model = QModel::new(&Config::default(), 3, "test").unwrap();
@@ -620,6 +626,41 @@ mod tests {
                 }
                 assert!(reached > 0);
             }
+            // Unequal changes of one group (the first the smallest): the group's range
+            // must reach the exact end the maps give one by one.
+            let single = Certifier::new(&model.net, cols, false).unwrap();
+            let changes: Vec<(usize, usize, f64)> = [(SUPPLY_0, 0.1), (SUPPLY_15, 0.10009)]
+                .into_iter()
+                .chain([(SUPPLY_30, 0.10005), (IDLE, 0.10008)])
+                .map(|(f, c)| (f, 40, -c))
+                .collect();
+            let (mut grouped, mut apart) = (
+                fresh(rows, cols, vec![0.0; rows * cols]),
+                fresh(rows, cols, vec![0.0; rows * cols]),
+            );
+            grouped.moved(&cert, &changes);
+            apart.moved(&single, &changes);
+            let slack = |v: f64| 1e-12 * v.abs();
+            for i in 0..rows * cols {
+                assert!(
+                    grouped.lo[i] <= apart.lo[i] + slack(apart.lo[i]),
+                    "target {i}: {} above {}",
+                    grouped.lo[i],
+                    apart.lo[i]
+                );
+                assert!(
+                    grouped.hi[i] >= apart.hi[i] - slack(apart.hi[i]),
+                    "target {i}"
+                );
+                assert!(
+                    grouped.growth[i] >= apart.growth[i] - slack(apart.growth[i]),
+                    "target {i}"
+                );
+            }
+            assert!(
+                apart.lo.iter().any(|l| *l < 0.0),
+                "the change reached a target"
+            );
         }
     }
 

@@ -306,7 +306,8 @@ impl Sat {
     /// is 6 regions wide on a canvas of 28 columns), where whole runs of columns, and whole
     /// rows, clamp to the same box. Every distinct box's sum is taken first and all of
     /// them divided in one loop, which the compiler vectorises: the same f64 divisions,
-    /// four to an instruction (one at a time they were most of a refill).
+    /// two to an SSE2 instruction on the baseline target (one at a time they were most of
+    /// a refill).
     fn fill_averages(
         &self,
         plane: &mut [f32],

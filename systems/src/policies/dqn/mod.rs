@@ -675,6 +675,7 @@ impl Dqn {
                 target,
                 factor,
                 |f, at, change| {
+                    debug_assert!(n < changes.len(), "apply_move makes at most six changes");
                     changes[n] = (f, at, change);
                     n += 1;
                 },

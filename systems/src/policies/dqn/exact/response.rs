@@ -14,16 +14,13 @@
 //! run per row.
 
 use super::{REACH_OUT, RSIDE};
-use crate::policies::dqn::features::{IDLE, MAIN_FEATURES, SUPPLY_0, SUPPLY_15, SUPPLY_30};
+use crate::policies::dqn::features::{MAIN_FEATURES, MOVED_FEATURES, SUPPLY_15, SUPPLY_30};
 use movi_models::qnet::{MAIN_PLANES, WindowNet};
 use movi_models::qwindow::RECEPTIVE;
 
 /// The maps a move changes together at one region, in the order `features::apply_move`
 /// changes them: where a vehicle leaves, and where it arrives within 15 minutes.
-pub(super) const GROUPS: [&[usize]; 2] = [
-    &[SUPPLY_0, SUPPLY_15, SUPPLY_30, IDLE],
-    &[SUPPLY_15, SUPPLY_30],
-];
+pub(super) const GROUPS: [&[usize]; 2] = [&MOVED_FEATURES, &[SUPPLY_15, SUPPLY_30]];
 
 /// One table of a change's effect by target, as [`Response`] and the growth tables hold
 /// it (by offset, `RSIDE` × `RSIDE`), and on a narrow map also per source column.
@@ -102,7 +99,13 @@ impl Tables {
         };
         let r0 = (zr - REACH_OUT).max(0) as usize;
         let r1 = ((zr + REACH_OUT + 1) as usize).min(rows);
-        if !self.growth.by_column.is_empty() {
+        let narrow = !self.growth.by_column.is_empty();
+        debug_assert!(
+            !narrow || self.growth.by_column.len() == cols,
+            "tables laid out for a map {} columns wide, used on one {cols} wide",
+            self.growth.by_column.len()
+        );
+        if narrow {
             let (i, n) = (
                 (r0 as i64 - zr + REACH_OUT) as usize * cols,
                 (r1 - r0) * cols,
@@ -163,12 +166,12 @@ impl Responses {
 
 /// How far every output can move per unit change (+1) of some feature maps at one region.
 #[derive(Debug, Clone)]
-pub(super) struct Response {
+struct Response {
     /// The change's lower bound per output, by its offset from the region (`RSIDE` ×
     /// `RSIDE`, row-major); never positive.
-    pub(super) lo: Vec<f64>,
+    lo: Vec<f64>,
     /// Its upper bound; never negative.
-    pub(super) hi: Vec<f64>,
+    hi: Vec<f64>,
 }
 
 /// How much canvas plane `plane` changes at offset `(ey, ex)` from a region whose map
@@ -220,7 +223,7 @@ fn planes_of(features: &[usize]) -> Vec<usize> {
 /// network's output, by the output's offset from the region (`RSIDE` × `RSIDE`): the
 /// absolute network is linear in |x| through the composed absolute kernel `G`
 /// (`kernel`, 15 × 9 × 9), so a change Δ raises it by at most `G ⊛ |Δ|`.
-pub(super) fn growth_response(kernel: &[f32], features: &[usize]) -> Vec<f64> {
+fn growth_response(kernel: &[f32], features: &[usize]) -> Vec<f64> {
     let planes = planes_of(features);
     let mut out = vec![0f64; RSIDE * RSIDE];
     for dy in -REACH_OUT..=REACH_OUT {
@@ -244,7 +247,7 @@ pub(super) fn growth_response(kernel: &[f32], features: &[usize]) -> Vec<f64> {
 /// value; each layer above sums its inputs' intervals through its signed weights. The
 /// interval's width is the composed absolute weights' bound on the change's size, but it
 /// is not centred on zero: a value's range is half as wide as `±` that bound.
-pub(super) fn response(net: &WindowNet, features: &[usize]) -> Response {
+fn response(net: &WindowNet, features: &[usize]) -> Response {
     let layers: Vec<(&[f32], usize, usize, usize)> = net.hidden_layers().collect();
     let halves: Vec<i64> = layers.iter().map(|l| (l.3 / 2) as i64).collect();
     // How far from the changed region a layer's units can change: the output's reach,
