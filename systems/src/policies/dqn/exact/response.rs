@@ -263,14 +263,40 @@ fn response(net: &WindowNet, features: &[usize]) -> Response {
         vec![0f64; out1 * side * side],
         vec![0f64; out1 * side * side],
     );
+    // Each plane's unit change by offset, over the outputs' reach plus the kernel's: an
+    // output row is then one run of multiply-adds per weight, each output summing plane,
+    // kernel row, kernel column in turn, zero changes skipped (as `through_unit_change`).
+    let h1 = k1 / 2;
+    let us = side + 2 * h1;
+    let unit: Vec<Vec<f64>> = planes
+        .iter()
+        .map(|&p| {
+            let e = r + h1 as i64;
+            (-e..=e)
+                .flat_map(|ey| (-e..=e).map(move |ex| unit_change(p, ey, ex)))
+                .collect()
+        })
+        .collect();
+    let mut z = vec![0f64; side];
     for o in 0..out1 {
-        for dy in -r..=r {
-            for dx in -r..=r {
-                let z = through_unit_change(&planes, k1, (dy, dx), |p, ky, kx| {
-                    w1[((o * in1 + p) * k1 + ky) * k1 + kx]
-                });
-                let i = (o * side + (dy + r) as usize) * side + (dx + r) as usize;
-                (lo[i], hi[i]) = (z.min(0.0), z.max(0.0));
+        for oy in 0..side {
+            z.fill(0.0);
+            for (&p, u) in planes.iter().zip(&unit) {
+                for ky in 0..k1 {
+                    let row = &u[(oy + ky) * us..][..us];
+                    for kx in 0..k1 {
+                        let wv = f64::from(w1[((o * in1 + p) * k1 + ky) * k1 + kx]);
+                        for (z, u) in z.iter_mut().zip(&row[kx..][..side]) {
+                            // Adding zero where the plane does not change there (not
+                            // `wv · 0`: a non-finite weight multiplies nothing it misses).
+                            *z += if *u != 0.0 { wv * u } else { 0.0 };
+                        }
+                    }
+                }
+            }
+            let i0 = (o * side + oy) * side;
+            for (i, z) in z.iter().enumerate() {
+                (lo[i0 + i], hi[i0 + i]) = (z.min(0.0), z.max(0.0));
             }
         }
     }
@@ -284,32 +310,52 @@ fn response(net: &WindowNet, features: &[usize]) -> Response {
         }
     };
     for (l, &(w, out, inp, k)) in layers.iter().enumerate().skip(1) {
-        let (below, below_side) = (r, side);
+        let below_side = side;
         (r, side) = (reach(l), 2 * reach(l) as usize + 1);
-        let h = halves[l];
+        let h = halves[l] as usize;
+        // The inputs' intervals padded with zeros beyond their reach (a kernel reads up to
+        // `2h` past it), so that an output row is one run of multiply-adds per weight: each
+        // output still sums its terms in the order input plane, kernel row, kernel column
+        // (the padding adds zeros, which change no sum).
+        let (pad, ps) = (2 * h, below_side + 4 * h);
+        let padded = |v: &[f64]| {
+            let mut p = vec![0f64; inp * ps * ps];
+            for c in 0..inp {
+                for y in 0..below_side {
+                    p[(c * ps + y + pad) * ps + pad..][..below_side]
+                        .copy_from_slice(&v[(c * below_side + y) * below_side..][..below_side]);
+                }
+            }
+            p
+        };
+        let (plo, phi) = (padded(&lo), padded(&hi));
         let (mut nlo, mut nhi) = (vec![0f64; out * side * side], vec![0f64; out * side * side]);
+        let (mut a, mut b) = (vec![0f64; side], vec![0f64; side]);
         for o in 0..out {
-            for dy in -r..=r {
-                for dx in -r..=r {
-                    let (mut a, mut b) = (0f64, 0f64);
-                    for c in 0..inp {
-                        for ky in 0..k {
-                            let ey = dy + ky as i64 - h;
-                            for kx in 0..k {
-                                let ex = dx + kx as i64 - h;
-                                if ey.abs() > below || ex.abs() > below {
-                                    continue;
-                                }
-                                let j = (c * below_side + (ey + below) as usize) * below_side
-                                    + (ex + below) as usize;
-                                let (p, q) =
-                                    through(w[((o * inp + c) * k + ky) * k + kx], (lo[j], hi[j]));
-                                (a, b) = (a + p, b + q);
+            for oy in 0..side {
+                a.fill(0.0);
+                b.fill(0.0);
+                for c in 0..inp {
+                    for ky in 0..k {
+                        let row = (c * ps + oy + ky) * ps;
+                        let (rlo, rhi) = (&plo[row..][..ps], &phi[row..][..ps]);
+                        for kx in 0..k {
+                            let wv = f64::from(w[((o * inp + c) * k + ky) * k + kx]);
+                            // A negative weight maps an interval's ends to the other ends.
+                            let (x, y) = if wv >= 0.0 { (rlo, rhi) } else { (rhi, rlo) };
+                            let (x, y) = (&x[kx..][..side], &y[kx..][..side]);
+                            for ((a, b), (x, y)) in
+                                a.iter_mut().zip(b.iter_mut()).zip(x.iter().zip(y))
+                            {
+                                *a += wv * x;
+                                *b += wv * y;
                             }
                         }
                     }
-                    let i = (o * side + (dy + r) as usize) * side + (dx + r) as usize;
-                    (nlo[i], nhi[i]) = (a.min(0.0), b.max(0.0));
+                }
+                let i0 = (o * side + oy) * side;
+                for (i, (a, b)) in a.iter().zip(&b).enumerate() {
+                    (nlo[i0 + i], nhi[i0 + i]) = (a.min(0.0), b.max(0.0));
                 }
             }
         }
