@@ -316,7 +316,7 @@ fn response(net: &WindowNet, features: &[usize]) -> Response {
         // The inputs' intervals padded with zeros beyond their reach (a kernel reads up to
         // `2h` past it), so that an output row is one run of multiply-adds per weight: each
         // output still sums its terms in the order input plane, kernel row, kernel column
-        // (the padding adds zeros, which change no sum).
+        // (the padding adds zeros, which change no sum while the weights are finite).
         let (pad, ps) = (2 * h, below_side + 4 * h);
         let padded = |v: &[f64]| {
             let mut p = vec![0f64; inp * ps * ps];
