@@ -203,7 +203,9 @@ impl Tracker {
     /// A move changed feature map `feature` at `region` by `change` (scaled units, any
     /// sign): every output it reaches may have moved, and none is exact any more.
     fn changed(&mut self, cert: &Certifier, feature: usize, region: usize, change: f64) {
-        let tables = &cert.tables.single[feature];
+        let tables = cert.tables.single[feature]
+            .as_ref()
+            .expect("a move changes only the maps it moves, never the forecast");
         self.add_change(tables, region, change, 0.0, change.abs());
     }
 

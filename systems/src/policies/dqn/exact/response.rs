@@ -133,11 +133,13 @@ impl Tables {
     }
 }
 
-/// Every table of one network for a map `cols` wide: per feature map, and per group of
+/// Every table of one network for a map `cols` wide: per feature map a move changes
+/// ([`MOVED_FEATURES`]; the forecast never changes within a tick), and per group of
 /// [`GROUPS`] (where asked for).
 #[derive(Debug, Clone)]
 pub(super) struct Responses {
-    pub(super) single: [Tables; MAIN_FEATURES],
+    /// By feature; `None` for the forecast.
+    pub(super) single: [Option<Tables>; MAIN_FEATURES],
     /// Empty unless built with groups.
     pub(super) groups: Vec<Tables>,
 }
@@ -154,7 +156,7 @@ impl Responses {
             )
         };
         Responses {
-            single: std::array::from_fn(|f| tables(&[f])),
+            single: std::array::from_fn(|f| MOVED_FEATURES.contains(&f).then(|| tables(&[f]))),
             groups: if groups {
                 GROUPS.iter().map(|g| tables(g)).collect()
             } else {
