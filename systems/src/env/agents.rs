@@ -386,10 +386,8 @@ impl VehicleAgents {
                 d.factor,
                 |_, _, _| {},
             );
-            let (h, w) = (d.canvas.h, d.canvas.w);
             let moved = &features::MOVED_FEATURES;
-            d.canvas
-                .refill_rect(&d.maps, layout.rows, layout.cols, moved, (0, h), (0, w));
+            d.canvas.refill(&d.maps, layout.rows, layout.cols, moved);
         }
     }
 }

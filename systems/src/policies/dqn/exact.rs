@@ -175,7 +175,6 @@ impl Tracker {
     /// reference's window passes over the tick's first maps).
     pub fn start(cert: &Certifier, layout: &RegionLayout, canvas: &Canvas) -> Self {
         let (rows, cols) = (layout.rows, layout.cols);
-        let n = rows * cols;
         let (base, err) = cert.net.patch_bounded(
             &canvas.data,
             (canvas.h, canvas.w),
@@ -184,6 +183,18 @@ impl Tracker {
         );
         let err0 = err.iter().map(|&e| f64::from(e)).collect();
         let abs0 = abs_outputs(cert, canvas, rows, cols);
+        Tracker::exact_at((rows, cols), base, abs0, err0)
+    }
+
+    /// A tracker whose every target is exact at `base`, with the absolute network's
+    /// outputs `abs0` and the rounding bounds `err0` of the evaluation that gave it.
+    fn exact_at(
+        (rows, cols): (usize, usize),
+        base: Vec<f32>,
+        abs0: Vec<f64>,
+        err0: Vec<f64>,
+    ) -> Self {
+        let n = rows * cols;
         Tracker {
             rows,
             cols,
@@ -470,23 +481,10 @@ mod tests {
         }
     }
 
-    /// A tracker whose targets are all exact at `base`.
+    /// A tracker whose targets are all exact at `base`, with no rounding terms.
     fn fresh(rows: usize, cols: usize, base: Vec<f32>) -> Tracker {
         let n = rows * cols;
-        Tracker {
-            rows,
-            cols,
-            base,
-            exact: vec![true; n],
-            lo: vec![0.0; n],
-            hi: vec![0.0; n],
-            growth: vec![0.0; n],
-            abs0: vec![0.0; n],
-            err0: vec![0.0; n],
-            passes: 0,
-            buffers: PassBuffers::default(),
-            bounds: Vec::new(),
-        }
+        Tracker::exact_at((rows, cols), base, vec![0.0; n], vec![0.0; n])
     }
 
     /// Applies `steps` (each a move's changes: feature, region, raw count) to a `rows ×
@@ -519,7 +517,7 @@ mod tests {
                 let old = maps.maps[f][region];
                 maps.add(f, region, n);
                 changes.push((f, region, f64::from(maps.maps[f][region]) - f64::from(old)));
-                canvas.refill(&maps, rows, cols, f);
+                canvas.refill(&maps, rows, cols, &[f]);
             }
             if by_move {
                 t.moved(cert, &changes);

@@ -397,15 +397,15 @@ impl Canvas {
             scratch: Scratch::default(),
         };
         let features: [usize; MAIN_FEATURES] = std::array::from_fn(|f| f);
-        canvas.refill_rect(maps, rows, cols, &features, (0, h), (0, w));
+        canvas.refill(maps, rows, cols, &features);
         canvas
     }
 
-    /// Recomputes the three planes of feature `f` (after a move changed its map): the
-    /// same values [`Canvas::build`] gives, bit for bit.
-    pub fn refill(&mut self, maps: &RegionMaps, rows: usize, cols: usize, f: usize) {
+    /// Recomputes the three planes of each of `features` (after a move changed their
+    /// maps): the same values [`Canvas::build`] gives, bit for bit.
+    pub fn refill(&mut self, maps: &RegionMaps, rows: usize, cols: usize, features: &[usize]) {
         let (h, w) = (self.h, self.w);
-        self.refill_rect(maps, rows, cols, &[f], (0, h), (0, w));
+        self.refill_rect(maps, rows, cols, features, (0, h), (0, w));
     }
 
     /// [`Canvas::refill`] of features `features`, their averages inside canvas rows `ys`
@@ -611,7 +611,7 @@ mod tests {
         );
         maps.add(SUPPLY_15, 40, -1.0);
         maps.add(SUPPLY_15, 47, 1.0);
-        canvas.refill(&maps, rows, cols, SUPPLY_15);
+        canvas.refill(&maps, rows, cols, &[SUPPLY_15]);
         assert_eq!(
             bits(&canvas.data),
             bits(&build_per_position(&maps, rows, cols))
