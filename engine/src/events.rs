@@ -118,6 +118,9 @@ pub struct VehicleStateChanged {
     pub from: VehicleStateKind,
     /// New state.
     pub to: VehicleStateKind,
+    /// Where the vehicle is then, local metres (what the idle map and the match index,
+    /// which follow the changes, need without looking the vehicle up).
+    pub position: Vec2,
 }
 
 /// Commands a policy gave that the environment could not carry out (unknown vehicle, a

@@ -31,7 +31,7 @@ pub const SNAPSHOT_FILE: &str = "snapshot.bin";
 /// The file's first eight bytes.
 pub const MAGIC: &[u8; 8] = b"MOVISNAP";
 /// The framing and body layout version; bumped whenever either changes.
-pub const FORMAT: u32 = 1;
+pub const FORMAT: u32 = 2;
 
 /// What a snapshot belongs to, and what its body should be.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

@@ -357,6 +357,7 @@ pub fn dispatch(
                 at_s: at,
                 from: from_state,
                 to: VehicleStateKind::Dispatched,
+                position: from,
             });
         }
     }

@@ -8,13 +8,22 @@
 //! next horizon from the end of the tick — when something reads it: a policy that plans
 //! with it, or the forecast output. The no-dispatch baseline reads none, and the forecast
 //! was an eighth of its main thread.
+//!
+//! The idle map follows the vehicles' state changes ([`VehicleStateChanged`], which says
+//! where the vehicle is): an idle vehicle waits where it is, so its cell changes only with
+//! its state, and each vehicle's cell is kept. Counting the whole fleet every tick read 88
+//! bytes of status a vehicle (6 % of New York at ten times the paper's fleet, out of
+//! cache); looking up the vehicles that changed was as slow (a cache miss each). A built or
+//! restored simulation counts the fleet once.
 
-use crate::resources::Space;
+use crate::resources::{Space, VehicleEntities};
 use bevy_ecs::prelude::*;
+use glam::Vec2;
 use movi_engine::clock::SimClock;
-use movi_engine::components::{Position, VehicleStatus};
+use movi_engine::components::{Position, Vehicle, VehicleStatus};
 use movi_engine::config::VehicleStateKind;
 use movi_engine::demand::{Demand, DemandInput, DemandMaps};
+use movi_engine::events::VehicleStateChanged;
 
 /// Forecast cadence, seconds.
 #[derive(Resource, Debug, Clone, Copy)]
@@ -26,14 +35,26 @@ pub struct ForecastCadence {
     pub read: bool,
 }
 
+/// Where each vehicle counts in the idle map, by vehicle id: its cell, or [`NOT_IDLE`].
+/// Empty until the system first runs, which counts the whole fleet.
+#[derive(Debug, Default)]
+pub struct IdleCells(Vec<u32>);
+
+/// An [`IdleCells`] entry for a vehicle that is not idle.
+const NOT_IDLE: u32 = u32::MAX;
+
 /// Refreshes the demand and supply maps, and the forecast when due.
+#[allow(clippy::too_many_arguments)]
 pub fn infer_demand(
     clock: Res<SimClock>,
     space: Res<Space>,
     cadence: Res<ForecastCadence>,
+    ids: Res<VehicleEntities>,
     mut maps: ResMut<DemandMaps>,
     mut model: ResMut<Demand>,
-    vehicles: Query<(&Position, &VehicleStatus)>,
+    mut cells: Local<IdleCells>,
+    mut changes: MessageReader<VehicleStateChanged>,
+    vehicles: Query<(&Vehicle, &Position, &VehicleStatus)>,
 ) {
     let maps = &mut *maps;
     let arrivals = std::mem::take(&mut maps.arrivals);
@@ -56,11 +77,51 @@ pub fn infer_demand(
         }
     }
 
-    maps.idle.iter_mut().for_each(|x| *x = 0);
-    for (pos, status) in vehicles.iter() {
-        if status.state == VehicleStateKind::Idle {
-            maps.idle[space.grid.cell_of_clamped(pos.0) as usize] += 1;
+    let idle_cell = |state: VehicleStateKind, at: Vec2| {
+        if state == VehicleStateKind::Idle {
+            space.grid.cell_of_clamped(at)
+        } else {
+            NOT_IDLE
         }
+    };
+    let cells = &mut cells.0;
+    if cells.len() != ids.0.len() {
+        // The changes so far are in what the fleet is now.
+        changes.clear();
+        maps.idle.fill(0);
+        *cells = vec![NOT_IDLE; ids.0.len()];
+        for (v, pos, status) in vehicles.iter() {
+            let c = idle_cell(status.state, pos.0);
+            cells[v.id as usize] = c;
+            if c != NOT_IDLE {
+                maps.idle[c as usize] += 1;
+            }
+        }
+    } else {
+        // A vehicle's changes come in the order they happened: its last one holds.
+        for e in changes.read() {
+            let (c, old) = (idle_cell(e.to, e.position), cells[e.vehicle as usize]);
+            if c != old {
+                if old != NOT_IDLE {
+                    maps.idle[old as usize] -= 1;
+                }
+                if c != NOT_IDLE {
+                    maps.idle[c as usize] += 1;
+                }
+                cells[e.vehicle as usize] = c;
+            }
+        }
+    }
+    #[cfg(debug_assertions)]
+    {
+        let mut counted = vec![0; maps.idle.len()];
+        for (_, pos, status) in vehicles.iter() {
+            let c = idle_cell(status.state, pos.0);
+            if c != NOT_IDLE {
+                counted[c as usize] += 1;
+            }
+        }
+        assert_eq!(counted, maps.idle, "the idle map missed a vehicle's change");
     }
 
     let t = clock.tick_end();

@@ -3,7 +3,7 @@
 //! Each arrival is also reported (a [`RequestArrived`] message, for the record) and
 //! counted in its pickup cell's arrivals (for demand inference).
 
-use crate::resources::{Space, TripFeed};
+use crate::resources::{NewRequests, Space, TripFeed};
 use bevy_ecs::prelude::*;
 use movi_engine::clock::SimClock;
 use movi_engine::components::{Request, RequestState};
@@ -16,6 +16,7 @@ pub fn load_requests(
     space: Res<Space>,
     mut feed: ResMut<TripFeed>,
     mut maps: ResMut<DemandMaps>,
+    mut new: ResMut<NewRequests>,
     mut commands: Commands,
     mut arrived: MessageWriter<RequestArrived>,
 ) {
@@ -33,13 +34,16 @@ pub fn load_requests(
         let origin_cell = space.grid.cell_of_clamped(trip.origin);
         let dest_cell = space.grid.cell_of_clamped(trip.dest);
         maps.arrivals.push(origin_cell);
-        commands.spawn((
-            Request {
-                trip: *trip,
-                origin_cell,
-            },
-            RequestState::Waiting,
-        ));
+        let request = commands
+            .spawn((
+                Request {
+                    trip: *trip,
+                    origin_cell,
+                },
+                RequestState::Waiting,
+            ))
+            .id();
+        new.0.push((request, *trip));
         arrived.write(RequestArrived {
             trip: *trip,
             origin_cell,

@@ -11,11 +11,12 @@
 //! so a vehicle freed by such a rejection is not offered to later requests of the same tick.
 //!
 //! Nearest-vehicle search uses a bucket index brought up to date each tick (no scan of the
-//! fleet per request; only vehicles whose matchable position changed move in it); ties in
+//! fleet per request, nor per tick: only vehicles whose state changed, and matchable ones
+//! that move, move in it); ties in
 //! distance go to the smaller vehicle id. The routes of the rides the
 //! matched vehicles will start are searched ahead on rayon's pool ([`RideRoutes`]).
 
-use crate::resources::{MatchIndex, RideRoutes, Routing, Settings, VehicleEntities};
+use crate::resources::{MatchIndex, NewRequests, RideRoutes, Routing, Settings, VehicleEntities};
 use bevy_ecs::prelude::*;
 use glam::Vec2;
 use movi_engine::clock::SimClock;
@@ -47,30 +48,79 @@ pub fn match_requests(
     travel: Res<TravelTimes>,
     ids: Res<VehicleEntities>,
     mut index: ResMut<MatchIndex>,
+    mut new: ResMut<NewRequests>,
     mut ride_routes: ResMut<RideRoutes>,
     mut vehicles: Query<(&Vehicle, &Position, &mut VehicleStatus, &mut Motion)>,
     mut requests: Query<(Entity, &Request, &mut RequestState)>,
     mut commands: Commands,
     mut assigned: MessageWriter<RequestAssigned>,
     mut rejected: MessageWriter<RequestRejected>,
-    mut changed: MessageWriter<VehicleStateChanged>,
+    // Read (the changes since the last Match) and written: one parameter, as a reader
+    // and a writer of the same messages would conflict.
+    mut changes: MessageMutator<VehicleStateChanged>,
 ) {
-    let mut waiting: Vec<(Entity, Trip)> = requests
-        .iter()
-        .filter(|(_, _, s)| matches!(s, RequestState::Waiting))
-        .map(|(e, r, _)| (e, r.trip))
-        .collect();
+    let mut waiting: Vec<(Entity, Trip)> = std::mem::take(&mut new.0);
+    debug_assert_eq!(
+        waiting.len(),
+        requests
+            .iter()
+            .filter(|(_, _, s)| matches!(s, RequestState::Waiting))
+            .count(),
+        "the waiting requests are those loaded this tick"
+    );
+    // The index follows the vehicles' state changes since the last Match (each says where
+    // the vehicle is), and the matchable vehicles that move (cruising to a dispatch
+    // target) are put where Move left them; a change Match makes itself it applies to the
+    // index as it makes it. Reading the whole fleet every tick (88 bytes of status a
+    // vehicle) was out of cache at ten times the paper's fleet, and looking up only the
+    // vehicles that changed was as slow (a cache miss each). So this runs on a tick
+    // without requests too: the changes before it are read only now.
+    if !index.synced() {
+        changes.clear();
+        for (v, pos, status, _) in vehicles.iter() {
+            let moving = status.state != VehicleStateKind::Idle;
+            index.follow(
+                v.id,
+                settings.matchable.contains(&status.state),
+                moving,
+                pos.0,
+            );
+        }
+        index.mark_synced();
+    } else {
+        for e in changes.read() {
+            let e = *e;
+            let moving = e.to != VehicleStateKind::Idle;
+            index.follow(
+                e.vehicle,
+                settings.matchable.contains(&e.to),
+                moving,
+                e.position,
+            );
+        }
+        for i in 0..index.moving().len() {
+            let id = index.moving()[i];
+            let (_, pos, _, _) = vehicles
+                .get(ids.0[id as usize])
+                .expect("vehicle entities are never despawned");
+            index.set(id, Some(pos.0));
+        }
+    }
+    #[cfg(debug_assertions)]
+    for (v, pos, status, _) in vehicles.iter() {
+        let matchable = settings.matchable.contains(&status.state).then_some(pos.0);
+        assert_eq!(
+            index.held(v.id),
+            matchable,
+            "vehicle {} changed unseen by the match index",
+            v.id
+        );
+    }
+
     if waiting.is_empty() {
         return;
     }
     waiting.sort_by(|a, b| a.1.request_s.cmp(&b.1.request_s).then(a.1.id.cmp(&b.1.id)));
-
-    for (v, pos, status, _) in vehicles.iter() {
-        index.set(
-            v.id,
-            settings.matchable.contains(&status.state).then_some(pos.0),
-        );
-    }
 
     let mut tentative = Vec::with_capacity(waiting.len());
     for (request, trip) in waiting {
@@ -147,6 +197,9 @@ pub fn match_requests(
                 reason: RejectReason::PickupTooFar,
             });
             commands.entity(t.request).despawn();
+            // Back in the index for the next tick: its status is unchanged, so the next
+            // Match would not put it back.
+            index.set(t.vehicle_id, Some(t.from));
             continue;
         }
         let pickup_s = at + eta as f64;
@@ -177,11 +230,12 @@ pub fn match_requests(
                 pickup_s,
             };
         }
-        changed.write(VehicleStateChanged {
+        changes.write(VehicleStateChanged {
             vehicle: t.vehicle_id,
             at_s: at,
             from,
             to: VehicleStateKind::EnRoute,
+            position: t.from,
         });
         assigned.write(RequestAssigned {
             request: t.trip.id,

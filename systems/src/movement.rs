@@ -175,6 +175,7 @@ pub fn move_vehicles(
                 at_s: at,
                 from,
                 to: status.state,
+                position: here,
             });
         }
     }

@@ -57,6 +57,13 @@ pub struct Space {
 #[derive(Resource, Debug, Clone, Default)]
 pub struct VehicleEntities(pub Vec<Entity>);
 
+/// The requests LoadRequests spawned this tick, which Match takes. A request waits only
+/// for the Match of the tick it arrives in (it is matched or rejected there), so these are
+/// all the waiting requests; Match had found them by looking through every live request,
+/// most of them riding (a scan of the requests each tick).
+#[derive(Resource, Debug, Default)]
+pub struct NewRequests(pub Vec<(Entity, Trip)>);
+
 /// The requests still to be loaded, in replay order.
 #[derive(Resource, Debug, Clone, Default)]
 pub struct TripFeed {
@@ -67,17 +74,33 @@ pub struct TripFeed {
 }
 
 /// The matching stage's nearest-vehicle index, kept between ticks: each tick Match
-/// moves in it only the vehicles whose matchable position changed (an idle vehicle waits
-/// where it is, so most do not). Rebuilding it every tick had grown faster than the
-/// fleet (a random bucket write per vehicle: 14.5× from 1× to 10× the paper's New York).
-/// Its answers do not depend on what order points went in (ties go to the smaller id), so
-/// the kept index answers as a rebuilt one would; a snapshot does not store it.
+/// moves in it only the vehicles whose state changed (from the [`VehicleStateChanged`]
+/// messages, which say where the vehicle is) and the matchable vehicles that move (an idle
+/// vehicle waits where it is, so most vehicles do not). Rebuilding it every tick had grown
+/// faster than the fleet (a random bucket write per vehicle: 14.5× from 1× to 10× the
+/// paper's New York). Its answers do not depend on what order points went in (ties go to
+/// the smaller id), so the kept index answers as a rebuilt one would; a snapshot does not
+/// store it (a restored simulation's first Match puts the fleet in).
+///
+/// [`VehicleStateChanged`]: movi_engine::events::VehicleStateChanged
 #[derive(Resource, Debug, Clone)]
 pub struct MatchIndex {
     index: BucketIndex,
     /// Where each vehicle (by id) is in the index, if it is.
     held: Vec<Option<Vec2>>,
+    /// The matchable vehicles that move (cruising to a dispatch target), which Match puts
+    /// where they are every tick, in no particular order (the index's answers do not
+    /// depend on the order points went in).
+    moving: Vec<u32>,
+    /// Each vehicle's place in `moving`, or [`NOT_MOVING`].
+    moving_slot: Vec<u32>,
+    /// Whether the fleet has been put in (by the first Match of a built or restored
+    /// simulation); after that Match follows the vehicles' state changes.
+    synced: bool,
 }
+
+/// A [`MatchIndex::moving_slot`] entry for a vehicle not in `moving`.
+const NOT_MOVING: u32 = u32::MAX;
 
 impl MatchIndex {
     /// An index holding none of a fleet of `fleet` vehicles (ids `0..fleet`).
@@ -86,7 +109,46 @@ impl MatchIndex {
         Self {
             index,
             held: vec![None; fleet],
+            moving: Vec::new(),
+            moving_slot: vec![NOT_MOVING; fleet],
+            synced: false,
         }
+    }
+
+    /// Whether the fleet has been put in ([`MatchIndex::follow`] for every vehicle, then
+    /// [`MatchIndex::mark_synced`]).
+    pub fn synced(&self) -> bool {
+        self.synced
+    }
+
+    /// Marks the fleet put in.
+    pub fn mark_synced(&mut self) {
+        self.synced = true;
+    }
+
+    /// Follows vehicle `id` into a state: held at `at` if the state is `matchable`, and
+    /// among [`MatchIndex::moving`] if it is also `moving` (the vehicle has a trajectory).
+    pub fn follow(&mut self, id: u32, matchable: bool, moving: bool, at: Vec2) {
+        self.set(id, matchable.then_some(at));
+        let i = id as usize;
+        let slot = self.moving_slot[i];
+        if matchable && moving {
+            if slot == NOT_MOVING {
+                self.moving_slot[i] = self.moving.len() as u32;
+                self.moving.push(id);
+            }
+        } else if slot != NOT_MOVING {
+            self.moving.swap_remove(slot as usize);
+            if let Some(&other) = self.moving.get(slot as usize) {
+                self.moving_slot[other as usize] = slot;
+            }
+            self.moving_slot[i] = NOT_MOVING;
+        }
+    }
+
+    /// The matchable vehicles that move, whose places Match updates every tick.
+    pub fn moving(&self) -> &[u32] {
+        &self.moving
     }
 
     /// Puts vehicle `id` at `at` in the index, or takes it out (`None`: not matchable).
@@ -103,6 +165,11 @@ impl MatchIndex {
             self.index.insert(id, p);
         }
         self.held[i] = at;
+    }
+
+    /// Where the index holds vehicle `id`, if it does.
+    pub fn held(&self, id: u32) -> Option<Vec2> {
+        self.held[id as usize]
     }
 
     /// The index.
@@ -302,5 +369,34 @@ mod tests {
                 );
             }
         }
+    }
+
+    /// Following vehicles through states keeps the moving list exactly the matchable
+    /// vehicles that move, whatever order they join and leave it in (a removal from the
+    /// middle moves the last one into its place).
+    #[test]
+    fn following_states_keeps_the_moving_list_exact() {
+        use rand::{Rng, SeedableRng};
+        let (min, max) = (Vec2::ZERO, Vec2::splat(3_000.0));
+        let mut index = MatchIndex::new(BucketIndex::new(min, max, 250.0), 50);
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(9);
+        let mut want: Vec<(bool, bool)> = vec![(false, false); 50];
+        for _ in 0..2_000 {
+            let id = rng.random_range(0..50u32);
+            let (matchable, moving) = (rng.random::<bool>(), rng.random::<bool>());
+            let at = Vec2::new(rng.random_range(0.0..3_000.0), 1_500.0);
+            index.follow(id, matchable, moving, at);
+            want[id as usize] = (matchable, moving);
+            assert_eq!(index.held(id), matchable.then_some(at));
+            let mut got = index.moving().to_vec();
+            got.sort_unstable();
+            let expected: Vec<u32> = (0..50u32)
+                .filter(|&v| want[v as usize] == (true, true))
+                .collect();
+            assert_eq!(got, expected);
+        }
+        assert!(!index.synced());
+        index.mark_synced();
+        assert!(index.synced());
     }
 }

@@ -16,7 +16,8 @@ use crate::matching::match_requests;
 use crate::movement::{PositionReaders, move_vehicles};
 use crate::record::{OutputMode, RecordOutcome, Recorder, RunLabels, Writers, record};
 use crate::resources::{
-    MatchIndex, RideRoutes, Routing, RunFault, Settings, Space, TripFeed, VehicleEntities,
+    MatchIndex, NewRequests, RideRoutes, Routing, RunFault, Settings, Space, TripFeed,
+    VehicleEntities,
 };
 use bevy_ecs::message::{MessageRegistry, message_update_system};
 use bevy_ecs::prelude::*;
@@ -307,6 +308,7 @@ impl<'a> SimulationBuilder<'a> {
         ));
         world.insert_resource(RunFault::default());
         world.insert_resource(RideRoutes::default());
+        world.insert_resource(NewRequests::default());
         world.insert_resource(Demand(demand));
         world.insert_resource(TravelTimes(travel));
         world.insert_resource(Policy(policy));

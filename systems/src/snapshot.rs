@@ -20,7 +20,7 @@
 
 use crate::error::SystemsError;
 use crate::record::{OutputMode, Recorder, RecorderState};
-use crate::resources::{TripFeed, VehicleEntities};
+use crate::resources::{NewRequests, TripFeed, VehicleEntities};
 use crate::sim::{Simulation, SimulationBuilder};
 use bevy_ecs::message::{Message, Messages};
 use bevy_ecs::prelude::*;
@@ -304,11 +304,12 @@ impl Simulation {
         rng.set_word_pos(word);
         world.resource_mut::<DispatchRng>().0 = rng;
         world.resource_mut::<TripFeed>().cursor = body.feed_cursor as usize;
+        let mut waiting = Vec::new();
         let requests: Vec<Entity> = body
             .requests
             .into_iter()
             .map(|r| {
-                world
+                let e = world
                     .spawn((
                         Request {
                             trip: r.trip,
@@ -316,9 +317,16 @@ impl Simulation {
                         },
                         r.state,
                     ))
-                    .id()
+                    .id();
+                // None between ticks (each is matched or rejected in the tick it arrives),
+                // but Match would not find one otherwise.
+                if r.state == RequestState::Waiting {
+                    waiting.push((e, r.trip));
+                }
+                e
             })
             .collect();
+        world.resource_mut::<NewRequests>().0 = waiting;
         let ids = world.resource::<VehicleEntities>().0.clone();
         for (e, v) in ids.into_iter().zip(body.vehicles) {
             let job = match v.job {
