@@ -112,8 +112,17 @@ pub struct Recorder {
     bin_s: i64,
     start_ms: i64,
     state: Vec<VehicleStateKind>,
+    /// Where each vehicle's open interval in its state begins: its last change, or for a
+    /// cruising vehicle the last bin's end. Intervals are closed when they end and, while
+    /// cruising (the bins' cruising seconds), at each bin's end; the rest stay open until
+    /// the run's end. Closing every vehicle's interval every tick was 6 % of New York at
+    /// ten times the paper's fleet (a pass over 41 bytes a vehicle); closing fewer,
+    /// longer intervals also rounds fewer times.
     since: Vec<f64>,
     time_in: Vec<[f64; 4]>,
+    /// The end of the last tick recorded, to which [`Recorder::finish`] closes the open
+    /// intervals.
+    recorded_s: f64,
     trips: Vec<u64>,
     dispatches: Vec<u64>,
     /// Rows of requests not finished yet. A hash map: a BTreeMap's inserts and removals
@@ -139,6 +148,7 @@ impl Recorder {
             state: vec![VehicleStateKind::Idle; fleet],
             since: vec![0.0; fleet],
             time_in: vec![[0.0; 4]; fleet],
+            recorded_s: 0.0,
             trips: vec![0; fleet],
             dispatches: vec![0; fleet],
             pending: FxHashMap::default(),
@@ -172,10 +182,7 @@ impl Recorder {
         let (a, b) = (self.since[v].max(self.window.0), to.min(self.window.1));
         if b > a {
             self.time_in[v][state.index()] += b - a;
-            if matches!(
-                state,
-                VehicleStateKind::EnRoute | VehicleStateKind::Dispatched
-            ) {
+            if state.is_cruising() {
                 self.bin.cruising_s += b - a;
             }
         }
@@ -418,8 +425,16 @@ pub fn record(
         rec.state_changed(c);
     }
     let t_end = clock.tick_end().min(clock.end);
-    for v in 0..rec.state.len() {
-        rec.close_interval(v, t_end as f64);
+    rec.recorded_s = t_end as f64;
+    let bin_ends = (t_end - rec.bin.start_s) >= rec.bin_s || t_end >= clock.end;
+    if bin_ends {
+        // The bin's cruising seconds are complete once the cruising vehicles' intervals
+        // are closed at its end (the others' need closing only at the run's end).
+        for v in 0..rec.state.len() {
+            if t_end >= clock.end || rec.state[v].is_cruising() {
+                rec.close_interval(v, t_end as f64);
+            }
+        }
     }
     if let Err(e) = rec.push_requests(finished) {
         fault.raise(e);
@@ -445,7 +460,7 @@ pub fn record(
             return;
         }
     }
-    if (t_end - rec.bin.start_s) >= rec.bin_s || t_end >= clock.end {
+    if bin_ends {
         // From the ledger (kept by the state changes above), not the fleet: with a bin a
         // tick long the fleet's statuses were read every tick (2 % of ten times the
         // paper's New York).
@@ -509,6 +524,10 @@ impl Recorder {
     ) -> Result<RecordOutcome> {
         let rest: Vec<RequestRow> = std::mem::take(&mut self.pending).into_values().collect();
         self.push_requests(rest)?;
+        // Closed already if the run reached its end; else up to where it stopped.
+        for v in 0..self.state.len() {
+            self.close_interval(v, self.recorded_s);
+        }
         let span = self.window.1 - self.window.0;
         let vehicles: Vec<VehicleRow> = (0..self.state.len())
             .map(|v| {

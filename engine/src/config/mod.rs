@@ -255,6 +255,15 @@ impl VehicleStateKind {
     pub fn index(self) -> usize {
         self as usize
     }
+
+    /// Whether the state is idle cruising in the paper's sense: driving empty, to a
+    /// pickup or a dispatch target.
+    pub fn is_cruising(self) -> bool {
+        matches!(
+            self,
+            VehicleStateKind::EnRoute | VehicleStateKind::Dispatched
+        )
+    }
 }
 
 /// Matching settings (the paper's rule: closest matchable vehicle within a radius).

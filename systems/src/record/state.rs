@@ -157,6 +157,7 @@ pub struct RecorderState {
     state: Vec<VehicleStateKind>,
     since: Vec<f64>,
     time_in: Vec<[f64; 4]>,
+    recorded_s: f64,
     trips: Vec<u64>,
     dispatches: Vec<u64>,
     pending: Vec<OpenRow>,
@@ -177,6 +178,7 @@ impl Recorder {
             state: self.state.clone(),
             since: self.since.clone(),
             time_in: self.time_in.clone(),
+            recorded_s: self.recorded_s,
             trips: self.trips.clone(),
             dispatches: self.dispatches.clone(),
             pending: {
@@ -208,6 +210,7 @@ impl Recorder {
         self.state = s.state;
         self.since = s.since;
         self.time_in = s.time_in;
+        self.recorded_s = s.recorded_s;
         self.trips = s.trips;
         self.dispatches = s.dispatches;
         self.pending = s
