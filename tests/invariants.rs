@@ -287,32 +287,21 @@ fn busy_vehicles_are_never_rerouted_even_if_a_policy_asks() {
 }
 
 #[test]
-fn a_run_keeps_no_removal_message_per_finished_request() {
-    // Regression: bevy_ecs keeps a `RemovedComponents` message for each component of a
-    // despawned entity until the world's trackers are cleared; the stepping loop never
-    // cleared them, so every request of the day left two behind (memory and reallocations
-    // that grew with the day's requests). Cleared each tick, they hold two ticks' worth.
+fn a_run_spawns_no_entity_per_request() {
+    // Requests are not entities (their spawns, lookups and despawns were a sixth of New York
+    // at ten times the paper's demand), and as entities they had also left a bevy removal
+    // message each behind until the stepping loop cleared the world's trackers: the world
+    // holds the fleet and the cells, and no more, through a busy run.
     let config = busy_morning();
     let scenario = Scenario::synthetic(&config).unwrap();
     let mut sim = SimulationBuilder::new(&config, &scenario).build().unwrap();
-    let request = sim
-        .world_mut()
-        .register_component::<movi_engine::components::Request>();
-    let mut most = 0;
+    let built = sim.world().entities().count_spawned();
+    assert!(built > config.fleet.size, "the fleet and the cells");
     while !sim.finished() {
         sim.step().unwrap();
-        let held = sim
-            .world()
-            .removed_components()
-            .get(request)
-            .map_or(0, |m| m.len());
-        most = most.max(held);
+        assert_eq!(sim.world().entities().count_spawned(), built);
     }
     let outcome = sim.finish().unwrap();
     let finished = outcome.summary.accepted + outcome.summary.rejected;
     assert!(finished > 5_000, "{:?}", outcome.summary);
-    assert!(
-        most > 0 && most * 50 < finished as usize,
-        "{most} removal messages held at once for {finished} finished requests"
-    );
 }

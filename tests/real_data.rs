@@ -374,16 +374,9 @@ fn the_dense_slice_replays_tick_by_tick() {
         .output_dir(&run)
         .build()
         .unwrap();
-    let mut seen = Vec::new();
     let mut last = 0;
     while !sim.finished() {
         sim.step().unwrap();
-        let live = sim
-            .world_mut()
-            .query::<&movi_engine::components::Request>()
-            .iter(sim.world())
-            .count();
-        seen.push(live);
         last += 1;
     }
     assert_eq!(last, 10);

@@ -1,10 +1,16 @@
-//! Components: the per-entity data of vehicles, requests and grid cells.
+//! Components: the per-entity data of vehicles and grid cells.
 //!
 //! Vehicles carry a [`Vehicle`] id, a [`Position`], a [`VehicleStatus`] (state machine and
-//! current job) and a [`Motion`] holding the [`Trajectory`] of the leg being driven. Requests carry a [`Request`] and a
-//! [`RequestState`]; they live from the tick they arrive until they are rejected or their
-//! passenger is dropped off. Cells carry a [`Cell`]; their counts live in the demand maps
-//! (`DemandMaps`), and [`CellCounts`] is how a snapshot records them.
+//! current job) and a [`Motion`] holding the [`Trajectory`] of the leg being driven. Cells
+//! carry a [`Cell`]; their counts live in the demand maps (`DemandMaps`), and
+//! [`CellCounts`] is how a snapshot records them.
+//!
+//! Requests are not entities. A request waits only within the tick it arrives in (Match
+//! takes or rejects it there), and from then on it is the [`Job`] of the vehicle serving
+//! it; the record keeps each one's row until it ends. As entities they were spawned,
+//! looked up twice (to mark them assigned, then riding) and despawned: a dozen random
+//! memory accesses each (a sixth of New York at ten times the paper's demand), and nothing
+//! read their state but snapshots, which the vehicles' jobs say as well.
 
 use crate::clock::SimSeconds;
 use crate::config::VehicleStateKind;
@@ -29,12 +35,10 @@ pub struct Vehicle {
 #[derive(Component, Debug, Clone, Copy, PartialEq)]
 pub struct Position(pub Vec2);
 
-/// The passenger job a vehicle has taken.
+/// The passenger job a vehicle has taken: the request it serves.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Job {
-    /// The request entity.
-    pub request: Entity,
-    /// The trip.
+    /// The request's trip.
     pub trip: Trip,
 }
 
@@ -280,34 +284,6 @@ impl Trajectory {
         };
         a.at.lerp(b.at, f)
     }
-}
-
-/// A trip request entity.
-#[derive(Component, Debug, Clone, Copy, PartialEq)]
-pub struct Request {
-    /// The trip it asks for.
-    pub trip: Trip,
-    /// Cell of the pickup point.
-    pub origin_cell: CellId,
-}
-
-/// Where a request is in its life.
-#[derive(Component, Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
-pub enum RequestState {
-    /// Arrived, not yet matched (only within the tick of arrival).
-    Waiting,
-    /// A vehicle is on its way.
-    Assigned {
-        /// The vehicle.
-        vehicle: VehicleId,
-        /// Planned pickup time, seconds.
-        pickup_s: f64,
-    },
-    /// The passenger is aboard.
-    Riding {
-        /// The vehicle.
-        vehicle: VehicleId,
-    },
 }
 
 /// A service-grid cell entity.

@@ -1,4 +1,5 @@
-//! Stage LoadRequests: requests whose time falls in the tick become entities.
+//! Stage LoadRequests: requests whose time falls in the tick are handed to Match
+//! ([`NewRequests`]).
 //!
 //! Each arrival is also reported (a [`RequestArrived`] message, for the record) and
 //! counted in its pickup cell's arrivals (for demand inference).
@@ -6,18 +7,16 @@
 use crate::resources::{NewRequests, Space, TripFeed};
 use bevy_ecs::prelude::*;
 use movi_engine::clock::SimClock;
-use movi_engine::components::{Request, RequestState};
 use movi_engine::demand::DemandMaps;
 use movi_engine::events::RequestArrived;
 
-/// Spawns this tick's requests.
+/// Loads this tick's requests.
 pub fn load_requests(
     clock: Res<SimClock>,
     space: Res<Space>,
     mut feed: ResMut<TripFeed>,
     mut maps: ResMut<DemandMaps>,
     mut new: ResMut<NewRequests>,
-    mut commands: Commands,
     mut arrived: MessageWriter<RequestArrived>,
 ) {
     let end = clock.tick_end().min(clock.end);
@@ -34,16 +33,7 @@ pub fn load_requests(
         let origin_cell = space.grid.cell_of_clamped(trip.origin);
         let dest_cell = space.grid.cell_of_clamped(trip.dest);
         maps.arrivals.push(origin_cell);
-        let request = commands
-            .spawn((
-                Request {
-                    trip: *trip,
-                    origin_cell,
-                },
-                RequestState::Waiting,
-            ))
-            .id();
-        new.0.push((request, *trip));
+        new.0.push(*trip);
         arrived.write(RequestArrived {
             trip: *trip,
             origin_cell,

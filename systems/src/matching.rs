@@ -20,9 +20,7 @@ use crate::resources::{MatchIndex, NewRequests, RideRoutes, Routing, Settings, V
 use bevy_ecs::prelude::*;
 use glam::Vec2;
 use movi_engine::clock::SimClock;
-use movi_engine::components::{
-    Job, Motion, Position, Request, RequestState, Trajectory, Vehicle, VehicleStatus,
-};
+use movi_engine::components::{Job, Motion, Position, Trajectory, Vehicle, VehicleStatus};
 use movi_engine::config::VehicleStateKind;
 use movi_engine::events::{RejectReason, RequestAssigned, RequestRejected, VehicleStateChanged};
 use movi_engine::road::Route;
@@ -31,7 +29,6 @@ use movi_engine::trips::Trip;
 use rayon::prelude::*;
 
 struct Tentative {
-    request: Entity,
     trip: Trip,
     vehicle: Entity,
     vehicle_id: u32,
@@ -51,23 +48,13 @@ pub fn match_requests(
     mut new: ResMut<NewRequests>,
     mut ride_routes: ResMut<RideRoutes>,
     mut vehicles: Query<(&Vehicle, &Position, &mut VehicleStatus, &mut Motion)>,
-    mut requests: Query<(Entity, &Request, &mut RequestState)>,
-    mut commands: Commands,
     mut assigned: MessageWriter<RequestAssigned>,
     mut rejected: MessageWriter<RequestRejected>,
     // Read (the changes since the last Match) and written: one parameter, as a reader
     // and a writer of the same messages would conflict.
     mut changes: MessageMutator<VehicleStateChanged>,
 ) {
-    let mut waiting: Vec<(Entity, Trip)> = std::mem::take(&mut new.0);
-    debug_assert_eq!(
-        waiting.len(),
-        requests
-            .iter()
-            .filter(|(_, _, s)| matches!(s, RequestState::Waiting))
-            .count(),
-        "the waiting requests are those loaded this tick"
-    );
+    let mut waiting: Vec<Trip> = std::mem::take(&mut new.0);
     // The index follows the vehicles' state changes since the last Match (each says where
     // the vehicle is), and the matchable vehicles that move (cruising to a dispatch
     // target) are put where Move left them; a change Match makes itself it applies to the
@@ -120,10 +107,10 @@ pub fn match_requests(
     if waiting.is_empty() {
         return;
     }
-    waiting.sort_by(|a, b| a.1.request_s.cmp(&b.1.request_s).then(a.1.id.cmp(&b.1.id)));
+    waiting.sort_by(|a, b| a.request_s.cmp(&b.request_s).then(a.id.cmp(&b.id)));
 
     let mut tentative = Vec::with_capacity(waiting.len());
-    for (request, trip) in waiting {
+    for trip in waiting {
         let reject = |rejected: &mut MessageWriter<RequestRejected>, reason| {
             rejected.write(RequestRejected {
                 request: trip.id,
@@ -137,14 +124,12 @@ pub fn match_requests(
         {
             None => {
                 reject(&mut rejected, RejectReason::NoVehicleInRange);
-                commands.entity(request).despawn();
             }
             Some((vehicle_id, pos, distance_m)) => {
                 // The index holds this tick's positions: no lookup in the world.
                 let vehicle = ids.0[vehicle_id as usize];
                 index.set(vehicle_id, None);
                 tentative.push(Tentative {
-                    request,
                     trip,
                     vehicle,
                     vehicle_id,
@@ -196,7 +181,6 @@ pub fn match_requests(
                 at_s: at,
                 reason: RejectReason::PickupTooFar,
             });
-            commands.entity(t.request).despawn();
             // Back in the index for the next tick: its status is unchanged, so the next
             // Match would not put it back.
             index.set(t.vehicle_id, Some(t.from));
@@ -210,10 +194,7 @@ pub fn match_requests(
         *status = VehicleStatus {
             state: VehicleStateKind::EnRoute,
             since_s: at,
-            job: Some(Job {
-                request: t.request,
-                trip: t.trip,
-            }),
+            job: Some(Job { trip: t.trip }),
             free_at_s: pickup_s + t.trip.duration_s as f64,
             free_at: t.trip.dest,
             last_dispatch_s: status.last_dispatch_s,
@@ -224,12 +205,6 @@ pub fn match_requests(
             at,
             eta as f64,
         ));
-        if let Ok((_, _, mut state)) = requests.get_mut(t.request) {
-            *state = RequestState::Assigned {
-                vehicle: t.vehicle_id,
-                pickup_s,
-            };
-        }
         changes.write(VehicleStateChanged {
             vehicle: t.vehicle_id,
             at_s: at,

@@ -23,7 +23,7 @@ use crate::resources::{RideRoutes, Routing, Settings};
 use bevy_ecs::prelude::*;
 use glam::Vec2;
 use movi_engine::clock::SimClock;
-use movi_engine::components::{Motion, Position, RequestState, Trajectory, Vehicle, VehicleStatus};
+use movi_engine::components::{Motion, Position, Trajectory, Vehicle, VehicleStatus};
 use movi_engine::config::VehicleStateKind;
 use movi_engine::events::{PassengerDroppedOff, PassengerPickedUp, VehicleStateChanged};
 use movi_engine::policy::Policy;
@@ -87,8 +87,6 @@ pub fn move_vehicles(
     mut readers: ResMut<PositionReaders>,
     mut ride_routes: ResMut<RideRoutes>,
     mut vehicles: Query<(&Vehicle, &mut Position, &mut VehicleStatus, &mut Motion)>,
-    mut requests: Query<&mut RequestState>,
-    mut commands: Commands,
     mut picked_up: MessageWriter<PassengerPickedUp>,
     mut dropped_off: MessageWriter<PassengerDroppedOff>,
     mut changed: MessageWriter<VehicleStateChanged>,
@@ -131,11 +129,6 @@ pub fn move_vehicles(
                     ));
                     status.state = VehicleStateKind::Occupied;
                     status.since_s = at;
-                    if let Ok(mut state) = requests.get_mut(job.request) {
-                        *state = RequestState::Riding {
-                            vehicle: vehicle.id,
-                        };
-                    }
                     picked_up.write(PassengerPickedUp {
                         request: job.trip.id,
                         vehicle: vehicle.id,
@@ -147,7 +140,6 @@ pub fn move_vehicles(
                         .job
                         .take()
                         .unwrap_or_else(|| panic!("vehicle {} occupied without a job", vehicle.id));
-                    commands.entity(job.request).despawn();
                     dropped_off.write(PassengerDroppedOff {
                         request: job.trip.id,
                         vehicle: vehicle.id,

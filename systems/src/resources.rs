@@ -57,12 +57,11 @@ pub struct Space {
 #[derive(Resource, Debug, Clone, Default)]
 pub struct VehicleEntities(pub Vec<Entity>);
 
-/// The requests LoadRequests spawned this tick, which Match takes. A request waits only
-/// for the Match of the tick it arrives in (it is matched or rejected there), so these are
-/// all the waiting requests; Match had found them by looking through every live request,
-/// most of them riding (a scan of the requests each tick).
+/// The requests LoadRequests loaded this tick, which Match takes: a request waits only for
+/// the Match of the tick it arrives in (it is matched or rejected there), so these are all
+/// the waiting requests.
 #[derive(Resource, Debug, Default)]
-pub struct NewRequests(pub Vec<(Entity, Trip)>);
+pub struct NewRequests(pub Vec<Trip>);
 
 /// The requests still to be loaded, in replay order.
 #[derive(Resource, Debug, Clone, Default)]

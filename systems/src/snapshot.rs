@@ -2,9 +2,10 @@
 //!
 //! [`Simulation::snapshot`] captures, between ticks or at a decision point
 //! ([`crate::stepping`]), everything that evolves: the clock, the dispatch stream's
-//! ChaCha8 state, the trip feed's cursor, every vehicle's components in id order (a job's
-//! request by its place in the request list, never by raw `Entity` bits), the live
-//! requests in the order the world iterates them, the cells' counts, the demand maps,
+//! ChaCha8 state, the trip feed's cursor, every vehicle's components in id order (a job is
+//! its request's trip: requests are not entities), the requests loaded but not yet matched
+//! (none between ticks or at a decision point, as Match takes them all; kept so that a
+//! snapshot says everything), the cells' counts, the demand maps,
 //! the recorder (ledgers, open rows, and where each spooled table is), the policy's
 //! state ([`DispatchPolicy::save_state`](movi_engine::policy::DispatchPolicy::save_state))
 //! and, at a decision point, the tick's messages not yet recorded. What is built from the
@@ -27,9 +28,7 @@ use bevy_ecs::prelude::*;
 use glam::Vec2;
 use movi_engine::EngineError;
 use movi_engine::clock::SimClock;
-use movi_engine::components::{
-    Cell, CellCounts, Job, Motion, Position, Request, RequestState, Trajectory, VehicleStatus,
-};
+use movi_engine::components::{Cell, CellCounts, Job, Motion, Position, Trajectory, VehicleStatus};
 use movi_engine::config::{SimConfig, VehicleStateKind};
 use movi_engine::demand::DemandMaps;
 use movi_engine::events::*;
@@ -70,20 +69,12 @@ struct SavedVehicle {
     pos: Vec2,
     state: VehicleStateKind,
     since_s: f64,
-    /// Index into the saved requests, and the trip.
-    job: Option<(u32, Trip)>,
+    /// The trip of the request it serves.
+    job: Option<Trip>,
     free_at_s: f64,
     free_at: Vec2,
     last_dispatch_s: f64,
     motion: Option<Trajectory>,
-}
-
-/// One live request's components.
-#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
-struct SavedRequest {
-    trip: Trip,
-    origin_cell: u32,
-    state: RequestState,
 }
 
 /// The messages of a tick paused at its decision point that Record has not read yet.
@@ -148,7 +139,8 @@ struct Body {
     rng: ([u8; 32], u64, u128),
     feed_cursor: u64,
     vehicles: Vec<SavedVehicle>,
-    requests: Vec<SavedRequest>,
+    /// [`NewRequests`]: loaded, not yet matched.
+    waiting: Vec<Trip>,
     /// Cells' counts in id order (the demand maps' idle, recent and forecast per cell: a
     /// copy kept so the format reads the same; restoring takes them from `maps`).
     cells: Vec<CellCounts>,
@@ -187,17 +179,7 @@ impl Simulation {
         let rng = &world.resource::<DispatchRng>().0;
         let rng = (rng.get_seed(), rng.get_stream(), rng.get_word_pos());
         let feed_cursor = world.resource::<TripFeed>().cursor as u64;
-        let mut requests = Vec::new();
-        let mut index = std::collections::HashMap::new();
-        let mut q = world.query::<(Entity, &Request, &RequestState)>();
-        for (e, r, s) in q.iter(world) {
-            index.insert(e, requests.len() as u32);
-            requests.push(SavedRequest {
-                trip: r.trip,
-                origin_cell: r.origin_cell,
-                state: *s,
-            });
-        }
+        let waiting = world.resource::<NewRequests>().0.clone();
         let ids = world.resource::<VehicleEntities>().0.clone();
         let mut vehicles = Vec::with_capacity(ids.len());
         for e in ids {
@@ -209,20 +191,11 @@ impl Simulation {
             ) else {
                 return Err(corrupt("a vehicle", "lacks its components"));
             };
-            let job = match st.job {
-                Some(j) => Some((
-                    *index
-                        .get(&j.request)
-                        .ok_or_else(|| corrupt("a vehicle's job", "has no live request"))?,
-                    j.trip,
-                )),
-                None => None,
-            };
             vehicles.push(SavedVehicle {
                 pos: pos.0,
                 state: st.state,
                 since_s: st.since_s,
-                job,
+                job: st.job.map(|j| j.trip),
                 free_at_s: st.free_at_s,
                 free_at: st.free_at,
                 last_dispatch_s: st.last_dispatch_s,
@@ -245,7 +218,7 @@ impl Simulation {
             rng,
             feed_cursor,
             vehicles,
-            requests,
+            waiting,
             cells,
             maps: world.resource::<DemandMaps>().clone(),
             recorder,
@@ -283,8 +256,7 @@ impl Simulation {
         {
             let clock = world.resource::<SimClock>();
             let fresh = clock.tick == 0 && !self.paused;
-            let mut q = world.query::<&Request>();
-            if !fresh || q.iter(world).next().is_some() {
+            if !fresh || !world.resource::<NewRequests>().0.is_empty() {
                 return Err(corrupt("restoring", "only into a freshly built simulation"));
             }
         }
@@ -304,46 +276,15 @@ impl Simulation {
         rng.set_word_pos(word);
         world.resource_mut::<DispatchRng>().0 = rng;
         world.resource_mut::<TripFeed>().cursor = body.feed_cursor as usize;
-        let mut waiting = Vec::new();
-        let requests: Vec<Entity> = body
-            .requests
-            .into_iter()
-            .map(|r| {
-                let e = world
-                    .spawn((
-                        Request {
-                            trip: r.trip,
-                            origin_cell: r.origin_cell,
-                        },
-                        r.state,
-                    ))
-                    .id();
-                // None between ticks (each is matched or rejected in the tick it arrives),
-                // but Match would not find one otherwise.
-                if r.state == RequestState::Waiting {
-                    waiting.push((e, r.trip));
-                }
-                e
-            })
-            .collect();
-        world.resource_mut::<NewRequests>().0 = waiting;
+        world.resource_mut::<NewRequests>().0 = body.waiting;
         let ids = world.resource::<VehicleEntities>().0.clone();
         for (e, v) in ids.into_iter().zip(body.vehicles) {
-            let job = match v.job {
-                Some((i, trip)) => Some(Job {
-                    request: *requests
-                        .get(i as usize)
-                        .ok_or_else(|| corrupt("a vehicle's job", "names no saved request"))?,
-                    trip,
-                }),
-                None => None,
-            };
             world.entity_mut(e).insert((
                 Position(v.pos),
                 VehicleStatus {
                     state: v.state,
                     since_s: v.since_s,
-                    job,
+                    job: v.job.map(|trip| Job { trip }),
                     free_at_s: v.free_at_s,
                     free_at: v.free_at,
                     last_dispatch_s: v.last_dispatch_s,
