@@ -105,26 +105,39 @@ pub struct Totals {
     pub invalid_commands: u64,
 }
 
+/// One vehicle's times in its states, trips and dispatches, in one cache line: a state
+/// change reads and writes it at a random place among the fleet's, and as three arrays
+/// (since, times, counts) it was three cache misses at ten times the paper's fleet.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+#[repr(align(64))]
+struct Ledger {
+    /// Where the vehicle's open interval in its state begins: its last change, or for a
+    /// cruising vehicle the last bin's end. Intervals are closed when they end and, while
+    /// cruising (the bins' cruising seconds), at each bin's end; the rest stay open until
+    /// the run's end. Closing every vehicle's interval every tick was 6 % of New York at
+    /// ten times the paper's fleet (a pass over the whole ledger).
+    since: f64,
+    /// Seconds in each state within the window, by [`VehicleStateKind::index`].
+    time_in: [f64; 4],
+    /// Pickups within the window.
+    trips: u64,
+    /// Dispatch orders within the window.
+    dispatches: u64,
+}
+
 /// The recorder's state, a resource.
 #[derive(Resource)]
 pub struct Recorder {
     window: (f64, f64),
     bin_s: i64,
     start_ms: i64,
+    /// Each vehicle's state, by id (apart from its ledger: the bins count and scan it).
     state: Vec<VehicleStateKind>,
-    /// Where each vehicle's open interval in its state begins: its last change, or for a
-    /// cruising vehicle the last bin's end. Intervals are closed when they end and, while
-    /// cruising (the bins' cruising seconds), at each bin's end; the rest stay open until
-    /// the run's end. Closing every vehicle's interval every tick was 6 % of New York at
-    /// ten times the paper's fleet (a pass over 41 bytes a vehicle); closing fewer,
-    /// longer intervals also rounds fewer times.
-    since: Vec<f64>,
-    time_in: Vec<[f64; 4]>,
+    /// Each vehicle's ledger, by id.
+    ledger: Vec<Ledger>,
     /// The end of the last tick recorded, to which [`Recorder::finish`] closes the open
     /// intervals.
     recorded_s: f64,
-    trips: Vec<u64>,
-    dispatches: Vec<u64>,
     /// Rows of requests not finished yet. A hash map: a BTreeMap's inserts and removals
     /// grew 27-32x from 1x to 10x the paper's city (perf), and nothing iterates it in key
     /// order (the end of the run and a snapshot sort what they take by request id).
@@ -146,11 +159,8 @@ impl Recorder {
             bin_s,
             start_ms: clock.start.and_utc().timestamp_millis(),
             state: vec![VehicleStateKind::Idle; fleet],
-            since: vec![0.0; fleet],
-            time_in: vec![[0.0; 4]; fleet],
+            ledger: vec![Ledger::default(); fleet],
             recorded_s: 0.0,
-            trips: vec![0; fleet],
-            dispatches: vec![0; fleet],
             pending: FxHashMap::default(),
             totals: Totals::default(),
             bin: Bin::default(),
@@ -179,14 +189,15 @@ impl Recorder {
     /// Adds `[since, to]` in the vehicle's current state to its ledger and the bin.
     fn close_interval(&mut self, v: usize, to: f64) {
         let state = self.state[v];
-        let (a, b) = (self.since[v].max(self.window.0), to.min(self.window.1));
+        let ledger = &mut self.ledger[v];
+        let (a, b) = (ledger.since.max(self.window.0), to.min(self.window.1));
         if b > a {
-            self.time_in[v][state.index()] += b - a;
+            ledger.time_in[state.index()] += b - a;
             if state.is_cruising() {
                 self.bin.cruising_s += b - a;
             }
         }
-        self.since[v] = to;
+        ledger.since = to;
     }
 
     fn state_changed(&mut self, e: &VehicleStateChanged) {
@@ -197,11 +208,11 @@ impl Recorder {
             e.vehicle, e.from, e.at_s, self.state[v]
         );
         assert!(
-            e.at_s >= self.since[v],
+            e.at_s >= self.ledger[v].since,
             "vehicle {} changed state at {} s, before its last change at {} s",
             e.vehicle,
             e.at_s,
-            self.since[v]
+            self.ledger[v].since
         );
         self.close_interval(v, e.at_s);
         self.state[v] = e.to;
@@ -401,7 +412,7 @@ pub fn record(
         );
         row.pickup_s = Some(p.at_s);
         if rec.in_window(p.at_s) {
-            rec.trips[p.vehicle as usize] += 1;
+            rec.ledger[p.vehicle as usize].trips += 1;
         }
     }
     for d in &events.dropped_off {
@@ -416,7 +427,7 @@ pub fn record(
         rec.bin.dispatches += 1;
         if rec.in_window(d.at_s) {
             rec.totals.dispatches += 1;
-            rec.dispatches[d.vehicle as usize] += 1;
+            rec.ledger[d.vehicle as usize].dispatches += 1;
         }
     }
     // Dispatch runs only inside the window, so every dropped command counts.
@@ -531,7 +542,8 @@ impl Recorder {
         let span = self.window.1 - self.window.0;
         let vehicles: Vec<VehicleRow> = (0..self.state.len())
             .map(|v| {
-                let t = self.time_in[v];
+                let l = self.ledger[v];
+                let t = l.time_in;
                 let occ = t[VehicleStateKind::Occupied.index()];
                 let en = t[VehicleStateKind::EnRoute.index()];
                 let dis = t[VehicleStateKind::Dispatched.index()];
@@ -542,8 +554,8 @@ impl Recorder {
                     dispatched_s: dis,
                     idle_s: t[VehicleStateKind::Idle.index()],
                     idle_cruising_s: en + dis,
-                    trips: self.trips[v],
-                    dispatches: self.dispatches[v],
+                    trips: l.trips,
+                    dispatches: l.dispatches,
                     utilisation: occ / span,
                 }
             })

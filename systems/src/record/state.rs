@@ -1,7 +1,7 @@
 //! The recorder's part of a snapshot: its ledgers, the rows still open, and where each
 //! output table had got to (see [`movi_engine::output::spool`]).
 
-use super::{Bin, Recorder, Totals, Writers};
+use super::{Bin, Ledger, Recorder, Totals, Writers};
 use movi_engine::config::VehicleStateKind;
 use movi_engine::output::{RequestRow, SpoolMark, Table, TableWriter};
 use movi_engine::{EngineError, Result};
@@ -176,11 +176,11 @@ impl Recorder {
         let writers = self.writers_mut().map(Writers::checkpoint).transpose()?;
         Ok(RecorderState {
             state: self.state.clone(),
-            since: self.since.clone(),
-            time_in: self.time_in.clone(),
+            since: self.ledger.iter().map(|l| l.since).collect(),
+            time_in: self.ledger.iter().map(|l| l.time_in).collect(),
             recorded_s: self.recorded_s,
-            trips: self.trips.clone(),
-            dispatches: self.dispatches.clone(),
+            trips: self.ledger.iter().map(|l| l.trips).collect(),
+            dispatches: self.ledger.iter().map(|l| l.dispatches).collect(),
             pending: {
                 let mut rows: Vec<OpenRow> = self.pending.values().map(OpenRow::of).collect();
                 rows.sort_by_key(|r| r.request_id);
@@ -197,22 +197,33 @@ impl Recorder {
     /// Takes back a saved state (the writers were reopened at their marks when the
     /// simulation was built from the snapshot).
     pub fn restore_state(&mut self, s: RecorderState) -> Result<()> {
-        if s.state.len() != self.state.len() {
+        let n = self.state.len();
+        let lens = [
+            s.state.len(),
+            s.since.len(),
+            s.time_in.len(),
+            s.trips.len(),
+            s.dispatches.len(),
+        ];
+        if lens.iter().any(|&l| l != n) {
             return Err(EngineError::Output {
                 path: "snapshot".into(),
                 message: format!(
-                    "the snapshot's recorder has {} vehicles, this run {}",
-                    s.state.len(),
-                    self.state.len()
+                    "the snapshot's recorder has {lens:?} vehicles (states, ledger's starts, \
+                     times, trips, dispatches), this run {n}"
                 ),
             });
         }
         self.state = s.state;
-        self.since = s.since;
-        self.time_in = s.time_in;
+        self.ledger = (0..n)
+            .map(|v| Ledger {
+                since: s.since[v],
+                time_in: s.time_in[v],
+                trips: s.trips[v],
+                dispatches: s.dispatches[v],
+            })
+            .collect();
         self.recorded_s = s.recorded_s;
-        self.trips = s.trips;
-        self.dispatches = s.dispatches;
         self.pending = s
             .pending
             .into_iter()
