@@ -20,9 +20,10 @@
 //! - **Demand** ([`trips`], [`synthetic`], [`scenario`], [`demand`]): trip records, the
 //!   built-in synthetic city, a scenario bundle, and the [`demand::DemandModel`] trait with
 //!   its historical-average implementation.
-//! - **Entities and messages** ([`components`], [`events`]): vehicles, requests and grid
-//!   cells as bevy_ecs components; what happened, as messages that only the Record stage
-//!   reads (mechanics never compute metrics).
+//! - **Entities and messages** ([`components`], [`events`]): vehicles and grid cells as
+//!   bevy_ecs components (a request is a trip, then a vehicle's job); what happened, as
+//!   messages from which the Record stage computes every metric (mechanics never do; Match
+//!   and InferDemand follow the state changes only to keep their index and map current).
 //! - **The policy seam** ([`policy`]): [`policy::DispatchPolicy`], the one trait every
 //!   policy implements. The engine never names a policy.
 //! - **Configuration and results** ([`config`], [`output`], [`manifest`]): the TOML

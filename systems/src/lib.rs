@@ -1,11 +1,11 @@
 //! # movi-systems: the stages of a tick, and the policies that steer the fleet
 //!
-//! A movi run is a bevy_ecs [`World`](bevy_ecs::world::World) — vehicles, requests and grid
-//! cells as entities; clock, network, forecasts and books as resources — and one
+//! A movi run is a bevy_ecs [`World`](bevy_ecs::world::World) — vehicles and grid cells as
+//! entities; clock, network, forecasts, the tick's requests and books as resources — and one
 //! [`Tick`](movi_engine::stage::Tick) schedule run in a plain loop. The schedule's six
 //! stages are chained once, in the paper's order (Algorithm 3):
 //!
-//! 1. [`load_requests`] — the tick's trip requests become entities;
+//! 1. [`load_requests`] — the tick's trip requests are handed to Match;
 //! 2. [`matching`] — each goes to the closest matchable vehicle within 5 km, or is
 //!    rejected;
 //! 3. [`movement`] — vehicles follow their road trajectories; pickups, drop-offs and

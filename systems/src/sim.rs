@@ -464,8 +464,9 @@ impl Simulation {
         // bevy_ecs keeps a message per despawned entity's component (its
         // `RemovedComponents`) until the world's trackers are cleared — once a frame in an
         // app, never in a plain loop unless asked. Nothing here reads them; uncleared they
-        // held two for every request of the day (6.7 million at ten times the paper's New
-        // York, in buffers reallocated as they grew: most of the day's system time).
+        // held two for every request of the day while requests were entities (6.7 million
+        // at ten times the paper's New York: most of the day's system time). No stage
+        // despawns now, but an observer with the world may.
         self.world.clear_trackers();
         self.take_fault()?;
         self.world.resource_mut::<SimClock>().advance();
