@@ -172,3 +172,31 @@ fn a_busy_vehicle_is_not_matched_until_it_drops_off() {
     let v: Vec<_> = rows.iter().map(|r| r.vehicle).collect();
     assert_eq!(v, vec![Some(0), Some(1), Some(0)]);
 }
+
+/// Regression: a vehicle placed by hand after the run has started is matched where it now
+/// is. The match index and the idle map follow the vehicles' state changes, and a
+/// placement wrote none, so the index kept the old place (a debug build panics at the next
+/// Match; a release build matched the vehicle from where it had been).
+#[test]
+fn a_vehicle_placed_mid_run_is_matched_where_it_was_put() {
+    // At t = 200 one request at (2000, 0): vehicle 0 starts next to it, vehicle 1 far
+    // away; after the first tick vehicle 0 is moved far off and vehicle 1 next to it.
+    let trips = vec![trip(1, 200, (2000.0, 0.0), (2000.0, 500.0), 120.0)];
+    let scenario = tiny_scenario(trips);
+    let dir = temp_dir("placed_mid_run");
+    let mut sim = SimulationBuilder::new(&tiny_config(2, 10), &scenario)
+        .output_dir(&dir)
+        .build()
+        .unwrap();
+    assert!(sim.place_vehicle(0, Vec2::new(2000.0, 10.0)));
+    assert!(sim.place_vehicle(1, Vec2::new(0.0, 4000.0)));
+    sim.step().unwrap();
+    assert!(sim.place_vehicle(0, Vec2::new(0.0, 4000.0)));
+    assert!(sim.place_vehicle(1, Vec2::new(2000.0, 10.0)));
+    sim.run(|_| {}).unwrap();
+    sim.finish().unwrap();
+    let rows = rows(&dir);
+    assert_eq!(rows[0].vehicle, Some(1), "{rows:?}");
+    let wait = rows[0].wait.unwrap();
+    assert!(wait < 60.0, "picked up from 10 m away, not from 4.5 km: {wait} s");
+}

@@ -1,9 +1,11 @@
 //! Messages: what happened, as the mechanics report it.
 //!
-//! The stages that move the world (loading, matching, movement, dispatch) write these;
-//! only the Record stage reads them, to compute metrics and output rows. This is A/B
-//! Street's split between mechanics and analytics: a metric can change without touching
-//! the simulation, and the simulation cannot depend on how it is measured.
+//! The stages that move the world (loading, matching, movement, dispatch) write these; the
+//! Record stage reads them to compute every metric and output row. This is A/B Street's
+//! split between mechanics and analytics: a metric can change without touching the
+//! simulation, and the simulation cannot depend on how it is measured. (Match and
+//! InferDemand also follow [`VehicleStateChanged`], to keep the nearest-vehicle index and
+//! the idle map current without a pass over the fleet: mechanics, not measurement.)
 
 use crate::components::{RequestId, VehicleId};
 use crate::config::VehicleStateKind;

@@ -11,7 +11,7 @@ pub struct Tick;
 /// demand inference made explicit and analytics last).
 #[derive(SystemSet, Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub enum Stage {
-    /// Requests whose time falls in the tick become entities.
+    /// Requests whose time falls in the tick are handed to Match.
     LoadRequests,
     /// Each request goes to the closest matchable vehicle, or is rejected.
     Match,

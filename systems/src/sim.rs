@@ -402,7 +402,9 @@ impl Simulation {
     }
 
     /// Moves an idle vehicle to `pos` (for hand-built test situations and tools that
-    /// place a fleet themselves). Returns false if the id is unknown or the vehicle busy.
+    /// place a fleet themselves), at any point of a run: the move is reported as a state
+    /// change from idle to idle at the new place, which the match index and the idle map
+    /// follow. Returns false if the id is unknown or the vehicle busy.
     pub fn place_vehicle(&mut self, id: u32, pos: Vec2) -> bool {
         let Some(&entity) = self.world.resource::<VehicleEntities>().0.get(id as usize) else {
             return false;
@@ -420,6 +422,14 @@ impl Simulation {
                 ..VehicleStatus::idle(pos, now)
             },
         ));
+        let idle = movi_engine::config::VehicleStateKind::Idle;
+        self.world.write_message(VehicleStateChanged {
+            vehicle: id,
+            at_s: now,
+            from: idle,
+            to: idle,
+            position: pos,
+        });
         true
     }
 
