@@ -198,5 +198,8 @@ fn a_vehicle_placed_mid_run_is_matched_where_it_was_put() {
     let rows = rows(&dir);
     assert_eq!(rows[0].vehicle, Some(1), "{rows:?}");
     let wait = rows[0].wait.unwrap();
-    assert!(wait < 60.0, "picked up from 10 m away, not from 4.5 km: {wait} s");
+    assert!(
+        wait < 60.0,
+        "picked up from 10 m away, not from 4.5 km: {wait} s"
+    );
 }
