@@ -160,7 +160,7 @@ impl Trajectory {
     /// `depart_s + duration_s`, spreading time along the points in proportion to
     /// `free_flow_times` (cumulative, from 0).
     pub fn stretched(
-        points: Vec<Vec2>,
+        points: &[Vec2],
         free_flow_times: &[f32],
         depart_s: f64,
         duration_s: f64,
@@ -324,7 +324,7 @@ mod tests {
     #[test]
     fn a_cut_trajectory_ends_where_the_vehicle_is_at_the_cut() {
         let pts = vec![Vec2::ZERO, Vec2::new(100.0, 0.0), Vec2::new(100.0, 100.0)];
-        let t = Trajectory::stretched(pts, &[0.0, 10.0, 20.0], 50.0, 200.0);
+        let t = Trajectory::stretched(&pts, &[0.0, 10.0, 20.0], 50.0, 200.0);
         let c = t.clone().cut_at(200.0);
         assert_eq!(c.arrive_s(), 200.0);
         assert!(
@@ -343,7 +343,7 @@ mod tests {
     fn a_trajectory_is_stored_as_points_times_arrival_end_and_cursor() {
         // The snapshot format (bincode, fields in order) predates the knots slice.
         let pts = vec![Vec2::ZERO, Vec2::new(100.0, 0.0), Vec2::new(100.0, 100.0)];
-        let mut t = Trajectory::stretched(pts, &[0.0, 10.0, 30.0], 60.0, 300.0);
+        let mut t = Trajectory::stretched(&pts, &[0.0, 10.0, 30.0], 60.0, 300.0);
         t.position_at(200.0);
         let json = serde_json::to_value(&t).unwrap();
         assert_eq!(
@@ -377,7 +377,7 @@ mod tests {
     #[test]
     fn trajectory_interpolates_in_stretched_time() {
         let pts = vec![Vec2::ZERO, Vec2::new(100.0, 0.0), Vec2::new(100.0, 100.0)];
-        let mut t = Trajectory::stretched(pts, &[0.0, 10.0, 30.0], 60.0, 300.0);
+        let mut t = Trajectory::stretched(&pts, &[0.0, 10.0, 30.0], 60.0, 300.0);
         assert_eq!(t.arrive_s(), 360.0);
         assert_eq!(t.position_at(0.0), Vec2::ZERO);
         assert_eq!(t.position_at(110.0), Vec2::new(50.0, 0.0));

@@ -147,8 +147,8 @@ impl StraightLine {
     pub fn route(&self, a: Vec2, b: Vec2) -> Route {
         let d = a.distance(b) * self.detour;
         Route {
-            points: vec![a, b],
-            cum_time_s: vec![0.0, d / self.speed_mps],
+            points: smallvec::smallvec![a, b],
+            cum_time_s: smallvec::smallvec![0.0, d / self.speed_mps],
             distance_m: d,
         }
     }

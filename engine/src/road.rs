@@ -17,6 +17,7 @@ use petgraph::algo::tarjan_scc;
 use petgraph::graph::{DiGraph, NodeIndex};
 use petgraph::visit::EdgeRef;
 use serde::{Deserialize, Serialize};
+use smallvec::{SmallVec, smallvec};
 use std::sync::{Arc, OnceLock};
 
 mod hierarchy;
@@ -66,12 +67,16 @@ pub struct NetworkReport {
 }
 
 /// A fastest path between two points, with the free-flow time at every point.
+///
+/// Points and times are held inline up to two: a straight-line leg (every leg of the
+/// paper's New York) allocates nothing for its route, where two vectors a leg were most
+/// of the run's allocations (two legs a request, a pickup and a ride).
 #[derive(Debug, Clone, PartialEq)]
 pub struct Route {
     /// Points from start to end, local metres (at least two).
-    pub points: Vec<Vec2>,
+    pub points: SmallVec<[Vec2; 2]>,
     /// Free-flow seconds from the start to each point (first is 0, non-decreasing).
-    pub cum_time_s: Vec<f32>,
+    pub cum_time_s: SmallVec<[f32; 2]>,
     /// Length in metres.
     pub distance_m: f32,
 }
@@ -89,8 +94,8 @@ impl Route {
     pub fn straight(from: Vec2, to: Vec2) -> Self {
         let d = from.distance(to);
         Route {
-            points: vec![from, to],
-            cum_time_s: vec![0.0, d / ACCESS_SPEED_MPS],
+            points: smallvec![from, to],
+            cum_time_s: smallvec![0.0, d / ACCESS_SPEED_MPS],
             distance_m: d,
         }
     }
@@ -359,8 +364,8 @@ impl RoadNetwork {
     /// The route along a node path (at least one node), with straight stubs from `from` and
     /// to `to`, or `None` if two consecutive nodes share no edge.
     fn assemble(&self, from: Vec2, to: Vec2, path: &[NodeIndex]) -> Option<Route> {
-        let mut points = Vec::with_capacity(path.len() + 2);
-        let mut cum = Vec::with_capacity(path.len() + 2);
+        let mut points: SmallVec<[Vec2; 2]> = SmallVec::with_capacity(path.len() + 2);
+        let mut cum: SmallVec<[f32; 2]> = SmallVec::with_capacity(path.len() + 2);
         let mut t = 0.0f32;
         let mut d = 0.0f32;
         points.push(from);

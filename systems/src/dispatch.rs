@@ -331,7 +331,7 @@ pub fn dispatch(
         let from = route.points[0];
         // A move lasts at most `dispatch.max_move_min`: a longer one ends where the
         // vehicle is when the time is up (the original simulator's 15-minute cap).
-        let traj = Trajectory::stretched(route.points, &route.cum_time_s, at, secs as f64)
+        let traj = Trajectory::stretched(&route.points, &route.cum_time_s, at, secs as f64)
             .cut_at(at + max_move_s);
         let to = traj.end();
         let arrive = traj.arrive_s();

@@ -200,7 +200,7 @@ pub fn match_requests(
             last_dispatch_s: status.last_dispatch_s,
         };
         motion.0 = Some(Trajectory::stretched(
-            route.points,
+            &route.points,
             &route.cum_time_s,
             at,
             eta as f64,

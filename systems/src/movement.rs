@@ -122,7 +122,7 @@ pub fn move_vehicles(
                     let route =
                         ride_route(&mut ride_routes, &routing, vehicle.id, here, job.trip.dest);
                     motion.0 = Some(Trajectory::stretched(
-                        route.points,
+                        &route.points,
                         &route.cum_time_s,
                         at,
                         job.trip.duration_s as f64,
