@@ -15,6 +15,7 @@
 //! - utilisation = a vehicle's occupied time in the window / the window's length
 //!   (mean and minimum over vehicles).
 
+mod pending;
 mod state;
 mod trace;
 
@@ -30,7 +31,7 @@ use movi_engine::events::{
     RequestAssigned, RequestRejected, VehicleDispatched, VehicleStateChanged,
 };
 use movi_engine::output::{RequestRow, SummaryRow, Table, TableWriter, TimeseriesRow, VehicleRow};
-use rustc_hash::FxHashMap;
+use pending::PendingRows;
 pub use state::{OutputMode, RecorderState, WritersMark};
 use std::path::Path;
 pub use trace::TraceWriters;
@@ -138,10 +139,10 @@ pub struct Recorder {
     /// The end of the last tick recorded, to which [`Recorder::finish`] closes the open
     /// intervals.
     recorded_s: f64,
-    /// Rows of requests not finished yet. A hash map: a BTreeMap's inserts and removals
-    /// grew 27-32x from 1x to 10x the paper's city (perf), and nothing iterates it in key
-    /// order (the end of the run and a snapshot sort what they take by request id).
-    pending: FxHashMap<RequestId, RequestRow>,
+    /// Rows of requests not finished yet. Hashed: a BTreeMap's inserts and removals grew
+    /// 27-32x from 1x to 10x the paper's city (perf), and nothing iterates it in key order
+    /// (the end of the run and a snapshot sort what they take by request id).
+    pending: PendingRows,
     totals: Totals,
     bin: Bin,
     // A Mutex only to make the resource Sync (Parquet writers are Send, not Sync); every
@@ -161,7 +162,7 @@ impl Recorder {
             state: vec![VehicleStateKind::Idle; fleet],
             ledger: vec![Ledger::default(); fleet],
             recorded_s: 0.0,
-            pending: FxHashMap::default(),
+            pending: PendingRows::default(),
             totals: Totals::default(),
             bin: Bin::default(),
             writers: writers.map(std::sync::Mutex::new),
@@ -220,7 +221,7 @@ impl Recorder {
 
     fn pending_row(&mut self, id: RequestId) -> &mut RequestRow {
         self.pending
-            .get_mut(&id)
+            .get_mut(id)
             .unwrap_or_else(|| panic!("request {id} has an event but never arrived"))
     }
 
@@ -367,7 +368,7 @@ pub fn record(
     for r in &events.rejected {
         let mut row = rec
             .pending
-            .remove(&r.request)
+            .remove(r.request)
             .unwrap_or_else(|| panic!("request {} rejected but never arrived", r.request));
         row.status = "rejected";
         row.reject_reason = Some(r.reason.as_str());
@@ -418,7 +419,7 @@ pub fn record(
     for d in &events.dropped_off {
         let mut row = rec
             .pending
-            .remove(&d.request)
+            .remove(d.request)
             .unwrap_or_else(|| panic!("request {} dropped off but never arrived", d.request));
         row.dropoff_s = Some(d.at_s);
         finished.push(row);
