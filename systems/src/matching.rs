@@ -62,28 +62,20 @@ pub fn match_requests(
     // vehicle) was out of cache at ten times the paper's fleet, and looking up only the
     // vehicles that changed was as slow (a cache miss each). So this runs on a tick
     // without requests too: the changes before it are read only now.
+    // A vehicle in any state but idle has a trajectory: it moves.
+    let follow = |index: &mut MatchIndex, id, state: VehicleStateKind, at| {
+        let matchable = settings.matchable.contains(&state);
+        index.follow(id, matchable, state != VehicleStateKind::Idle, at);
+    };
     if !index.synced() {
         changes.clear();
         for (v, pos, status, _) in vehicles.iter() {
-            let moving = status.state != VehicleStateKind::Idle;
-            index.follow(
-                v.id,
-                settings.matchable.contains(&status.state),
-                moving,
-                pos.0,
-            );
+            follow(&mut index, v.id, status.state, pos.0);
         }
         index.mark_synced();
     } else {
         for e in changes.read() {
-            let e = *e;
-            let moving = e.to != VehicleStateKind::Idle;
-            index.follow(
-                e.vehicle,
-                settings.matchable.contains(&e.to),
-                moving,
-                e.position,
-            );
+            follow(&mut index, e.vehicle, e.to, e.position);
         }
         for i in 0..index.moving().len() {
             let id = index.moving()[i];

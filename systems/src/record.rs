@@ -441,9 +441,9 @@ pub fn record(
     let bin_ends = (t_end - rec.bin.start_s) >= rec.bin_s || t_end >= clock.end;
     if bin_ends {
         // The bin's cruising seconds are complete once the cruising vehicles' intervals
-        // are closed at its end (the others' need closing only at the run's end).
+        // are closed at its end (the others' are closed by `finish`).
         for v in 0..rec.state.len() {
-            if t_end >= clock.end || rec.state[v].is_cruising() {
+            if rec.state[v].is_cruising() {
                 rec.close_interval(v, t_end as f64);
             }
         }
@@ -536,7 +536,7 @@ impl Recorder {
     ) -> Result<RecordOutcome> {
         let rest: Vec<RequestRow> = std::mem::take(&mut self.pending).into_values().collect();
         self.push_requests(rest)?;
-        // Closed already if the run reached its end; else up to where it stopped.
+        // Every open interval, to the run's end or to where it stopped.
         for v in 0..self.state.len() {
             self.close_interval(v, self.recorded_s);
         }
