@@ -175,14 +175,20 @@ impl Tracker {
     /// reference's window passes over the tick's first maps).
     pub fn start(cert: &Certifier, layout: &RegionLayout, canvas: &Canvas) -> Self {
         let (rows, cols) = (layout.rows, layout.cols);
-        let (base, err) = cert.net.patch_bounded(
-            &canvas.data,
-            (canvas.h, canvas.w),
-            (OFF, rows + OFF),
-            (OFF, cols + OFF),
+        // Two independent passes over the same canvas, side by side on rayon's pool (the
+        // same values on any number of threads).
+        let ((base, err), abs0) = rayon::join(
+            || {
+                cert.net.patch_bounded(
+                    &canvas.data,
+                    (canvas.h, canvas.w),
+                    (OFF, rows + OFF),
+                    (OFF, cols + OFF),
+                )
+            },
+            || abs_outputs(cert, canvas, rows, cols),
         );
         let err0 = err.iter().map(|&e| f64::from(e)).collect();
-        let abs0 = abs_outputs(cert, canvas, rows, cols);
         Tracker::exact_at((rows, cols), base, abs0, err0)
     }
 

@@ -505,29 +505,58 @@ pub fn write_aux_planes(
     sensible: &[bool; ACTIONS],
     out: &mut [f32],
 ) {
-    let (r, c) = layout.row_col(region);
-    let norm_r = |v: f32| v / layout.rows.max(1) as f32;
-    let norm_c = |v: f32| v / layout.cols.max(1) as f32;
-    let max_d = (2.0 * (REACH * REACH) as f32).sqrt();
+    let values = AuxValues::new(layout, region, calendar);
     for a in 0..ACTIONS {
+        for (k, v) in values.of(a, sensible[a]).into_iter().enumerate() {
+            out[k * ACTIONS + a] = v;
+        }
+    }
+}
+
+/// The auxiliary planes' values of one vehicle's moves from `region`, move by move: what
+/// [`write_aux_planes`] writes, and what a region's auxiliary Q-terms read without the
+/// planes (writing and reading 11 planes of 225 values per region and tick was a fifth of
+/// the exact DQN's per-region work).
+pub struct AuxValues {
+    calendar: [f32; 4],
+    row: f32,
+    col: f32,
+    rows: f32,
+    cols: f32,
+}
+
+impl AuxValues {
+    /// The values of moves from `region` at a tick whose cyclic calendar is `calendar`.
+    pub fn new(layout: &RegionLayout, region: usize, calendar: [f32; 4]) -> Self {
+        let (r, c) = layout.row_col(region);
+        AuxValues {
+            calendar,
+            row: r as f32,
+            col: c as f32,
+            rows: layout.rows.max(1) as f32,
+            cols: layout.cols.max(1) as f32,
+        }
+    }
+
+    /// Move `a`'s 11 values (whether it is `sensible` is the last).
+    pub fn of(&self, a: usize, sensible: bool) -> [f32; AUX_PLANES.len()] {
+        let max_d = (2.0 * (REACH * REACH) as f32).sqrt();
         let dy = (a / ACTION_SIDE) as i64 - REACH;
         let dx = (a % ACTION_SIDE) as i64 - REACH;
-        let vals = [
+        let calendar = self.calendar;
+        [
             calendar[0],
             calendar[1],
             calendar[2],
             calendar[3],
             if a == ACTIONS / 2 { 1.0 } else { 0.0 },
-            norm_r(r as f32),
-            norm_c(c as f32),
-            norm_r(r as f32 + dy as f32),
-            norm_c(c as f32 + dx as f32),
+            self.row / self.rows,
+            self.col / self.cols,
+            (self.row + dy as f32) / self.rows,
+            (self.col + dx as f32) / self.cols,
             ((dy * dy + dx * dx) as f32).sqrt() / max_d,
-            if sensible[a] { 1.0 } else { 0.0 },
-        ];
-        for (k, v) in vals.into_iter().enumerate() {
-            out[k * ACTIONS + a] = v;
-        }
+            if sensible { 1.0 } else { 0.0 },
+        ]
     }
 }
 

@@ -40,7 +40,7 @@ pub mod train;
 
 use crate::placement::MismatchMap;
 use crate::policies::PolicyBuildError;
-use features::{Canvas, MAIN_FEATURES, RegionLayout, RegionMaps, Scaling, aux_planes};
+use features::{AuxValues, Canvas, MAIN_FEATURES, RegionLayout, RegionMaps, Scaling, aux_planes};
 use movi_engine::components::VehicleId;
 use movi_engine::config::{SimConfig, VehicleStateKind};
 use movi_engine::policy::{DispatchCommand, DispatchPolicy, FleetObservation, PolicyError};
@@ -58,18 +58,39 @@ use train::Trainer;
 /// them, summed in plane order (the same order everywhere, so every caller gets the same
 /// bits). `aux` is `AUX_PLANES.len()` planes of `ACTIONS` values.
 pub fn aux_q(aux_w: &[f32], aux: &[f32], a: usize) -> f32 {
+    aux_q_of(aux_w, std::array::from_fn(|k| aux[k * ACTIONS + a]))
+}
+
+/// [`aux_q`] of one move's auxiliary values ([`AuxValues::of`]): the same sum, without
+/// the planes.
+fn aux_q_of(aux_w: &[f32], values: [f32; AUX_PLANES.len()]) -> f32 {
     (0..AUX_PLANES.len())
-        .map(|k| aux_w[k] * aux[k * ACTIONS + a])
+        .map(|k| aux_w[k] * values[k])
         .sum::<f32>()
 }
 
 /// What every vehicle deciding in one region at one tick shares.
 struct RegionTick {
+    moves: Arc<RegionMoves>,
+    /// Each sensible move's auxiliary Q-term ([`aux_q`]; zero for the others).
+    aux_q: [f32; ACTIONS],
+}
+
+/// The sensible moves from one region ([`RegionLayout::sensible`]).
+struct RegionMoves {
     sensible: [bool; ACTIONS],
     /// The sensible moves, in action order.
     legal: Vec<usize>,
-    /// Each sensible move's auxiliary Q-term ([`aux_q`]; zero for the others).
-    aux_q: [f32; ACTIONS],
+}
+
+/// Each region's sensible moves at one congestion factor: they change only with it (by the
+/// hour), and finding them at every tick, 225 travel-table lookups per region, was a
+/// quarter of the per-region work.
+#[derive(Default)]
+struct SensibleMoves {
+    /// The factor's bits and those of the longest sensible move (s).
+    key: Option<(u32, u32)>,
+    regions: Vec<Option<Arc<RegionMoves>>>,
 }
 
 /// Counters of a run's decisions (`dqn_decisions.parquet` is one row per tick with any).
@@ -119,6 +140,7 @@ pub struct Dqn {
     counts: DecisionCounts,
     per_tick: Vec<(i64, DecisionCounts)>,
     replaying: Option<Replaying>,
+    sensible_moves: SensibleMoves,
 }
 
 /// A resumed training's episode up to its checkpoint: the recorded orders are given back
@@ -260,6 +282,7 @@ impl Dqn {
             counts: DecisionCounts::default(),
             per_tick: Vec::new(),
             replaying: None,
+            sensible_moves: SensibleMoves::default(),
         }
     }
 
@@ -439,6 +462,13 @@ impl Dqn {
         let mut maps = RegionMaps::new(self.raw_maps(obs), &self.reachable, self.scaling);
         let mut canvas = Canvas::build(&maps, layout.rows, layout.cols);
         let factor = self.congestion.factor(obs.calendar.hour);
+        let key = (factor.to_bits(), self.max_move_s.to_bits());
+        if self.sensible_moves.key != Some(key) {
+            self.sensible_moves = SensibleMoves {
+                key: Some(key),
+                regions: vec![None; layout.regions.len()],
+            };
+        }
         let calendar = obs.calendar.cyclic();
         let now = obs.now_s as f64;
         let (epsilon, alpha) = match &self.brain {
@@ -527,28 +557,33 @@ impl Dqn {
             self.last_decision[vid] = now;
             let region = layout.regions.region_of(v.pos) as usize;
             let (row, col) = layout.row_col(region);
-            let first_here = per_region[region].is_none();
             let here = per_region[region].get_or_insert_with(|| {
-                let sensible = layout.sensible(region, factor, self.max_move_s);
-                aux_planes(layout, region, calendar, &sensible, &mut aux);
+                let moves = self.sensible_moves.regions[region]
+                    .get_or_insert_with(|| {
+                        let sensible = layout.sensible(region, factor, self.max_move_s);
+                        Arc::new(RegionMoves {
+                            legal: (0..ACTIONS).filter(|&a| sensible[a]).collect(),
+                            sensible,
+                        })
+                    })
+                    .clone();
+                let values = AuxValues::new(layout, region, calendar);
                 Box::new(RegionTick {
-                    legal: (0..ACTIONS).filter(|&a| sensible[a]).collect(),
                     // Only sensible moves are ever read (every pick is among them).
                     aux_q: std::array::from_fn(|a| {
-                        if sensible[a] {
-                            self::aux_q(&aux_w, &aux, a)
+                        if moves.sensible[a] {
+                            aux_q_of(&aux_w, values.of(a, true))
                         } else {
                             0.0
                         }
                     }),
-                    sensible,
+                    moves,
                 })
             });
-            let (legal, aux_q) = (&here.legal, &here.aux_q);
-            if guard.is_some() && !first_here {
-                // Training stores the planes in its transitions (the region's first
-                // decision has just built them).
-                aux_planes(layout, region, calendar, &here.sensible, &mut aux);
+            let (legal, aux_q) = (&here.moves.legal, &here.aux_q);
+            if guard.is_some() {
+                // Training stores the planes in its transitions.
+                aux_planes(layout, region, calendar, &here.moves.sensible, &mut aux);
             }
             if !acts {
                 tick.sat_out += 1;
