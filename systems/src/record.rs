@@ -7,6 +7,11 @@
 //! `timeseries.parquet`. Messages are sorted by time and id before they are applied, so
 //! the results never depend on the order in which systems happened to write them.
 //!
+//! The system itself only copies the tick's messages out and writes the trace tables
+//! (positions, dispatches, forecast: they read the world); the books are applied on
+//! rayon's pool, tick after tick in order, while the main thread goes on
+//! (`record/background.rs`: the same bytes as applying them in place).
+//!
 //! The paper's metrics, over requests made after the warm-up:
 //! - reject rate = rejected / requests;
 //! - wait = mean time from request to pickup over accepted requests;
@@ -15,11 +20,13 @@
 //! - utilisation = a vehicle's occupied time in the window / the window's length
 //!   (mean and minimum over vehicles).
 
+mod background;
 mod pending;
 mod state;
 mod trace;
 
 use crate::resources::{RunFault, Space, VehicleEntities};
+pub use background::Recorder;
 use bevy_ecs::prelude::*;
 use movi_engine::Result;
 use movi_engine::clock::SimClock;
@@ -30,6 +37,7 @@ use movi_engine::events::{
     DispatchCommandsDropped, PassengerDroppedOff, PassengerPickedUp, RejectReason, RequestArrived,
     RequestAssigned, RequestRejected, VehicleDispatched, VehicleStateChanged,
 };
+use movi_engine::geo::Projection;
 use movi_engine::output::{RequestRow, SummaryRow, Table, TableWriter, TimeseriesRow, VehicleRow};
 use pending::PendingRows;
 pub use state::{OutputMode, RecorderState, WritersMark};
@@ -62,17 +70,15 @@ impl Writers {
         })
     }
 
-    /// Makes every row so far durable and says where each table is (spooled writers
-    /// only; see [`OutputMode`]).
-    pub fn checkpoint(&mut self) -> Result<WritersMark> {
-        let [positions, dispatches, forecast] = self.trace.checkpoint()?;
-        Ok(WritersMark {
-            timeseries: self.timeseries.checkpoint()?,
-            requests: self.requests.as_mut().map(|w| w.checkpoint()).transpose()?,
-            positions,
-            dispatches,
-            forecast,
-        })
+    /// The books' tables and the trace's (which stay where the world is read).
+    fn split(self) -> (BookTables, TraceWriters) {
+        (
+            BookTables {
+                timeseries: self.timeseries,
+                requests: self.requests,
+            },
+            self.trace,
+        )
     }
 }
 
@@ -126,9 +132,9 @@ struct Ledger {
     dispatches: u64,
 }
 
-/// The recorder's state, a resource.
-#[derive(Resource)]
-pub struct Recorder {
+/// The books: the ledgers, the open request rows, the bins and the tables written from
+/// them. Kept behind [`Recorder`], which applies each tick to them on rayon's pool.
+pub(crate) struct Books {
     window: (f64, f64),
     bin_s: i64,
     start_ms: i64,
@@ -136,7 +142,7 @@ pub struct Recorder {
     state: Vec<VehicleStateKind>,
     /// Each vehicle's ledger, by id.
     ledger: Vec<Ledger>,
-    /// The end of the last tick recorded, to which [`Recorder::finish`] closes the open
+    /// The end of the last tick recorded, to which [`Books::finish`] closes the open
     /// intervals.
     recorded_s: f64,
     /// Rows of requests not finished yet. Hashed: a BTreeMap's inserts and removals grew
@@ -145,17 +151,21 @@ pub struct Recorder {
     pending: PendingRows,
     totals: Totals,
     bin: Bin,
-    // A Mutex only to make the resource Sync (Parquet writers are Send, not Sync); every
-    // access goes through `get_mut`, which never locks.
-    writers: Option<std::sync::Mutex<Writers>>,
+    tables: Option<BookTables>,
     requests_written: u64,
     timeseries_written: u64,
 }
 
-impl Recorder {
-    /// A recorder for `fleet` vehicles, all idle at time 0.
-    pub fn new(clock: &SimClock, fleet: usize, bin_s: i64, writers: Option<Writers>) -> Self {
-        Recorder {
+/// The tables the books write (the trace tables are written where the world is read).
+struct BookTables {
+    timeseries: TableWriter<TimeseriesRow>,
+    requests: Option<TableWriter<RequestRow>>,
+}
+
+impl Books {
+    /// Books for `fleet` vehicles, all idle at time 0.
+    fn new(clock: &SimClock, fleet: usize, bin_s: i64, tables: Option<BookTables>) -> Self {
+        Books {
             window: (clock.warmup_end as f64, clock.end as f64),
             bin_s,
             start_ms: clock.start.and_utc().timestamp_millis(),
@@ -165,7 +175,7 @@ impl Recorder {
             pending: PendingRows::default(),
             totals: Totals::default(),
             bin: Bin::default(),
-            writers: writers.map(std::sync::Mutex::new),
+            tables,
             requests_written: 0,
             timeseries_written: 0,
         }
@@ -174,13 +184,6 @@ impl Recorder {
     /// Totals so far.
     pub fn totals(&self) -> &Totals {
         &self.totals
-    }
-
-    fn writers_mut(&mut self) -> Option<&mut Writers> {
-        self.writers.as_mut().map(|m| {
-            m.get_mut()
-                .expect("the writers' mutex is never locked, so never poisoned")
-        })
     }
 
     fn in_window(&self, t: f64) -> bool {
@@ -228,7 +231,7 @@ impl Recorder {
     fn push_requests(&mut self, mut rows: Vec<RequestRow>) -> Result<()> {
         rows.sort_by_key(|r| r.request_id);
         self.requests_written += rows.len() as u64;
-        if let Some(w) = self.writers_mut().and_then(|w| w.requests.as_mut()) {
+        if let Some(w) = self.tables.as_mut().and_then(|w| w.requests.as_mut()) {
             for r in rows {
                 w.push(r)?;
             }
@@ -255,7 +258,7 @@ impl Recorder {
         };
         self.bin.start_s = end_s;
         self.timeseries_written += 1;
-        if let Some(w) = self.writers_mut() {
+        if let Some(w) = self.tables.as_mut() {
             w.timeseries.push(row)?;
         }
         Ok(())
@@ -289,9 +292,9 @@ pub struct EventReaders<'w, 's> {
 }
 
 impl EventReaders<'_, '_> {
+    /// The tick's messages, copied out (in the order they were written).
     fn drain(&mut self) -> TickEvents {
-        let by_time = |a: f64, b: f64| a.total_cmp(&b);
-        let mut e = TickEvents {
+        TickEvents {
             arrived: self.arrived.read().copied().collect(),
             assigned: self.assigned.read().copied().collect(),
             rejected: self.rejected.read().copied().collect(),
@@ -300,22 +303,47 @@ impl EventReaders<'_, '_> {
             dispatched: self.dispatched.read().copied().collect(),
             changed: self.changed.read().copied().collect(),
             invalid: self.invalid.read().map(|d| d.count as u64).sum(),
-        };
+        }
+    }
+}
+
+/// The order dispatch orders are applied and written in: by time, then vehicle.
+fn sort_dispatched(dispatched: &mut [VehicleDispatched]) {
+    dispatched.sort_by(|a, b| a.at_s.total_cmp(&b.at_s).then(a.vehicle.cmp(&b.vehicle)));
+}
+
+impl TickEvents {
+    /// Sorts every kind of message by time and id, so that what they are applied in never
+    /// depends on the order systems wrote them in.
+    fn sort(&mut self) {
+        let e = self;
         e.arrived.sort_by_key(|x| (x.trip.request_s, x.trip.id));
         e.assigned.sort_by_key(|x| x.request);
         e.rejected.sort_by_key(|x| x.request);
         e.picked_up.sort_by_key(|x| x.request);
         e.dropped_off.sort_by_key(|x| x.request);
-        e.dispatched
-            .sort_by(|a, b| by_time(a.at_s, b.at_s).then(a.vehicle.cmp(&b.vehicle)));
+        sort_dispatched(&mut e.dispatched);
         // Stable: a vehicle's changes at one instant keep the order they happened in.
         e.changed
-            .sort_by(|a, b| by_time(a.at_s, b.at_s).then(a.vehicle.cmp(&b.vehicle)));
-        e
+            .sort_by(|a, b| a.at_s.total_cmp(&b.at_s).then(a.vehicle.cmp(&b.vehicle)));
     }
 }
 
-/// Applies the tick's messages to the metrics and writes finished rows.
+/// One tick for the books: its messages and what they need to know of the tick.
+pub(crate) struct TickWork {
+    events: TickEvents,
+    /// The tick's end, clamped to the run's.
+    t_end: i64,
+    /// The run's end.
+    end: i64,
+    projection: Projection,
+    /// The fleet's states counted from the world (debug builds: the books' own counts are
+    /// checked against them at a bin's end).
+    fleet_counts: Option<[u32; 4]>,
+}
+
+/// Writes the tick's trace rows (they read the world) and hands its messages to the
+/// books ([`Recorder::submit`]: applied on rayon's pool, in tick order).
 #[allow(clippy::too_many_arguments)]
 pub fn record(
     clock: Res<SimClock>,
@@ -327,164 +355,178 @@ pub fn record(
     vehicles: Query<(&Position, &VehicleStatus)>,
     maps: Res<DemandMaps>,
 ) {
-    let events = readers.drain();
-    let rec = &mut *recorder;
-    let proj = space.projection;
-    for a in &events.arrived {
-        let t = a.trip;
-        let in_window = rec.in_window(t.request_s as f64);
-        let (olon, olat) = proj.to_lonlat(t.origin);
-        let (dlon, dlat) = proj.to_lonlat(t.dest);
-        rec.pending.insert(
-            t.id,
-            RequestRow {
-                request_id: t.id,
-                request_s: t.request_s,
-                request_time_ms: rec.start_ms + t.request_s * 1000,
-                in_window,
-                origin_lon: olon,
-                origin_lat: olat,
-                dest_lon: dlon,
-                dest_lat: dlat,
-                origin_cell: a.origin_cell,
-                dest_cell: a.dest_cell,
-                ride_duration_s: t.duration_s as f64,
-                ride_distance_m: t.distance_m as f64,
-                status: "accepted",
-                reject_reason: None,
-                vehicle_id: None,
-                pickup_distance_m: None,
-                wait_s: None,
-                pickup_s: None,
-                dropoff_s: None,
-            },
-        );
-        rec.bin.requests += 1;
-        if in_window {
-            rec.totals.requests += 1;
-        }
-    }
-    let mut finished = Vec::new();
-    for r in &events.rejected {
-        let mut row = rec
-            .pending
-            .remove(r.request)
-            .unwrap_or_else(|| panic!("request {} rejected but never arrived", r.request));
-        row.status = "rejected";
-        row.reject_reason = Some(r.reason.as_str());
-        rec.bin.rejected += 1;
-        if row.in_window {
-            match r.reason {
-                RejectReason::NoVehicleInRange => rec.totals.rejected_no_vehicle += 1,
-                RejectReason::PickupTooFar => rec.totals.rejected_pickup_eta += 1,
-            }
-        }
-        finished.push(row);
-    }
-    for a in &events.assigned {
-        let wait = a.pickup_s - a.at_s;
-        let row = rec.pending_row(a.request);
-        assert!(
-            row.vehicle_id.is_none(),
-            "request {} assigned twice (vehicles {:?} and {})",
-            a.request,
-            row.vehicle_id,
-            a.vehicle
-        );
-        row.vehicle_id = Some(a.vehicle);
-        row.wait_s = Some(wait);
-        row.pickup_s = Some(a.pickup_s);
-        row.pickup_distance_m = Some(a.pickup_distance_m as f64);
-        let in_window = row.in_window;
-        rec.bin.accepted += 1;
-        rec.bin.wait_sum_s += wait;
-        if in_window {
-            rec.totals.accepted += 1;
-            rec.totals.wait_sum_s += wait;
-        }
-    }
-    for p in &events.picked_up {
-        let row = rec.pending_row(p.request);
-        assert_eq!(
-            row.vehicle_id,
-            Some(p.vehicle),
-            "request {} picked up by the wrong vehicle",
-            p.request
-        );
-        row.pickup_s = Some(p.at_s);
-        if rec.in_window(p.at_s) {
-            rec.ledger[p.vehicle as usize].trips += 1;
-        }
-    }
-    for d in &events.dropped_off {
-        let mut row = rec
-            .pending
-            .remove(d.request)
-            .unwrap_or_else(|| panic!("request {} dropped off but never arrived", d.request));
-        row.dropoff_s = Some(d.at_s);
-        finished.push(row);
-    }
-    for d in &events.dispatched {
-        rec.bin.dispatches += 1;
-        if rec.in_window(d.at_s) {
-            rec.totals.dispatches += 1;
-            rec.ledger[d.vehicle as usize].dispatches += 1;
-        }
-    }
-    // Dispatch runs only inside the window, so every dropped command counts.
-    rec.totals.invalid_commands += events.invalid;
-    for c in &events.changed {
-        rec.state_changed(c);
-    }
+    let mut events = readers.drain();
+    sort_dispatched(&mut events.dispatched);
     let t_end = clock.tick_end().min(clock.end);
-    rec.recorded_s = t_end as f64;
-    let bin_ends = (t_end - rec.bin.start_s) >= rec.bin_s || t_end >= clock.end;
-    if bin_ends {
-        // The bin's cruising seconds are complete once the cruising vehicles' intervals
-        // are closed at its end (the others' are closed by `finish`).
-        for v in 0..rec.state.len() {
-            if rec.state[v].is_cruising() {
-                rec.close_interval(v, t_end as f64);
-            }
-        }
-    }
-    if let Err(e) = rec.push_requests(finished) {
-        fault.raise(e);
-        return;
-    }
-    let start_ms = rec.start_ms;
-    if let Some(w) = rec.writers_mut() {
-        let mut written = w
-            .trace
-            .write_dispatches(&events.dispatched, start_ms, &space);
-        if written.is_ok() && w.trace.positions_due(t_end) {
-            written = w
-                .trace
-                .write_positions(t_end, start_ms, &space, &ids, &vehicles);
+    let start_ms = recorder.start_ms();
+    if let Some(trace) = recorder.trace_mut() {
+        let mut written = trace.write_dispatches(&events.dispatched, start_ms, &space);
+        if written.is_ok() && trace.positions_due(t_end) {
+            written = trace.write_positions(t_end, start_ms, &space, &ids, &vehicles);
         }
         if written.is_ok() {
-            written = w
-                .trace
-                .write_forecast(clock.tick_end(), start_ms, &space, &maps);
+            written = trace.write_forecast(clock.tick_end(), start_ms, &space, &maps);
         }
         if let Err(e) = written {
             fault.raise(e);
             return;
         }
     }
-    if bin_ends {
-        // From the ledger (kept by the state changes above), not the fleet: with a bin a
-        // tick long the fleet's statuses were read every tick (2 % of ten times the
-        // paper's New York).
-        let counts = state_counts(rec.state.iter().copied());
-        debug_assert_eq!(
-            counts,
-            state_counts(vehicles.iter().map(|(_, s)| s.state)),
-            "the state ledger disagrees with the fleet"
-        );
-        if let Err(e) = rec.emit_bin(t_end, counts) {
-            fault.raise(e);
+    let fleet_counts =
+        cfg!(debug_assertions).then(|| state_counts(vehicles.iter().map(|(_, s)| s.state)));
+    recorder.submit(TickWork {
+        events,
+        t_end,
+        end: clock.end,
+        projection: space.projection,
+        fleet_counts,
+    });
+    if let Some(e) = recorder.failure() {
+        fault.raise(e);
+    }
+}
+
+impl Books {
+    /// Applies a tick's messages to the metrics and writes the rows they finish.
+    fn apply(&mut self, work: TickWork) -> Result<()> {
+        let TickWork {
+            mut events,
+            t_end,
+            end,
+            projection: proj,
+            fleet_counts,
+        } = work;
+        events.sort();
+        let rec = self;
+        for a in &events.arrived {
+            let t = a.trip;
+            let in_window = rec.in_window(t.request_s as f64);
+            let (olon, olat) = proj.to_lonlat(t.origin);
+            let (dlon, dlat) = proj.to_lonlat(t.dest);
+            rec.pending.insert(
+                t.id,
+                RequestRow {
+                    request_id: t.id,
+                    request_s: t.request_s,
+                    request_time_ms: rec.start_ms + t.request_s * 1000,
+                    in_window,
+                    origin_lon: olon,
+                    origin_lat: olat,
+                    dest_lon: dlon,
+                    dest_lat: dlat,
+                    origin_cell: a.origin_cell,
+                    dest_cell: a.dest_cell,
+                    ride_duration_s: t.duration_s as f64,
+                    ride_distance_m: t.distance_m as f64,
+                    status: "accepted",
+                    reject_reason: None,
+                    vehicle_id: None,
+                    pickup_distance_m: None,
+                    wait_s: None,
+                    pickup_s: None,
+                    dropoff_s: None,
+                },
+            );
+            rec.bin.requests += 1;
+            if in_window {
+                rec.totals.requests += 1;
+            }
         }
+        let mut finished = Vec::new();
+        for r in &events.rejected {
+            let mut row = rec
+                .pending
+                .remove(r.request)
+                .unwrap_or_else(|| panic!("request {} rejected but never arrived", r.request));
+            row.status = "rejected";
+            row.reject_reason = Some(r.reason.as_str());
+            rec.bin.rejected += 1;
+            if row.in_window {
+                match r.reason {
+                    RejectReason::NoVehicleInRange => rec.totals.rejected_no_vehicle += 1,
+                    RejectReason::PickupTooFar => rec.totals.rejected_pickup_eta += 1,
+                }
+            }
+            finished.push(row);
+        }
+        for a in &events.assigned {
+            let wait = a.pickup_s - a.at_s;
+            let row = rec.pending_row(a.request);
+            assert!(
+                row.vehicle_id.is_none(),
+                "request {} assigned twice (vehicles {:?} and {})",
+                a.request,
+                row.vehicle_id,
+                a.vehicle
+            );
+            row.vehicle_id = Some(a.vehicle);
+            row.wait_s = Some(wait);
+            row.pickup_s = Some(a.pickup_s);
+            row.pickup_distance_m = Some(a.pickup_distance_m as f64);
+            let in_window = row.in_window;
+            rec.bin.accepted += 1;
+            rec.bin.wait_sum_s += wait;
+            if in_window {
+                rec.totals.accepted += 1;
+                rec.totals.wait_sum_s += wait;
+            }
+        }
+        for p in &events.picked_up {
+            let row = rec.pending_row(p.request);
+            assert_eq!(
+                row.vehicle_id,
+                Some(p.vehicle),
+                "request {} picked up by the wrong vehicle",
+                p.request
+            );
+            row.pickup_s = Some(p.at_s);
+            if rec.in_window(p.at_s) {
+                rec.ledger[p.vehicle as usize].trips += 1;
+            }
+        }
+        for d in &events.dropped_off {
+            let mut row = rec
+                .pending
+                .remove(d.request)
+                .unwrap_or_else(|| panic!("request {} dropped off but never arrived", d.request));
+            row.dropoff_s = Some(d.at_s);
+            finished.push(row);
+        }
+        for d in &events.dispatched {
+            rec.bin.dispatches += 1;
+            if rec.in_window(d.at_s) {
+                rec.totals.dispatches += 1;
+                rec.ledger[d.vehicle as usize].dispatches += 1;
+            }
+        }
+        // Dispatch runs only inside the window, so every dropped command counts.
+        rec.totals.invalid_commands += events.invalid;
+        for c in &events.changed {
+            rec.state_changed(c);
+        }
+        rec.recorded_s = t_end as f64;
+        let bin_ends = (t_end - rec.bin.start_s) >= rec.bin_s || t_end >= end;
+        if bin_ends {
+            // The bin's cruising seconds are complete once the cruising vehicles' intervals
+            // are closed at its end (the others' are closed by `finish`).
+            for v in 0..rec.state.len() {
+                if rec.state[v].is_cruising() {
+                    rec.close_interval(v, t_end as f64);
+                }
+            }
+        }
+        rec.push_requests(finished)?;
+        if bin_ends {
+            // From the ledger (kept by the state changes above), not the fleet: with a bin a
+            // tick long the fleet's statuses were read every tick (2 % of ten times the
+            // paper's New York).
+            let counts = state_counts(rec.state.iter().copied());
+            if let Some(fleet) = fleet_counts {
+                assert_eq!(counts, fleet, "the state ledger disagrees with the fleet");
+            }
+            rec.emit_bin(t_end, counts)?;
+        }
+        Ok(())
     }
 }
 
@@ -525,11 +567,13 @@ pub struct RunLabels {
     pub warmup_min: u32,
 }
 
-impl Recorder {
-    /// Closes the ledger and the files at the end of the run and computes the summary.
-    /// With `out_dir`, writes `summary.parquet` and (if `write_vehicles`) `vehicles.parquet`.
-    pub fn finish(
+impl Books {
+    /// Closes the ledger and the files (`trace`'s too) at the end of the run and computes
+    /// the summary. With `out_dir`, writes `summary.parquet` and (if `write_vehicles`)
+    /// `vehicles.parquet`.
+    fn finish(
         mut self,
+        trace: Option<TraceWriters>,
         labels: &RunLabels,
         out_dir: Option<&Path>,
         write_vehicles: bool,
@@ -600,16 +644,15 @@ impl Recorder {
             invalid_commands: tot.invalid_commands,
         };
         let mut tables = vec![(TimeseriesRow::FILE, self.timeseries_written)];
-        if let Some(w) = self.writers.take() {
-            let w = w
-                .into_inner()
-                .expect("the writers' mutex is never locked, so never poisoned");
+        if let Some(w) = self.tables.take() {
             w.timeseries.finish()?;
             if let Some(r) = w.requests {
                 r.finish()?;
                 tables.push((RequestRow::FILE, self.requests_written));
             }
-            tables.extend(w.trace.finish()?);
+        }
+        if let Some(t) = trace {
+            tables.extend(t.finish()?);
         }
         if let Some(dir) = out_dir {
             movi_engine::output::write_table(dir, vec![summary.clone()])?;

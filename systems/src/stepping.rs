@@ -87,7 +87,7 @@ impl Simulation {
     pub fn totals(&self) -> Totals {
         self.world
             .get_resource::<Recorder>()
-            .map(|r| r.totals().clone())
+            .map(|r| r.totals())
             .unwrap_or_default()
     }
 }

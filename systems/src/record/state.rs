@@ -1,7 +1,7 @@
 //! The recorder's part of a snapshot: its ledgers, the rows still open, and where each
 //! output table had got to (see [`movi_engine::output::spool`]).
 
-use super::{Bin, Ledger, Recorder, Totals, Writers};
+use super::{Bin, Books, Ledger, Totals};
 use movi_engine::config::VehicleStateKind;
 use movi_engine::output::{RequestRow, SpoolMark, Table, TableWriter};
 use movi_engine::{EngineError, Result};
@@ -169,11 +169,25 @@ pub struct RecorderState {
     pub writers: Option<WritersMark>,
 }
 
-impl Recorder {
+impl Books {
     /// The state a snapshot keeps; spooled tables are checkpointed first (every row so
-    /// far made durable), and tables written straight to Parquet are an error.
-    pub fn save_state(&mut self) -> Result<RecorderState> {
-        let writers = self.writers_mut().map(Writers::checkpoint).transpose()?;
+    /// far made durable), and tables written straight to Parquet are an error. `trace`:
+    /// the trace tables' marks (positions, dispatches, forecast), taken where they are
+    /// written, if the run writes files.
+    pub(super) fn save_state(
+        &mut self,
+        trace: Option<[Option<SpoolMark>; 3]>,
+    ) -> Result<RecorderState> {
+        let writers = match (self.tables.as_mut(), trace) {
+            (Some(t), Some([positions, dispatches, forecast])) => Some(WritersMark {
+                timeseries: t.timeseries.checkpoint()?,
+                requests: t.requests.as_mut().map(|w| w.checkpoint()).transpose()?,
+                positions,
+                dispatches,
+                forecast,
+            }),
+            _ => None,
+        };
         Ok(RecorderState {
             state: self.state.clone(),
             since: self.ledger.iter().map(|l| l.since).collect(),
@@ -196,7 +210,7 @@ impl Recorder {
 
     /// Takes back a saved state (the writers were reopened at their marks when the
     /// simulation was built from the snapshot).
-    pub fn restore_state(&mut self, s: RecorderState) -> Result<()> {
+    pub(super) fn restore_state(&mut self, s: RecorderState) -> Result<()> {
         let n = self.state.len();
         let lens = [
             s.state.len(),
