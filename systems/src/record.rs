@@ -359,21 +359,22 @@ pub fn record(
     sort_dispatched(&mut events.dispatched);
     let t_end = clock.tick_end().min(clock.end);
     let start_ms = recorder.start_ms();
+    let mut written = Ok(());
     if let Some(trace) = recorder.trace_mut() {
-        let mut written = trace.write_dispatches(&events.dispatched, start_ms, &space);
+        written = trace.write_dispatches(&events.dispatched, start_ms, &space);
         if written.is_ok() && trace.positions_due(t_end) {
             written = trace.write_positions(t_end, start_ms, &space, &ids, &vehicles);
         }
         if written.is_ok() {
             written = trace.write_forecast(clock.tick_end(), start_ms, &space, &maps);
         }
-        if let Err(e) = written {
-            fault.raise(e);
-            return;
-        }
     }
+    // Debug builds check the books' state counts against the fleet's at each bin's end
+    // (which the books know): counted here every tick, where the fleet is.
     let fleet_counts =
         cfg!(debug_assertions).then(|| state_counts(vehicles.iter().map(|(_, s)| s.state)));
+    // The books take the tick even if a trace table failed (as they did when the trace
+    // was written after them).
     recorder.submit(TickWork {
         events,
         t_end,
@@ -381,6 +382,9 @@ pub fn record(
         projection: space.projection,
         fleet_counts,
     });
+    if let Err(e) = written {
+        fault.raise(e);
+    }
     if let Some(e) = recorder.failure() {
         fault.raise(e);
     }
@@ -519,7 +523,7 @@ impl Books {
         if bin_ends {
             // From the ledger (kept by the state changes above), not the fleet: with a bin a
             // tick long the fleet's statuses were read every tick (2 % of ten times the
-            // paper's New York).
+            // paper's New York). Only debug builds count the fleet, to check the ledger.
             let counts = state_counts(rec.state.iter().copied());
             if let Some(fleet) = fleet_counts {
                 assert_eq!(counts, fleet, "the state ledger disagrees with the fleet");

@@ -15,8 +15,9 @@
 //! for the queue to be applied first ([`Recorder::books`]). A tick whose rows could not be
 //! written (or whose messages broke an invariant of the books: a panic, re-raised on the
 //! main thread) stops the books; the main thread hears of it at the next tick's Record or
-//! when it next reads them, so a failing run stops a tick or two later than when the
-//! main thread applied its ticks itself, with the same error.
+//! when it next reads them (a snapshot and the run's end apply the queue before they
+//! look), so a failing run stops a tick or two later than when the main thread applied
+//! its ticks itself, with the same error.
 //!
 //! Applying the books on the pool took Record off the main thread: at ten times the
 //! paper's New York it was about a sixth of the main thread's samples (the open request
@@ -58,11 +59,11 @@ struct Shared {
 
 impl Shared {
     fn lock_books(&self) -> MutexGuard<'_, Option<Books>> {
-        // Applying a tick never panics while holding the lock (panics are caught inside),
-        // so the lock is never poisoned.
+        // A tick's panic is caught inside the lock, so only a snapshot's save or restore
+        // could poison it, and its panic goes on unwinding the main thread.
         self.books
             .lock()
-            .expect("the books' lock is never poisoned")
+            .expect("the books' lock is poisoned only by a panic the main thread raised")
     }
 
     fn pop(&self) -> Option<TickWork> {
@@ -213,6 +214,8 @@ impl Recorder {
     /// [`Recorder::failure`], and after it was taken, an error saying so: the books
     /// stopped, so neither a snapshot nor the run's end can be made of them.
     fn stopped(&self) -> Option<EngineError> {
+        // Every tick handed over applied first: the last ones may fail now.
+        drop(self.books());
         if !self.shared.failed.load(Ordering::Acquire) {
             return None;
         }
@@ -275,6 +278,24 @@ impl Recorder {
     }
 }
 
+/// A recorder dropped without [`Recorder::finish`] (a run stopped at an error) drops its
+/// books here, with their tables (a table never finished removes its partial file), rather
+/// than whenever the pool's last job for it happens to run.
+impl Drop for Recorder {
+    fn drop(&mut self) {
+        self.shared
+            .queue
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .clear();
+        self.shared
+            .books
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .take();
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::super::TickEvents;
@@ -332,6 +353,57 @@ mod tests {
         });
     }
 
+    /// A tick still queued when the run ends is applied before the end looks for a
+    /// failure: its panic reaches the caller of `finish` (it was lost once: the end
+    /// checked for a failure before it applied the queue).
+    #[test]
+    fn a_failure_in_the_last_queued_tick_reaches_the_runs_end() {
+        let caught = pool(2).install(|| {
+            let (release, wait) = std::sync::mpsc::channel::<()>();
+            rayon::spawn(move || {
+                let _ = wait.recv();
+            });
+            std::thread::sleep(std::time::Duration::from_millis(50));
+            let mut r = recorder();
+            r.submit(tick(60, rejected_unknown()));
+            assert_eq!(r.shared.queue.lock().unwrap().len(), 1, "the tick waits");
+            let labels = RunLabels {
+                scenario: "test".into(),
+                policy: "none".into(),
+                seed: 0,
+                parameters: Vec::new(),
+                duration_min: 60,
+                warmup_min: 0,
+            };
+            let ended = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+                r.finish(&labels, None, false).map(|_| ())
+            }));
+            release.send(()).unwrap();
+            ended
+        });
+        let payload = caught.expect_err("the queued tick's panic reached the run's end");
+        let message = payload
+            .downcast_ref::<String>()
+            .cloned()
+            .unwrap_or_default();
+        assert!(
+            message.contains("request 7 rejected but never arrived"),
+            "{message}"
+        );
+    }
+
+    /// A rejection of a request that never arrived: applying it breaks an invariant.
+    fn rejected_unknown() -> TickEvents {
+        TickEvents {
+            rejected: vec![RequestRejected {
+                request: 7,
+                at_s: 10.0,
+                reason: RejectReason::NoVehicleInRange,
+            }],
+            ..TickEvents::default()
+        }
+    }
+
     /// A tick that breaks the books' invariants panics where the books are applied; the
     /// main thread re-raises it (a panic on the pool would abort the process).
     #[test]
@@ -339,16 +411,8 @@ mod tests {
         for threads in [1, 2] {
             let caught = pool(threads).install(|| {
                 let mut r = recorder();
-                let events = TickEvents {
-                    rejected: vec![RequestRejected {
-                        request: 7,
-                        at_s: 10.0,
-                        reason: RejectReason::NoVehicleInRange,
-                    }],
-                    ..TickEvents::default()
-                };
                 std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
-                    r.submit(tick(60, events));
+                    r.submit(tick(60, rejected_unknown()));
                     drop(r.books());
                     r.failure()
                 }))

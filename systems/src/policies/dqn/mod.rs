@@ -536,8 +536,9 @@ impl Dqn {
         let mut commands = Vec::new();
         let (mut crop, mut aux) = (Vec::new(), Vec::new());
         // A region's sensible moves and auxiliary Q-terms are the same for every vehicle
-        // deciding there this tick (the calendar and congestion are the tick's): computed
-        // at its first decision.
+        // deciding there this tick (the calendar and congestion are the tick's): the terms
+        // computed at its first decision, the moves taken from `sensible_moves` (kept while
+        // the congestion factor holds).
         let mut per_region: Vec<Option<Box<RegionTick>>> = Vec::new();
         per_region.resize_with(layout.regions.len(), || None);
         let mut transitions = Vec::new();
