@@ -381,14 +381,19 @@ mod tests {
             release.send(()).unwrap();
             ended
         });
-        let payload = caught.expect_err("the queued tick's panic reached the run's end");
+        assert_the_unknown_rejection(caught.map(|_| ()), "the run's end");
+    }
+
+    /// That `caught` is the panic of applying [`rejected_unknown`].
+    fn assert_the_unknown_rejection(caught: std::thread::Result<()>, at: &str) {
+        let payload = caught.expect_err("the tick's panic was raised");
         let message = payload
             .downcast_ref::<String>()
             .cloned()
             .unwrap_or_default();
         assert!(
             message.contains("request 7 rejected but never arrived"),
-            "{message}"
+            "{at}: {message}"
         );
     }
 
@@ -417,15 +422,7 @@ mod tests {
                     r.failure()
                 }))
             });
-            let payload = caught.expect_err("the tick's panic reached the caller");
-            let message = payload
-                .downcast_ref::<String>()
-                .cloned()
-                .unwrap_or_default();
-            assert!(
-                message.contains("request 7 rejected but never arrived"),
-                "{threads} threads: {message}"
-            );
+            assert_the_unknown_rejection(caught.map(|_| ()), &format!("{threads} threads"));
         }
     }
 }
