@@ -292,9 +292,11 @@ pub struct EventReaders<'w, 's> {
 }
 
 impl EventReaders<'_, '_> {
-    /// The tick's messages, copied out (in the order they were written).
+    /// The tick's messages, copied out in the order they were written, but for the
+    /// dispatch orders: sorted by time, then vehicle, here (the trace writes them on the
+    /// main thread; [`TickEvents::sort`] sorts the rest where the books are applied).
     fn drain(&mut self) -> TickEvents {
-        TickEvents {
+        let mut e = TickEvents {
             arrived: self.arrived.read().copied().collect(),
             assigned: self.assigned.read().copied().collect(),
             rejected: self.rejected.read().copied().collect(),
@@ -303,18 +305,17 @@ impl EventReaders<'_, '_> {
             dispatched: self.dispatched.read().copied().collect(),
             changed: self.changed.read().copied().collect(),
             invalid: self.invalid.read().map(|d| d.count as u64).sum(),
-        }
+        };
+        e.dispatched
+            .sort_by(|a, b| a.at_s.total_cmp(&b.at_s).then(a.vehicle.cmp(&b.vehicle)));
+        e
     }
 }
 
-/// The order dispatch orders are applied and written in: by time, then vehicle.
-fn sort_dispatched(dispatched: &mut [VehicleDispatched]) {
-    dispatched.sort_by(|a, b| a.at_s.total_cmp(&b.at_s).then(a.vehicle.cmp(&b.vehicle)));
-}
-
 impl TickEvents {
-    /// Sorts every kind of message by time and id, so that what they are applied in never
-    /// depends on the order systems wrote them in.
+    /// Sorts every other kind of message by time and id ([`EventReaders::drain`] sorted
+    /// the dispatch orders), so that what they are applied in never depends on the order
+    /// systems wrote them in.
     fn sort(&mut self) {
         let e = self;
         e.arrived.sort_by_key(|x| (x.trip.request_s, x.trip.id));
@@ -322,7 +323,6 @@ impl TickEvents {
         e.rejected.sort_by_key(|x| x.request);
         e.picked_up.sort_by_key(|x| x.request);
         e.dropped_off.sort_by_key(|x| x.request);
-        sort_dispatched(&mut e.dispatched);
         // Stable: a vehicle's changes at one instant keep the order they happened in.
         e.changed
             .sort_by(|a, b| a.at_s.total_cmp(&b.at_s).then(a.vehicle.cmp(&b.vehicle)));
@@ -355,8 +355,7 @@ pub fn record(
     vehicles: Query<(&Position, &VehicleStatus)>,
     maps: Res<DemandMaps>,
 ) {
-    let mut events = readers.drain();
-    sort_dispatched(&mut events.dispatched);
+    let events = readers.drain();
     let t_end = clock.tick_end().min(clock.end);
     let start_ms = recorder.start_ms();
     let mut written = Ok(());
