@@ -52,6 +52,15 @@ impl Default for Config {
     }
 }
 
+/// candle 0.11 hands an element-wise operation (the bias added, the ReLU) over this many
+/// elements or more to its own thread pool (`candle_core::utils::barrier_pool`), whose
+/// threads spin 25 000 rounds after each operation before they sleep. Beside rayon's pool,
+/// which already keeps every core busy with the tick's other work, that thread takes its
+/// cores away: at ten times the paper's city (a few thousand legs a tick, 64 wide) it spun
+/// about 2.8 s of a day's CPU. A forward pass is kept below the size (the matrix products
+/// still go to rayon's pool through gemm).
+pub const ELEMENTWISE_POOL_MIN: usize = 64 * 1024;
+
 /// The perceptron: normalised features in, normalised minutes out.
 #[derive(Debug, Clone)]
 pub struct EtaMlp {
@@ -73,6 +82,17 @@ impl EtaMlp {
             vb.pp(format!("layer{}", config.hidden.len())),
         )?);
         Ok(EtaMlp { layers })
+    }
+}
+
+impl EtaMlp {
+    /// The widest layer's output width.
+    fn widest(&self) -> usize {
+        self.layers
+            .iter()
+            .map(|l| l.weight().dim(0).unwrap_or(1))
+            .max()
+            .unwrap_or(1)
     }
 }
 
@@ -187,18 +207,34 @@ impl EtaModel {
         )?)
     }
 
-    /// Predicted minutes for every row, in one forward pass.
+    /// The most rows one forward pass takes (see [`ELEMENTWISE_POOL_MIN`]).
+    fn rows_per_pass(&self) -> usize {
+        let widest = self.net.widest().max(1);
+        ((ELEMENTWISE_POOL_MIN - 1) / widest).max(1)
+    }
+
+    /// Predicted minutes for every row, in forward passes of at most
+    /// [`Self::rows_per_pass`] rows, a batch cut into passes of nearly equal size. A pass's
+    /// size can change a row's last bit — gemm multiplies a few rows (up to 256 here) with
+    /// other kernels than many — so the passes are kept large: each over half the most, and
+    /// a test checks that they give the bits of one uncut pass.
     pub fn predict_minutes(&self, rows: &[[f32; 9]]) -> Result<Vec<f32>> {
-        if rows.is_empty() {
-            return Ok(Vec::new());
-        }
         let n = &self.sidecar.normalisation;
-        let out = self.net.forward(&self.normalised(rows)?)?;
-        let out = out.flatten_all()?.to_vec1::<f32>()?;
-        Ok(out
-            .into_iter()
-            .map(|y| y * n.target_std + n.target_mean)
-            .collect())
+        let mut minutes = Vec::with_capacity(rows.len());
+        let passes = rows.len().div_ceil(self.rows_per_pass());
+        let mut start = 0;
+        for pass in 0..passes {
+            // The first `rows.len() % passes` passes take one row more.
+            let len = rows.len() / passes + usize::from(pass < rows.len() % passes);
+            let out = self
+                .net
+                .forward(&self.normalised(&rows[start..start + len])?)?;
+            let out = out.flatten_all()?.to_vec1::<f32>()?;
+            minutes.extend(out.into_iter().map(|y| y * n.target_std + n.target_mean));
+            start += len;
+        }
+        debug_assert_eq!(start, rows.len());
+        Ok(minutes)
     }
 }
 
@@ -456,6 +492,46 @@ mod tests {
             again.predict_minutes(&rows).unwrap()
         );
         std::fs::remove_dir_all(dir).ok();
+    }
+
+    #[test]
+    fn a_batch_cut_into_passes_gives_the_bits_of_one_uncut_pass() {
+        let samples = synthetic_trips(5000);
+        let mut training = EtaTraining::default();
+        training.fit.epochs = 1;
+        let (model, _) = train(&samples[..200], &training, "test", &mut |_| {}).unwrap();
+        let per_pass = model.rows_per_pass();
+        assert_eq!(model.net.widest(), 64);
+        assert!(per_pass * 64 < ELEMENTWISE_POOL_MIN);
+        assert!((per_pass + 1) * 64 >= ELEMENTWISE_POOL_MIN);
+        let rows: Vec<[f32; 9]> = samples.iter().map(|s| s.features).collect();
+        let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        let norm = &model.sidecar.normalisation;
+        for n in [
+            1,
+            300,
+            per_pass,
+            per_pass + 1,
+            1100,
+            2 * per_pass + 1,
+            3000,
+            5000,
+        ] {
+            let cut = model.predict_minutes(&rows[..n]).unwrap();
+            let uncut: Vec<f32> = model
+                .net
+                .forward(&model.normalised(&rows[..n]).unwrap())
+                .unwrap()
+                .flatten_all()
+                .unwrap()
+                .to_vec1::<f32>()
+                .unwrap()
+                .into_iter()
+                .map(|y| y * norm.target_std + norm.target_mean)
+                .collect();
+            assert_eq!(bits(&cut), bits(&uncut), "{n} rows");
+        }
+        assert!(model.predict_minutes(&[]).unwrap().is_empty());
     }
 
     #[test]

@@ -1,0 +1,70 @@
+//! Regression test: an ETA forward pass leaves candle's own thread pool unstarted.
+//!
+//! candle-core 0.11.1 hands an element-wise operation of 64 Ki elements or more (the bias
+//! added, the ReLU) to a thread pool of its own beside rayon's, whose threads spin 25 000
+//! rounds after every operation before they sleep. At ten times the paper's city a tick's
+//! legs (a few thousand rows, 64 wide) crossed the size and that pool's thread spun about
+//! 2.8 s of the day's CPU on a machine whose two cores rayon already kept busy. The model
+//! now cuts a batch into passes below the size. The pool's threads are named `candle-bp-N`;
+//! this test is alone in its binary, so no other test starts the pool meanwhile.
+
+#[cfg(target_os = "linux")]
+#[test]
+fn eta_forward_passes_start_no_candle_thread_pool() {
+    use candle_core::{DType, Device, Tensor};
+    use movi_models::eta::{ELEMENTWISE_POOL_MIN, EtaModel};
+    use std::path::Path;
+
+    fn candle_pool_threads() -> usize {
+        std::fs::read_dir("/proc/self/task")
+            .expect("/proc/self/task on Linux")
+            .filter_map(|t| std::fs::read_to_string(t.ok()?.path().join("comm")).ok())
+            .filter(|name| name.starts_with("candle-bp"))
+            .count()
+    }
+
+    let model = EtaModel::load(Path::new("assets/models/eta-synthetic.safetensors")).unwrap();
+    // Five times the rows one uncut pass could take without reaching candle's pool.
+    let n = 5 * ELEMENTWISE_POOL_MIN / 64;
+    let rows: Vec<[f32; 9]> = (0..n)
+        .map(|i| {
+            let f = i as f32 / n as f32;
+            [
+                0.0,
+                1.0,
+                f,
+                1.0 - f,
+                40.75,
+                -73.98,
+                40.76 + f / 100.0,
+                -73.97,
+                1.0 + f,
+            ]
+        })
+        .collect();
+    let minutes = model.predict_minutes(&rows).unwrap();
+    assert_eq!(minutes.len(), n);
+    assert!(minutes.iter().all(|m| m.is_finite()));
+    assert_eq!(
+        candle_pool_threads(),
+        0,
+        "an ETA batch of {n} rows started candle's element-wise thread pool"
+    );
+
+    // The check can fail: one element-wise operation of an uncut pass's size starts the
+    // pool wherever candle would use more than one thread.
+    let wide = Tensor::zeros(n * 64, DType::F32, &Device::Cpu).unwrap();
+    wide.relu().unwrap();
+    let candle_threads = match std::env::var("CANDLE_NUM_THREADS") {
+        Ok(n) => n.parse().unwrap_or(1),
+        Err(_) => candle_core::utils::get_num_threads(),
+    };
+    if candle_threads > 1 {
+        assert!(
+            candle_pool_threads() > 0,
+            "the pool's threads were not found"
+        );
+    } else {
+        eprintln!("candle uses one thread here: its pool never starts, the check proves nothing");
+    }
+}
