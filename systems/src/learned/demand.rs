@@ -18,15 +18,54 @@ use movi_engine::scenario::Scenario;
 use movi_engine::trips::Trip;
 use movi_models::checkpoint::Loaded;
 use movi_models::demand_cnn::{DemandCnnModel, DemandSeries};
+use std::sync::{Arc, OnceLock};
 
 /// The learned demand model.
 #[derive(Debug)]
 pub struct CnnDemand {
-    model: DemandCnnModel,
+    model: Arc<DemandCnnModel>,
     history: HistoricalAverage,
     name: String,
     /// The CNN's next-half-hour map, and the tick it was computed for.
     cached: Option<(SimSeconds, Vec<f32>)>,
+    /// The forward pass [`DemandModel::prepare`] started on the pool.
+    started: Option<StartedPass>,
+}
+
+/// A CNN forward pass started on the pool: its inputs, and its answer once computed (by
+/// the pool's job or by whoever needs it first).
+#[derive(Debug)]
+struct StartedPass {
+    input: PassInput,
+    map: Arc<OnceLock<Result<Vec<f32>, String>>>,
+}
+
+/// The CNN's input: the last half-hour's and the one before's requests per cell, and the
+/// calendar of the tick's end.
+#[derive(Debug, Clone, PartialEq)]
+struct PassInput {
+    now: SimSeconds,
+    last: Vec<f32>,
+    before: Vec<f32>,
+    calendar: [f32; 4],
+}
+
+impl PassInput {
+    fn new(input: &DemandInput<'_>) -> Self {
+        let now = input.clock.tick_end();
+        PassInput {
+            now,
+            last: input.recent.iter().map(|&c| c as f32).collect(),
+            before: input.previous.iter().map(|&c| c as f32).collect(),
+            calendar: input.clock.calendar(now).cyclic(),
+        }
+    }
+
+    fn run(&self, model: &DemandCnnModel) -> Result<Vec<f32>, String> {
+        model
+            .predict(&self.last, &self.before, self.calendar)
+            .map_err(|e| e.to_string())
+    }
 }
 
 impl CnnDemand {
@@ -53,10 +92,11 @@ impl CnnDemand {
             )));
         }
         Ok(CnnDemand {
-            model,
+            model: Arc::new(model),
             history,
             name: format!("demand_cnn:{}", source.display()),
             cached: None,
+            started: None,
         })
     }
 
@@ -67,13 +107,17 @@ impl CnnDemand {
         {
             return map.clone();
         }
-        let last: Vec<f32> = input.recent.iter().map(|&c| c as f32).collect();
-        let before: Vec<f32> = input.previous.iter().map(|&c| c as f32).collect();
-        let cal = input.clock.calendar(now).cyclic();
-        let map = self
-            .model
-            .predict(&last, &before, cal)
-            .unwrap_or_else(|e| panic!("demand CNN forward pass at t = {now} s failed: {e}"));
+        let pass = PassInput::new(input);
+        let answer = match self.started.take() {
+            // The pass started for these inputs: waited for if its job is running,
+            // computed here if it has not run.
+            Some(started) if started.input == pass => {
+                started.map.get_or_init(|| pass.run(&self.model)).clone()
+            }
+            _ => pass.run(&self.model),
+        };
+        let map =
+            answer.unwrap_or_else(|e| panic!("demand CNN forward pass at t = {now} s failed: {e}"));
         self.cached = Some((now, map.clone()));
         map
     }
@@ -82,6 +126,25 @@ impl CnnDemand {
 impl DemandModel for CnnDemand {
     fn name(&self) -> &str {
         &self.name
+    }
+
+    /// Starts the CNN's forward pass on the pool (not on a pool of one thread: a job
+    /// spawned from its only thread would run only once the forecast had computed it).
+    fn prepare(&mut self, input: &DemandInput<'_>) {
+        if input.clock.tick_end() < 2 * SLOT_S || rayon::current_num_threads() < 2 {
+            return;
+        }
+        let pass = PassInput::new(input);
+        let map = Arc::new(OnceLock::new());
+        // Held weakly: a pass the forecast has already computed (the job not having run,
+        // as in a sweep whose other points keep every thread busy) is not run again.
+        let (model, job_input, job_map) = (self.model.clone(), pass.clone(), Arc::downgrade(&map));
+        rayon::spawn(move || {
+            if let Some(map) = job_map.upgrade() {
+                map.get_or_init(|| job_input.run(&model));
+            }
+        });
+        self.started = Some(StartedPass { input: pass, map });
     }
 
     fn forecast(&mut self, input: &DemandInput<'_>) -> Vec<f32> {
