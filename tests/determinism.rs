@@ -62,6 +62,32 @@ fn one_two_and_three_threads_give_the_same_bytes() {
     assert_eq!(one, three);
 }
 
+/// A policy that reads the forecast: the demand CNN's forward pass starts on the pool at
+/// the end of LoadRequests (not on one thread), and its forecast table is the same.
+#[test]
+fn rhc_with_the_demand_cnn_gives_the_same_bytes_on_one_and_two_threads() {
+    let mut c = config(17);
+    c.sim.duration_min = 150;
+    c.dispatch.policy = "rhc".into();
+    c.output.forecast = true;
+    let run = |name: &str, n| {
+        let dir = temp_dir(name);
+        let scenario = Scenario::synthetic(&c).unwrap();
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(n)
+            .build()
+            .unwrap()
+            .install(|| run_to_dir(&c, &scenario, &dir, &BuildInfo::default(), |_| {}))
+            .unwrap();
+        TABLES
+            .iter()
+            .chain(&["forecast.parquet"])
+            .map(|t| file_sha256(&dir.join(t)).unwrap())
+            .collect::<Vec<_>>()
+    };
+    assert_eq!(run("det_rhc_t1", 1), run("det_rhc_t2", 2));
+}
+
 #[test]
 fn another_seed_other_requests_same_city() {
     let a = Scenario::synthetic(&config(1)).unwrap();

@@ -173,3 +173,54 @@ fn the_manifest_records_the_checksums_of_the_models_a_run_used() {
     // No DQN ran, so none is recorded.
     assert_eq!(find("model.dqn (auto)"), None);
 }
+
+/// The demand CNN's forward pass started on the pool at the end of LoadRequests
+/// (`DemandModel::prepare`) gives the forecast bits one computed at the forecast would,
+/// and a pass started for other inputs is not used.
+#[test]
+fn a_demand_forecast_started_ahead_is_the_one_computed_at_the_forecast() {
+    use movi_engine::clock::SimClock;
+    use movi_engine::demand::DemandInput;
+    let c = SimConfig::default();
+    let s = Scenario::synthetic(&c).unwrap();
+    let mut clock = SimClock::new(c.start_time().unwrap(), 60, 6 * 3600, 0);
+    clock.now = 3 * 3600;
+    let cells = s.grid.len();
+    let recent: Vec<u32> = (0..cells).map(|i| (i * 7 % 5) as u32).collect();
+    let previous: Vec<u32> = (0..cells).map(|i| (i * 3 % 4) as u32).collect();
+    let other: Vec<u32> = recent.iter().map(|&r| r + 1).collect();
+    let input = |recent| DemandInput {
+        clock: &clock,
+        from_s: clock.tick_end(),
+        horizon_s: 1800,
+        grid: &s.grid,
+        recent,
+        previous: &previous,
+    };
+    let bits = |v: Vec<f32>| v.into_iter().map(f32::to_bits).collect::<Vec<_>>();
+    // From this thread, outside the pool: the started pass runs on the global pool's
+    // threads, idle here, and is done (or running: the forecast then waits) a moment later.
+    if rayon::current_num_threads() < 2 {
+        eprintln!("a pool of one thread: no pass is started ahead, nothing to compare");
+        return;
+    }
+    let a_moment = || std::thread::sleep(std::time::Duration::from_millis(300));
+    // A fresh model each time: a model keeps its tick's map.
+    let fresh = || learned::demand_model(&c, &s).unwrap();
+    let mut model = fresh();
+    assert!(model.name().starts_with("demand_cnn:"), "{}", model.name());
+    let direct = bits(model.forecast(&input(&recent)));
+    let direct_other = bits(fresh().forecast(&input(&other)));
+    assert_ne!(direct, direct_other, "the inputs must make a difference");
+
+    let mut ahead = fresh();
+    ahead.prepare(&input(&recent));
+    a_moment();
+    assert_eq!(bits(ahead.forecast(&input(&recent))), direct);
+
+    // Started for other counts: computed afresh.
+    let mut stale = fresh();
+    stale.prepare(&input(&recent));
+    a_moment();
+    assert_eq!(bits(stale.forecast(&input(&other))), direct_other);
+}
