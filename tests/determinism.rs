@@ -70,6 +70,15 @@ fn rhc_with_the_demand_cnn_gives_the_same_bytes_on_one_and_two_threads() {
     c.sim.duration_min = 150;
     c.dispatch.policy = "rhc".into();
     c.output.forecast = true;
+    let scenario = Scenario::synthetic(&c).unwrap();
+    let sim = movi_systems::SimulationBuilder::new(&c, &scenario)
+        .build()
+        .unwrap();
+    assert!(
+        sim.demand_model_name().starts_with("demand_cnn:"),
+        "{}",
+        sim.demand_model_name()
+    );
     let run = |name: &str, n| {
         let dir = temp_dir(name);
         let scenario = Scenario::synthetic(&c).unwrap();

@@ -55,10 +55,12 @@ fn eta_forward_passes_start_no_candle_thread_pool() {
     // pool wherever candle would use more than one thread.
     let wide = Tensor::zeros(n * 64, DType::F32, &Device::Cpu).unwrap();
     wide.relu().unwrap();
-    let candle_threads = match std::env::var("CANDLE_NUM_THREADS") {
-        Ok(n) => n.parse().unwrap_or(1),
-        Err(_) => candle_core::utils::get_num_threads(),
-    };
+    // As candle counts them: CANDLE_NUM_THREADS if a positive number, else rayon's count.
+    let candle_threads = std::env::var("CANDLE_NUM_THREADS")
+        .ok()
+        .and_then(|n| n.parse::<usize>().ok())
+        .filter(|&n| n > 0)
+        .unwrap_or_else(candle_core::utils::get_num_threads);
     if candle_threads > 1 {
         assert!(
             candle_pool_threads() > 0,

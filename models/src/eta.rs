@@ -61,6 +61,20 @@ impl Default for Config {
 /// still go to rayon's pool through gemm).
 pub const ELEMENTWISE_POOL_MIN: usize = 64 * 1024;
 
+/// gemm 0.19 multiplies a product of up to this many rows (here, for these layers) with
+/// other kernels than a larger one, which can change a value's last bit.
+const GEMM_FEW_ROWS: usize = 256;
+
+/// [`EtaModel::rows_per_pass`] of a network whose widest layer is `widest` wide.
+fn rows_per_pass(widest: usize) -> usize {
+    let most = (ELEMENTWISE_POOL_MIN - 1) / widest.max(1);
+    if most >= 2 * GEMM_FEW_ROWS + 2 {
+        most
+    } else {
+        usize::MAX
+    }
+}
+
 /// The perceptron: normalised features in, normalised minutes out.
 #[derive(Debug, Clone)]
 pub struct EtaMlp {
@@ -207,17 +221,20 @@ impl EtaModel {
         )?)
     }
 
-    /// The most rows one forward pass takes (see [`ELEMENTWISE_POOL_MIN`]).
+    /// The most rows one forward pass takes (see [`ELEMENTWISE_POOL_MIN`]): unlimited
+    /// where a layer is so wide that passes under the size would be small enough for gemm
+    /// to multiply them with its kernels for few rows (a batch cut in nearly equal passes
+    /// has each over half the most: over [`GEMM_FEW_ROWS`] if the most is twice that and
+    /// two more).
     fn rows_per_pass(&self) -> usize {
-        let widest = self.net.widest().max(1);
-        ((ELEMENTWISE_POOL_MIN - 1) / widest).max(1)
+        rows_per_pass(self.net.widest())
     }
 
     /// Predicted minutes for every row, in forward passes of at most
     /// [`Self::rows_per_pass`] rows, a batch cut into passes of nearly equal size. A pass's
-    /// size can change a row's last bit — gemm multiplies a few rows (up to 256 here) with
-    /// other kernels than many — so the passes are kept large: each over half the most, and
-    /// a test checks that they give the bits of one uncut pass.
+    /// size can change a row's last bit ([`GEMM_FEW_ROWS`]), so the passes are kept large
+    /// (each over half the most), and a test checks that they give the bits of one uncut
+    /// pass.
     pub fn predict_minutes(&self, rows: &[[f32; 9]]) -> Result<Vec<f32>> {
         let n = &self.sidecar.normalisation;
         let mut minutes = Vec::with_capacity(rows.len());
@@ -532,6 +549,10 @@ mod tests {
             assert_eq!(bits(&cut), bits(&uncut), "{n} rows");
         }
         assert!(model.predict_minutes(&[]).unwrap().is_empty());
+        // Layers so wide that passes under candle's size would be few rows: one pass.
+        assert_eq!(rows_per_pass(127), 516);
+        assert_eq!(rows_per_pass(128), usize::MAX);
+        assert_eq!(rows_per_pass(1 << 20), usize::MAX);
     }
 
     #[test]

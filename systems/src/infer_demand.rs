@@ -2,9 +2,9 @@
 //!
 //! Every tick: this tick's arrivals slide into the observed-requests window (the last
 //! `demand.horizon_min` minutes per cell; at the end of LoadRequests, [`observe_requests`])
-//! and idle vehicles are counted per cell. The maps
-//! are the cells' counts: copying them into every cell entity each tick was a tenth of the
-//! paper's New York no-dispatch day on its 212 × 219 grid, and only snapshots read them.
+//! and idle vehicles are counted per cell. The maps are the cells' counts: copying them
+//! into every cell entity each tick was a tenth of the paper's New York no-dispatch day on
+//! its 212 × 219 grid, and only snapshots read them.
 //! Every `demand.update_min` minutes the demand model forecasts requests per cell over the
 //! next horizon from the end of the tick — when something reads it: a policy that plans
 //! with it, or the forecast output. The no-dispatch baseline reads none, and the forecast
