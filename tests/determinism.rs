@@ -62,8 +62,8 @@ fn one_two_and_three_threads_give_the_same_bytes() {
     assert_eq!(one, three);
 }
 
-/// A policy that reads the forecast: the demand CNN's forward pass starts on the pool at
-/// the end of LoadRequests (not on one thread), and its forecast table is the same.
+/// A policy that reads the forecast of the demand CNN (whose matrix products, and the ETA
+/// model's, gemm splits across the pool's threads): the same tables, the forecast's too.
 #[test]
 fn rhc_with_the_demand_cnn_gives_the_same_bytes_on_one_and_two_threads() {
     let mut c = config(17);

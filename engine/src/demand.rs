@@ -39,13 +39,6 @@ pub trait DemandModel: Send + Sync {
     fn name(&self) -> &str;
     /// Expected requests per cell in `[from_s, from_s + horizon_s)`, one per grid cell.
     fn forecast(&mut self, input: &DemandInput<'_>) -> Vec<f32>;
-    /// Told early in a tick, once its requests are observed, that [`DemandModel::forecast`]
-    /// will be asked at its end with inputs like `input`: a model whose forecast is costly
-    /// may start it on rayon's pool, for the tick's matching and movement to go on
-    /// meanwhile. What it starts must not change any answer. By default, nothing.
-    fn prepare(&mut self, input: &DemandInput<'_>) {
-        let _ = input;
-    }
 }
 
 /// The model a world uses, a resource.
@@ -56,7 +49,7 @@ pub struct Demand(pub Box<dyn DemandModel>);
 #[derive(Resource, Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct DemandMaps {
     /// Pickup cells of the requests that arrived during the current tick (filled by
-    /// LoadRequests, folded into `recent` at its end: [`DemandMaps::slide`]).
+    /// LoadRequests, folded into `recent` by InferDemand).
     pub arrivals: Vec<CellId>,
     /// Requests per cell over the last `horizon_s`.
     pub recent: Vec<u32>,
@@ -97,30 +90,6 @@ impl DemandMaps {
             slots: vec![vec![0.0; cells]; slots],
             slot_s,
             forecast_at_s: -1,
-        }
-    }
-
-    /// Folds this tick's `arrivals` into `recent`, and what leaves the last horizon of
-    /// `dt`-second ticks into `previous`.
-    pub fn slide(&mut self, dt: SimSeconds) {
-        let arrivals = std::mem::take(&mut self.arrivals);
-        for &c in &arrivals {
-            self.recent[c as usize] += 1;
-        }
-        self.window.push_back(arrivals);
-        let keep = (self.horizon_s / dt).max(1) as usize;
-        while self.window.len() > keep {
-            let old = self.window.pop_front().expect("non-empty");
-            for &c in &old {
-                self.recent[c as usize] -= 1;
-                self.previous[c as usize] += 1;
-            }
-            self.previous_window.push_back(old);
-        }
-        while self.previous_window.len() > keep {
-            for c in self.previous_window.pop_front().expect("non-empty") {
-                self.previous[c as usize] -= 1;
-            }
         }
     }
 }

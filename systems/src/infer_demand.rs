@@ -1,10 +1,9 @@
 //! Stage InferDemand: the supply and demand maps a policy plans with.
 //!
 //! Every tick: this tick's arrivals slide into the observed-requests window (the last
-//! `demand.horizon_min` minutes per cell; at the end of LoadRequests, [`observe_requests`])
-//! and idle vehicles are counted per cell. The maps are the cells' counts: copying them
-//! into every cell entity each tick was a tenth of the paper's New York no-dispatch day on
-//! its 212 × 219 grid, and only snapshots read them.
+//! `demand.horizon_min` minutes per cell) and idle vehicles are counted per cell. The maps
+//! are the cells' counts: copying them into every cell entity each tick was a tenth of the
+//! paper's New York no-dispatch day on its 212 × 219 grid, and only snapshots read them.
 //! Every `demand.update_min` minutes the demand model forecasts requests per cell over the
 //! next horizon from the end of the tick — when something reads it: a policy that plans
 //! with it, or the forecast output. The no-dispatch baseline reads none, and the forecast
@@ -36,40 +35,6 @@ pub struct ForecastCadence {
     pub read: bool,
 }
 
-impl ForecastCadence {
-    /// Whether the forecast is updated at the end of the tick ending at `t`.
-    pub fn due(&self, maps: &DemandMaps, t: i64) -> bool {
-        self.read && (maps.forecast_at_s < 0 || t % self.update_s == 0)
-    }
-}
-
-/// The end of LoadRequests: the tick's arrivals slide into the observed-requests window,
-/// and when the forecast is due the demand model is told its input
-/// ([`movi_engine::demand::DemandModel::prepare`]): the demand CNN's forward pass then runs
-/// on the pool beside Match and Move (it was a fifteenth of the exact DQN's main thread on
-/// the paper-scale day). Nothing between here and InferDemand reads or changes the
-/// request maps.
-pub fn observe_requests(
-    clock: Res<SimClock>,
-    space: Res<Space>,
-    cadence: Res<ForecastCadence>,
-    mut maps: ResMut<DemandMaps>,
-    mut model: ResMut<Demand>,
-) {
-    maps.slide(clock.dt);
-    let t = clock.tick_end();
-    if cadence.due(&maps, t) {
-        model.0.prepare(&DemandInput {
-            clock: &clock,
-            from_s: t,
-            horizon_s: maps.horizon_s,
-            grid: &space.grid,
-            recent: &maps.recent,
-            previous: &maps.previous,
-        });
-    }
-}
-
 /// Where each vehicle counts in the idle map, by vehicle id: its cell, or [`NOT_IDLE`].
 /// Empty until the system first runs, which counts the whole fleet.
 #[derive(Debug, Default)]
@@ -92,6 +57,26 @@ pub fn infer_demand(
     vehicles: Query<(&Vehicle, &Position, &VehicleStatus)>,
 ) {
     let maps = &mut *maps;
+    let arrivals = std::mem::take(&mut maps.arrivals);
+    for &c in &arrivals {
+        maps.recent[c as usize] += 1;
+    }
+    maps.window.push_back(arrivals);
+    let keep = (maps.horizon_s / clock.dt).max(1) as usize;
+    while maps.window.len() > keep {
+        let old = maps.window.pop_front().expect("non-empty");
+        for &c in &old {
+            maps.recent[c as usize] -= 1;
+            maps.previous[c as usize] += 1;
+        }
+        maps.previous_window.push_back(old);
+    }
+    while maps.previous_window.len() > keep {
+        for c in maps.previous_window.pop_front().expect("non-empty") {
+            maps.previous[c as usize] -= 1;
+        }
+    }
+
     let idle_cell = |state: VehicleStateKind, at: Vec2| {
         if state == VehicleStateKind::Idle {
             space.grid.cell_of_clamped(at)
@@ -140,7 +125,7 @@ pub fn infer_demand(
     }
 
     let t = clock.tick_end();
-    if cadence.due(maps, t) {
+    if cadence.read && (maps.forecast_at_s < 0 || t % cadence.update_s == 0) {
         let forecast = model.0.forecast(&DemandInput {
             clock: &clock,
             from_s: t,

@@ -10,9 +10,7 @@
 //!    rejected;
 //! 3. [`movement`] — vehicles follow their road trajectories; pickups, drop-offs and
 //!    dispatch arrivals change their state at the exact arrival time;
-//! 4. [`infer_demand`] — observed supply and demand per cell, and the forecast (the
-//!    observed requests slide in, and a costly forecast starts on the pool, at the end
-//!    of LoadRequests: [`infer_demand::observe_requests`]);
+//! 4. [`infer_demand`] — observed supply and demand per cell, and the forecast;
 //! 5. [`dispatch`] — the policy decides where idle vehicles go; orders are routed;
 //! 6. [`record`] — messages become metrics and Parquet rows.
 //!

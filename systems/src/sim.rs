@@ -10,7 +10,7 @@
 
 use crate::dispatch::dispatch;
 use crate::error::SystemsError;
-use crate::infer_demand::{ForecastCadence, infer_demand, observe_requests};
+use crate::infer_demand::{ForecastCadence, infer_demand};
 use crate::load_requests::load_requests;
 use crate::matching::match_requests;
 use crate::movement::{PositionReaders, move_vehicles};
@@ -336,7 +336,7 @@ impl<'a> SimulationBuilder<'a> {
                 .chain(),
         );
         pre.add_systems((
-            (message_update_system, load_requests, observe_requests)
+            (message_update_system, load_requests)
                 .chain()
                 .in_set(Stage::LoadRequests),
             match_requests.in_set(Stage::Match),

@@ -202,8 +202,8 @@ impl Simulation {
                 motion: m.0.clone(),
             });
         }
-        // The cells' counts are the demand maps' (LoadRequests and InferDemand write them;
-        // a snapshot is taken between ticks), in cell id order.
+        // The cells' counts are the demand maps' (InferDemand is their only writer), in
+        // cell id order.
         let maps = world.resource::<DemandMaps>();
         let cells: Vec<CellCounts> = (0..maps.idle.len())
             .map(|i| CellCounts {
