@@ -97,9 +97,7 @@ impl EtaMlp {
         )?);
         Ok(EtaMlp { layers })
     }
-}
 
-impl EtaMlp {
     /// The widest layer's output width.
     fn widest(&self) -> usize {
         self.layers
