@@ -8,6 +8,8 @@
 //! now cuts a batch into passes below the size. The pool's threads are named `candle-bp-N`;
 //! this test is alone in its binary, so no other test starts the pool meanwhile.
 
+mod common;
+
 #[cfg(target_os = "linux")]
 #[test]
 fn eta_forward_passes_start_no_candle_thread_pool() {
@@ -26,22 +28,7 @@ fn eta_forward_passes_start_no_candle_thread_pool() {
     let model = EtaModel::load(Path::new("assets/models/eta-synthetic.safetensors")).unwrap();
     // Five times the rows one uncut pass could take without reaching candle's pool.
     let n = 5 * ELEMENTWISE_POOL_MIN / 64;
-    let rows: Vec<[f32; 9]> = (0..n)
-        .map(|i| {
-            let f = i as f32 / n as f32;
-            [
-                0.0,
-                1.0,
-                f,
-                1.0 - f,
-                40.75,
-                -73.98,
-                40.76 + f / 100.0,
-                -73.97,
-                1.0 + f,
-            ]
-        })
-        .collect();
+    let rows = common::eta_rows(n);
     let minutes = model.predict_minutes(&rows).unwrap();
     assert_eq!(minutes.len(), n);
     assert!(minutes.iter().all(|m| m.is_finite()));

@@ -7,6 +7,8 @@
 //! reads (`rchar` of `/proc/self/io`, which counts reads of /proc files too) across many
 //! forward passes; it is alone in its binary so no other test reads meanwhile.
 
+mod common;
+
 #[cfg(target_os = "linux")]
 #[test]
 fn eta_forward_passes_read_no_files_after_the_first() {
@@ -22,22 +24,7 @@ fn eta_forward_passes_read_no_files_after_the_first() {
     }
 
     let model = EtaModel::load(Path::new("assets/models/eta-synthetic.safetensors")).unwrap();
-    let rows: Vec<[f32; 9]> = (0..200)
-        .map(|i| {
-            let f = i as f32 / 200.0;
-            [
-                0.0,
-                1.0,
-                f,
-                1.0 - f,
-                40.75,
-                -73.98,
-                40.76 + f / 100.0,
-                -73.97,
-                1.0 + f,
-            ]
-        })
-        .collect();
+    let rows = common::eta_rows(200);
     // The first pass may read whatever it reads once (the core count, candle's pool).
     let first = model.predict_minutes(&rows).unwrap();
     let before = bytes_read();

@@ -160,3 +160,23 @@ pub fn data() -> std::path::PathBuf {
     );
     dir
 }
+
+/// `n` ETA feature rows along a short Manhattan trip, time of day and distance rising.
+pub fn eta_rows(n: usize) -> Vec<[f32; 9]> {
+    (0..n)
+        .map(|i| {
+            let f = i as f32 / n as f32;
+            [
+                0.0,
+                1.0,
+                f,
+                1.0 - f,
+                40.75,
+                -73.98,
+                40.76 + f / 100.0,
+                -73.97,
+                1.0 + f,
+            ]
+        })
+        .collect()
+}
