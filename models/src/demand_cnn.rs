@@ -103,6 +103,39 @@ impl Module for DemandCnn {
     }
 }
 
+impl DemandCnn {
+    /// [`Module::forward`] for a prediction (no gradient): each layer's bias, and the
+    /// ReLU, are added here to candle's convolution, the same operations in the same
+    /// order (candle's broadcast add and `max(0)`), so the same bits. candle hands an
+    /// element-wise operation over 64 Ki elements to a thread pool of its own, whose
+    /// thread spins after each (`crate::eta::ELEMENTWISE_POOL_MIN`): the second layer's 32
+    /// maps of the synthetic city's 145 × 26 grid are 120 640 values, and on the DQN's
+    /// and RHC's days that thread spun beside rayon's busy ones.
+    pub fn predict_forward(&self, xs: &Tensor) -> candle_core::Result<Tensor> {
+        let h = conv_then(&self.conv1, xs, true)?;
+        let h = conv_then(&self.conv2, &h, true)?;
+        conv_then(&self.out, &h, false)
+    }
+}
+
+/// `conv`'s convolution of `x`, its bias added per channel and, if `relu`, `max(0)`.
+fn conv_then(conv: &Conv2d, x: &Tensor, relu: bool) -> candle_core::Result<Tensor> {
+    let c = conv.config();
+    let y = x.conv2d(conv.weight(), c.padding, c.stride, c.dilation, c.groups)?;
+    let (batch, channels, rows, cols) = y.dims4()?;
+    let mut values = y.flatten_all()?.to_vec1::<f32>()?;
+    let bias = conv.bias().map(Tensor::to_vec1::<f32>).transpose()?;
+    for (i, v) in values.iter_mut().enumerate() {
+        if let Some(b) = &bias {
+            *v += b[i / (rows * cols) % channels];
+        }
+        if relu {
+            *v = v.max(0f32);
+        }
+    }
+    Tensor::from_vec(values, (batch, channels, rows, cols), y.device())
+}
+
 /// Half-hourly request counts over a grid: the training data.
 #[derive(Debug, Clone, PartialEq)]
 pub struct DemandSeries {
@@ -206,7 +239,11 @@ impl DemandCnnModel {
     /// half-hour, of the one before, and the calendar at the forecast's start.
     pub fn predict(&self, last: &[f32], before: &[f32], calendar: [f32; 4]) -> Result<Vec<f32>> {
         let x = self.input(&[(last, before, calendar)])?;
-        let y = self.net.forward(&x)?.flatten_all()?.to_vec1::<f32>()?;
+        let y = self
+            .net
+            .predict_forward(&x)?
+            .flatten_all()?
+            .to_vec1::<f32>()?;
         let s = self.sidecar.normalisation.target_std;
         Ok(y.into_iter().map(|v| (v * s).max(0.0)).collect())
     }
@@ -427,6 +464,29 @@ mod tests {
     use super::*;
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
+
+    #[test]
+    fn a_prediction_pass_gives_the_bits_of_candles_forward() {
+        // The synthetic city's grid: the second layer's maps cross candle's size.
+        let (rows, cols) = (145, 26);
+        let varmap = VarMap::new();
+        let vb = VarBuilder::from_varmap(&varmap, DType::F32, &device());
+        let net = DemandCnn::new(&Config::default(), vb).unwrap();
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        let n = FEATURES.len() * rows * cols;
+        // Counts, some cells empty: ReLU's zeros and negatives both occur.
+        let x: Vec<f32> = (0..n)
+            .map(|_| rng.random_range(-1.0f32..3.0).max(0.0))
+            .collect();
+        let x = Tensor::from_vec(x, (1, FEATURES.len(), rows, cols), &device()).unwrap();
+        let bits = |t: Tensor| {
+            let v = t.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+            v.into_iter().map(f32::to_bits).collect::<Vec<_>>()
+        };
+        let ours = net.predict_forward(&x).unwrap();
+        assert_eq!(ours.dims4().unwrap(), (1, 1, rows, cols));
+        assert_eq!(bits(ours), bits(net.forward(&x).unwrap()));
+    }
 
     /// Demand that persists: each slot's map is last slot's rate field plus noise, with a
     /// hotspot that wanders, so the recent maps carry what a weekly average cannot.
