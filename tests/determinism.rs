@@ -81,7 +81,6 @@ fn rhc_with_the_demand_cnn_gives_the_same_bytes_on_one_and_two_threads() {
     );
     let run = |name: &str, n| {
         let dir = temp_dir(name);
-        let scenario = Scenario::synthetic(&c).unwrap();
         rayon::ThreadPoolBuilder::new()
             .num_threads(n)
             .build()

@@ -125,12 +125,16 @@ fn conv_then(conv: &Conv2d, x: &Tensor, relu: bool) -> candle_core::Result<Tenso
     let (batch, channels, rows, cols) = y.dims4()?;
     let mut values = y.flatten_all()?.to_vec1::<f32>()?;
     let bias = conv.bias().map(Tensor::to_vec1::<f32>).transpose()?;
-    for (i, v) in values.iter_mut().enumerate() {
-        if let Some(b) = &bias {
-            *v += b[i / (rows * cols) % channels];
-        }
-        if relu {
-            *v = v.max(0f32);
+    // One map per (sample, channel), in that order.
+    for (k, map) in values.chunks_mut(rows * cols).enumerate() {
+        let b = bias.as_ref().map(|b| b[k % channels]);
+        for v in map {
+            if let Some(b) = b {
+                *v += b;
+            }
+            if relu {
+                *v = v.max(0f32);
+            }
         }
     }
     Tensor::from_vec(values, (batch, channels, rows, cols), y.device())
