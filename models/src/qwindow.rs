@@ -402,10 +402,11 @@ mod tests {
         let net = WindowNet::new(&model.net).unwrap();
         let (h, w) = (31usize, 27usize);
         let canvas = random_planes(15 * h * w, 3);
-        // Widths whose layer rows (target width + 6, + 2, + 0) take every block width
-        // (12, 8, 6, 4, 2, 1) and their mixtures.
+        // Widths whose layer rows (target width + 6, + 2, + 0) take every block width (1
+        // to 8) and rows of several blocks (12 as 6 + 6, 25 as 7 + 6 + 6 + 6).
         let rects = [
-            (2usize, 20usize, 5usize, 11usize),
+            (5usize, 12usize, 7usize, 9usize),
+            (2, 20, 5, 11),
             (0, 9, 4, 5),
             (1, 4, 3, 6),
             (3, 8, 2, 9),

@@ -1,5 +1,5 @@
 //! The direct convolution kernel of [`super::WindowNet`]: valid convolutions over a
-//! rectangle, blocks of eight output channels by up to twelve positions kept in vector
+//! rectangle, blocks of eight output channels by up to eight positions kept in vector
 //! registers, each output summed in one fixed order (bias, input planes, kernel rows,
 //! kernel columns) whatever block or rectangle it is computed in — which is what makes a
 //! patch of the whole-map output equal a window pass bit for bit.
@@ -9,7 +9,7 @@ use crate::qnet::MAIN_PLANES;
 
 /// Output channels one accumulator block holds (kept in registers, with [`POSITIONS`]).
 pub(super) const CHANNELS: usize = 8;
-/// Consecutive output columns of one block.
+/// The most consecutive output columns of one block.
 const POSITIONS: usize = 8;
 
 /// Eight channels' accumulators and `acc + w·v` on them lane by lane, rounding the
@@ -181,8 +181,12 @@ pub(super) fn patch_view(
     (view, (y1 - y0 + m, x1 - x0 + m))
 }
 
-/// The block at `(r, x0)`: the widest of 12, 8, 6, 4, 2 and 1 columns that fits in the
-/// rest of the row. Returns its width.
+/// The block at `(r, x0)`: the rest of the row in nearly equal blocks of at most
+/// [`POSITIONS`] columns, one of them now. Returns its width. Each output is its own chain
+/// of additions, so a block of few columns waits on the adder's latency: a row of 9 as
+/// blocks of 8 and 1 took about the time of 14 columns, as 5 and 4 about 10. Wider
+/// blocks spill the accumulators (the compiler keeps the broadcast inputs of neighbouring
+/// kernel columns in registers).
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
 fn row_block<F: Lanes>(
@@ -195,12 +199,15 @@ fn row_block<F: Lanes>(
     y: &mut [f32],
     out: (usize, usize),
 ) -> usize {
-    match out.1 - at.1 {
-        12.. => conv_block::<12, F>(f, k, x, l, o0, at, y, out),
-        8.. => conv_block::<POSITIONS, F>(f, k, x, l, o0, at, y, out),
-        6.. => conv_block::<6, F>(f, k, x, l, o0, at, y, out),
-        4.. => conv_block::<4, F>(f, k, x, l, o0, at, y, out),
-        2.. => conv_block::<2, F>(f, k, x, l, o0, at, y, out),
+    let rest = out.1 - at.1;
+    match rest.div_ceil(rest.div_ceil(POSITIONS)) {
+        8.. => conv_block::<8, F>(f, k, x, l, o0, at, y, out),
+        7 => conv_block::<7, F>(f, k, x, l, o0, at, y, out),
+        6 => conv_block::<6, F>(f, k, x, l, o0, at, y, out),
+        5 => conv_block::<5, F>(f, k, x, l, o0, at, y, out),
+        4 => conv_block::<4, F>(f, k, x, l, o0, at, y, out),
+        3 => conv_block::<3, F>(f, k, x, l, o0, at, y, out),
+        2 => conv_block::<2, F>(f, k, x, l, o0, at, y, out),
         _ => conv_block::<1, F>(f, k, x, l, o0, at, y, out),
     }
 }
@@ -218,12 +225,12 @@ struct Blocks<'a, F> {
 impl<F: Lanes> pulp::WithSimd for Blocks<'_, F> {
     type Output = ();
 
-    /// Each row in blocks of the widest of 12, 8, 6, 4, 2 and 1 columns that still fits
-    /// ([`row_block`]), so that no output is computed twice (a value does not depend on its
-    /// block). The exact DQN's passes are narrow (the synthetic city is 6 regions wide:
-    /// rows of 7 to 12 outputs in the first layer, 1 to 6 in the last); blocks of one width
-    /// for the whole row, the last overlapping the one before, computed 16 outputs for a
-    /// row of 9.
+    /// Each row in nearly equal blocks of at most eight columns ([`row_block`]), so that
+    /// no output is computed twice (a value does not depend on its block). The exact DQN's
+    /// passes are narrow (the synthetic city is 6 regions wide: rows of 7 to 12 outputs in
+    /// the first layer, 1 to 6 in the last); blocks of one width for the whole row, the
+    /// last overlapping the one before, computed 16 outputs for a row of 9, and the widest
+    /// that fit (12, 8, 6, 4, 2, 1) left narrow blocks that waited on the adder.
     #[inline(always)]
     fn with_simd<S: pulp::Simd>(self, _: S) {
         let Blocks { f, x, l, y, out } = self;
