@@ -22,6 +22,8 @@ use candle_nn::{Conv2d, Conv2dConfig, VarBuilder, VarMap, conv2d};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
+mod conv;
+
 /// The checkpoint kind.
 pub const KIND: &str = "demand_cnn";
 
@@ -121,7 +123,11 @@ impl DemandCnn {
 /// `conv`'s convolution of `x`, its bias added per channel and, if `relu`, `max(0)`.
 fn conv_then(conv: &Conv2d, x: &Tensor, relu: bool) -> candle_core::Result<Tensor> {
     let c = conv.config();
-    let y = x.conv2d(conv.weight(), c.padding, c.stride, c.dilation, c.groups)?;
+    let y = if (c.stride, c.dilation, c.groups) == (1, 1, 1) {
+        self::conv::conv2d(x, conv.weight(), c.padding)?
+    } else {
+        x.conv2d(conv.weight(), c.padding, c.stride, c.dilation, c.groups)?
+    };
     let (batch, channels, rows, cols) = y.dims4()?;
     let mut values = y.flatten_all()?.to_vec1::<f32>()?;
     let bias = conv.bias().map(Tensor::to_vec1::<f32>).transpose()?;
