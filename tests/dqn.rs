@@ -21,7 +21,7 @@ fn sensible_moves_stay_on_the_map_reachable_and_within_the_time_limit() {
     let limit_s = dqn::network::max_move_min(&c) * 60.0;
     let mut some_move = false;
     for region in 0..layout.regions.len() {
-        for factor in [1.0f32, 2.5] {
+        for factor in [1.0f32, 2.5, 0.0] {
             let mask = layout.sensible(region, factor, limit_s);
             assert!(mask[STAY], "staying must always be allowed");
             for a in (0..ACTIONS).filter(|&a| a != STAY && mask[a]) {
@@ -35,9 +35,59 @@ fn sensible_moves_stay_on_the_map_reachable_and_within_the_time_limit() {
                 );
                 assert!(layout.table.get(from, to) * factor <= limit_s);
             }
+            // And every such move is sensible (the mask is read from times kept across
+            // ticks: `RegionLayout::move_times`).
+            for a in (0..ACTIONS).filter(|&a| !mask[a]) {
+                let time = layout.target(region, a).and_then(|t| {
+                    let from = layout.table_index[region]?;
+                    Some(layout.table.get(from, layout.table_index[t]?) * factor)
+                });
+                assert!(
+                    time.is_none_or(|s| !(s.is_finite() && s <= limit_s)),
+                    "region {region}, move {a}: {time:?} s is within {limit_s} s"
+                );
+            }
         }
     }
     assert!(some_move, "no region has any sensible move");
+}
+
+#[test]
+fn a_moves_auxiliary_values_are_its_position_and_length_on_the_map() {
+    use dqn::features::AuxValues;
+    let c = SimConfig::default();
+    let s = Scenario::synthetic(&c).unwrap();
+    let layout = dqn::layout(&c, &s);
+    let (rows, cols) = (layout.rows as f32, layout.cols as f32);
+    let calendar = [0.1, -0.2, 0.3, -0.4];
+    for region in [0, 7, layout.regions.len() - 1] {
+        let (r, c) = layout.row_col(region);
+        let values = AuxValues::new(&layout, region, calendar);
+        for a in 0..ACTIONS {
+            let (dy, dx) = ((a / 15) as i64 - 7, (a % 15) as i64 - 7);
+            let want = [
+                0.1,
+                -0.2,
+                0.3,
+                -0.4,
+                if a == STAY { 1.0 } else { 0.0 },
+                r as f32 / rows,
+                c as f32 / cols,
+                (r as f32 + dy as f32) / rows,
+                (c as f32 + dx as f32) / cols,
+                ((dy * dy + dx * dx) as f32).sqrt() / 98f32.sqrt(),
+                0.0,
+            ];
+            let got = values.of(a, false);
+            assert!(
+                got.iter()
+                    .zip(&want)
+                    .all(|(g, w)| g.to_bits() == w.to_bits()),
+                "region {region}, move {a}: {got:?} against {want:?}"
+            );
+            assert_eq!(values.of(a, true)[10], 1.0);
+        }
+    }
 }
 
 fn short_day(minutes: u32) -> SimConfig {

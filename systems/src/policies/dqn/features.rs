@@ -94,24 +94,38 @@ impl RegionLayout {
     /// the roads reach, and no longer than `max_move_s` at the current congestion
     /// `factor`. Staying is always sensible.
     pub fn sensible(&self, region: usize, factor: f32, max_move_s: f32) -> [bool; ACTIONS] {
-        let mut out = [false; ACTIONS];
-        out[ACTIONS / 2] = true;
+        sensible_at(&self.move_times(region), factor, max_move_s)
+    }
+
+    /// The free-flow seconds of each of the 225 moves from `region` (infinite outside
+    /// the map or where the roads do not reach): what [`RegionLayout::sensible`] reads
+    /// from the travel table, kept by the DQN across ticks (the congestion factor changes
+    /// every tick; the table lookups were most of finding the sensible moves anew).
+    pub fn move_times(&self, region: usize) -> [f32; ACTIONS] {
+        let mut out = [f32::INFINITY; ACTIONS];
         let Some(from) = self.table_index[region] else {
             return out;
         };
-        for (a, ok) in out.iter_mut().enumerate() {
-            if let Some(t) = self.target(region, a)
-                && let Some(to) = self.table_index[t]
-            {
-                let s = self.table.get(from, to) * factor;
-                if s.is_finite() && s <= max_move_s {
-                    *ok = true;
-                }
+        for (a, t) in out.iter_mut().enumerate() {
+            if let Some(to) = self.target(region, a).and_then(|r| self.table_index[r]) {
+                *t = self.table.get(from, to);
             }
         }
-        out[ACTIONS / 2] = true;
         out
     }
+}
+
+/// [`RegionLayout::sensible`] from a region's [`RegionLayout::move_times`]: a move is
+/// sensible where its time at `factor` is finite and at most `max_move_s` (an infinite
+/// time never is, whatever the factor); staying always is.
+pub fn sensible_at(times: &[f32; ACTIONS], factor: f32, max_move_s: f32) -> [bool; ACTIONS] {
+    let mut out = [false; ACTIONS];
+    for (ok, t) in out.iter_mut().zip(times) {
+        let s = t * factor;
+        *ok = s.is_finite() && s <= max_move_s;
+    }
+    out[ACTIONS / 2] = true;
+    out
 }
 
 /// The five main features' raw counts per region of `regions`: forecast requests, vehicles
@@ -519,30 +533,41 @@ pub fn write_aux_planes(
 /// the exact DQN's per-region work).
 pub struct AuxValues {
     calendar: [f32; 4],
-    row: f32,
-    col: f32,
-    rows: f32,
-    cols: f32,
+    /// The vehicle's row and column over the map's rows and columns.
+    here: [f32; 2],
+    /// The target's row (`to_row[dy + 7]`) and column over the map's.
+    to_row: [f32; ACTION_SIDE],
+    to_col: [f32; ACTION_SIDE],
 }
+
+/// Each move's length over the longest's (the same for every region: found once, as
+/// every region's 225 square roots at every tick were most of its values' cost).
+static MOVE_DISTANCE: std::sync::LazyLock<[f32; ACTIONS]> = std::sync::LazyLock::new(|| {
+    let max_d = (2.0 * (REACH * REACH) as f32).sqrt();
+    std::array::from_fn(|a| {
+        let dy = (a / ACTION_SIDE) as i64 - REACH;
+        let dx = (a % ACTION_SIDE) as i64 - REACH;
+        ((dy * dy + dx * dx) as f32).sqrt() / max_d
+    })
+});
 
 impl AuxValues {
     /// The values of moves from `region` at a tick whose cyclic calendar is `calendar`.
     pub fn new(layout: &RegionLayout, region: usize, calendar: [f32; 4]) -> Self {
         let (r, c) = layout.row_col(region);
+        let (row, col) = (r as f32, c as f32);
+        let (rows, cols) = (layout.rows.max(1) as f32, layout.cols.max(1) as f32);
+        let offset = |i: usize| (i as i64 - REACH) as f32;
         AuxValues {
             calendar,
-            row: r as f32,
-            col: c as f32,
-            rows: layout.rows.max(1) as f32,
-            cols: layout.cols.max(1) as f32,
+            here: [row / rows, col / cols],
+            to_row: std::array::from_fn(|i| (row + offset(i)) / rows),
+            to_col: std::array::from_fn(|i| (col + offset(i)) / cols),
         }
     }
 
     /// Move `a`'s 11 values (whether it is `sensible` is the last).
     pub fn of(&self, a: usize, sensible: bool) -> [f32; AUX_PLANES.len()] {
-        let max_d = (2.0 * (REACH * REACH) as f32).sqrt();
-        let dy = (a / ACTION_SIDE) as i64 - REACH;
-        let dx = (a % ACTION_SIDE) as i64 - REACH;
         let calendar = self.calendar;
         [
             calendar[0],
@@ -550,11 +575,11 @@ impl AuxValues {
             calendar[2],
             calendar[3],
             if a == ACTIONS / 2 { 1.0 } else { 0.0 },
-            self.row / self.rows,
-            self.col / self.cols,
-            (self.row + dy as f32) / self.rows,
-            (self.col + dx as f32) / self.cols,
-            ((dy * dy + dx * dx) as f32).sqrt() / max_d,
+            self.here[0],
+            self.here[1],
+            self.to_row[a / ACTION_SIDE],
+            self.to_col[a % ACTION_SIDE],
+            MOVE_DISTANCE[a],
             if sensible { 1.0 } else { 0.0 },
         ]
     }

@@ -91,6 +91,9 @@ struct SensibleMoves {
     /// The factor's bits and those of the longest sensible move (s).
     key: Option<(u32, u32)>,
     regions: Vec<Option<Arc<RegionMoves>>>,
+    /// Each region's moves' free-flow times ([`RegionLayout::move_times`]), kept for the
+    /// whole run: the factor changes every tick.
+    times: Vec<Option<Box<[f32; ACTIONS]>>>,
 }
 
 /// Counters of a run's decisions (`dqn_decisions.parquet` is one row per tick with any).
@@ -464,10 +467,11 @@ impl Dqn {
         let factor = self.congestion.factor(obs.calendar.hour);
         let key = (factor.to_bits(), self.max_move_s.to_bits());
         if self.sensible_moves.key != Some(key) {
-            self.sensible_moves = SensibleMoves {
-                key: Some(key),
-                regions: vec![None; layout.regions.len()],
-            };
+            let moves = &mut self.sensible_moves;
+            moves.key = Some(key);
+            moves.regions.clear();
+            moves.regions.resize(layout.regions.len(), None);
+            moves.times.resize(layout.regions.len(), None);
         }
         let calendar = obs.calendar.cyclic();
         let now = obs.now_s as f64;
@@ -559,9 +563,12 @@ impl Dqn {
             let region = layout.regions.region_of(v.pos) as usize;
             let (row, col) = layout.row_col(region);
             let here = per_region[region].get_or_insert_with(|| {
-                let moves = self.sensible_moves.regions[region]
+                let SensibleMoves { regions, times, .. } = &mut self.sensible_moves;
+                let moves = regions[region]
                     .get_or_insert_with(|| {
-                        let sensible = layout.sensible(region, factor, self.max_move_s);
+                        let times = times[region]
+                            .get_or_insert_with(|| Box::new(layout.move_times(region)));
+                        let sensible = features::sensible_at(times, factor, self.max_move_s);
                         Arc::new(RegionMoves {
                             legal: (0..ACTIONS).filter(|&a| sensible[a]).collect(),
                             sensible,
