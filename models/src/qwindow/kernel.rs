@@ -184,7 +184,7 @@ pub(super) fn patch_view(
 /// The block at `(r, x0)`: the rest of the row in nearly equal blocks of at most
 /// [`POSITIONS`] columns, one of them now. Returns its width. Each output is its own chain
 /// of additions, so a block of few columns waits on the adder's latency: a row of 9 as
-/// blocks of 8 and 1 took about the time of 14 columns, as 5 and 4 about 10. Wider
+/// blocks of 8 and 1 took about the time of 14 columns, as 5 and 4 of 12. Wider
 /// blocks spill the accumulators (the compiler keeps the broadcast inputs of neighbouring
 /// kernel columns in registers).
 #[inline(always)]

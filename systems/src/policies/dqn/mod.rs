@@ -83,9 +83,10 @@ struct RegionMoves {
     legal: Vec<usize>,
 }
 
-/// Each region's sensible moves at one congestion factor: they change only with it (by the
-/// hour), and finding them at every tick, 225 travel-table lookups per region, was a
-/// quarter of the per-region work.
+/// Each region's sensible moves at one congestion factor, which changes every tick (it is
+/// interpolated between hour midpoints: session 17 assumed by the hour), and the moves'
+/// free-flow times they are found from: 225 travel-table lookups per region and tick
+/// were a quarter of the per-region work.
 #[derive(Default)]
 struct SensibleMoves {
     /// The factor's bits and those of the longest sensible move (s).
