@@ -4,11 +4,11 @@
 //! pixels: for each it gathers the inputs under every pixel into a matrix (im2col) and
 //! multiplies the kernel by it with its matmul. Its gathering goes element by element,
 //! bounds-checking each against the padding, after a copy of the whole input into another
-//! layout: on the DQN's day that was most of the forecast's 5–9 ms (perf: 60 of the
-//! convolution's 85 samples, the product 16). Here each row of a tile's matrix is built by
-//! copying runs of input rows, and the product is candle's own matmul on the same two
-//! matrices (the same shapes and layouts, so the same kernel call and the same bits: tested
-//! against `Tensor::conv2d`).
+//! layout: on the DQN's day that was most of the forecast's 5–9 ms (perf: of the
+//! convolution's 85 samples, its products 16 and page clearing 8). Here each row of a
+//! tile's matrix is built by copying runs of input rows, and the product is candle's own
+//! matmul on the same two matrices (the same shapes and layouts, so the same kernel call
+//! and the same bits: tested against `Tensor::conv2d`).
 
 use candle_core::{DType, Device, Tensor};
 use rayon::prelude::*;

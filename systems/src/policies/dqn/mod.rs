@@ -541,9 +541,10 @@ impl Dqn {
         let mut commands = Vec::new();
         let (mut crop, mut aux) = (Vec::new(), Vec::new());
         // A region's sensible moves and auxiliary Q-terms are the same for every vehicle
-        // deciding there this tick (the calendar and congestion are the tick's): the terms
-        // computed at its first decision, the moves taken from `sensible_moves` (kept while
-        // the congestion factor holds).
+        // deciding there this tick (the calendar and congestion are the tick's): both found
+        // at its first decision, the moves from the move times `sensible_moves` keeps (and
+        // kept while the congestion factor holds: the whole run without congestion, one
+        // tick with it).
         let mut per_region: Vec<Option<Box<RegionTick>>> = Vec::new();
         per_region.resize_with(layout.regions.len(), || None);
         let mut transitions = Vec::new();
