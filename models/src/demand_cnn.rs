@@ -122,14 +122,8 @@ impl DemandCnn {
 
 /// `conv`'s convolution of `x`, its bias added per channel and, if `relu`, `max(0)`.
 fn conv_then(conv: &Conv2d, x: &Tensor, relu: bool) -> candle_core::Result<Tensor> {
-    let c = conv.config();
-    let y = if (c.stride, c.dilation, c.groups) == (1, 1, 1) {
-        self::conv::conv2d(x, conv.weight(), c.padding)?
-    } else {
-        x.conv2d(conv.weight(), c.padding, c.stride, c.dilation, c.groups)?
-    };
-    let (batch, channels, rows, cols) = y.dims4()?;
-    let mut values = y.flatten_all()?.to_vec1::<f32>()?;
+    let (mut values, (batch, channels, rows, cols)) =
+        self::conv::conv2d(x, conv.weight(), conv.config())?;
     let bias = conv.bias().map(Tensor::to_vec1::<f32>).transpose()?;
     // One map per (sample, channel), in that order.
     for (k, map) in values.chunks_mut(rows * cols).enumerate() {
@@ -143,7 +137,7 @@ fn conv_then(conv: &Conv2d, x: &Tensor, relu: bool) -> candle_core::Result<Tenso
             }
         }
     }
-    Tensor::from_vec(values, (batch, channels, rows, cols), y.device())
+    Tensor::from_vec(values, (batch, channels, rows, cols), x.device())
 }
 
 /// Half-hourly request counts over a grid: the training data.

@@ -11,6 +11,7 @@
 //! and the same bits: tested against `Tensor::conv2d`).
 
 use candle_core::{DType, Device, Tensor};
+use candle_nn::Conv2dConfig;
 use rayon::prelude::*;
 
 /// Output pixels per tile: candle's `TILE_SIZE`. A product's bits could depend on its
@@ -18,12 +19,22 @@ use rayon::prelude::*;
 /// candle's.
 const TILE: usize = 512;
 
-/// `x.conv2d(weight, padding, 1, 1, 1)`, bit for bit, for a kernel wider than one cell on
-/// the CPU in f32; any other convolution is candle's own.
-pub(super) fn conv2d(x: &Tensor, weight: &Tensor, padding: usize) -> candle_core::Result<Tensor> {
+/// A convolution's output maps, `(batch, channels, rows, columns)`, as values.
+pub(super) type Maps = (Vec<f32>, (usize, usize, usize, usize));
+
+/// `x.conv2d(weight, …)` with `config`'s padding, stride, dilation and groups, bit for bit,
+/// as values (the caller adds the biases to them in place): the tiles below for a kernel
+/// wider than one cell at stride 1 on the CPU in f32, candle's own convolution otherwise.
+pub(super) fn conv2d(
+    x: &Tensor,
+    weight: &Tensor,
+    config: &Conv2dConfig,
+) -> candle_core::Result<Maps> {
     let (b, c_in, ih, iw) = x.dims4()?;
     let (c_out, c_in_k, kh, kw) = weight.dims4()?;
-    let fits = matches!(x.device(), Device::Cpu)
+    let padding = config.padding;
+    let fits = (config.stride, config.dilation, config.groups) == (1, 1, 1)
+        && matches!(x.device(), Device::Cpu)
         && x.dtype() == DType::F32
         && weight.dtype() == DType::F32
         && c_in == c_in_k
@@ -31,7 +42,9 @@ pub(super) fn conv2d(x: &Tensor, weight: &Tensor, padding: usize) -> candle_core
         && ih + 2 * padding >= kh
         && iw + 2 * padding >= kw;
     if !fits {
-        return x.conv2d(weight, padding, 1, 1, 1);
+        let c = config;
+        let y = x.conv2d(weight, c.padding, c.stride, c.dilation, c.groups)?;
+        return Ok((y.flatten_all()?.to_vec1()?, y.dims4()?));
     }
     let (oh, ow) = (ih + 2 * padding + 1 - kh, iw + 2 * padding + 1 - kw);
     let xs: Vec<f32> = x.flatten_all()?.to_vec1()?;
@@ -82,7 +95,7 @@ pub(super) fn conv2d(x: &Tensor, weight: &Tensor, padding: usize) -> candle_core
                 .copy_from_slice(&product[o * size..][..size]);
         }
     }
-    Tensor::from_vec(out, (b, c_out, oh, ow), &Device::Cpu)
+    Ok((out, (b, c_out, oh, ow)))
 }
 
 /// The shape of one convolution.
@@ -150,6 +163,13 @@ mod tests {
         v.iter().map(|x| x.to_bits()).collect()
     }
 
+    fn padded(padding: usize) -> Conv2dConfig {
+        Conv2dConfig {
+            padding,
+            ..Default::default()
+        }
+    }
+
     #[test]
     fn the_convolution_is_candles_bit_for_bit() {
         // The demand CNN's layers on the synthetic city's grid (3 770 pixels: seven whole
@@ -165,10 +185,11 @@ mod tests {
         for (i, (xs, ws, pad)) in cases.into_iter().enumerate() {
             let x = random(xs, 2 * i as u64);
             let w = random(ws, 2 * i as u64 + 1);
-            let ours = conv2d(&x, &w, pad).unwrap();
+            let (ours, dims) = conv2d(&x, &w, &padded(pad)).unwrap();
             let candle = x.conv2d(&w, pad, 1, 1, 1).unwrap();
-            assert_eq!(ours.dims(), candle.dims(), "case {i}");
-            assert_eq!(bits(&ours), bits(&candle), "case {i}");
+            assert_eq!(dims, candle.dims4().unwrap(), "case {i}");
+            let ours: Vec<u32> = ours.iter().map(|v| v.to_bits()).collect();
+            assert_eq!(ours, bits(&candle), "case {i}");
         }
     }
 
@@ -176,9 +197,21 @@ mod tests {
     fn other_convolutions_are_candles() {
         let x = random((1, 3, 9, 8), 5);
         let w = random((2, 3, 1, 1), 6);
-        assert_eq!(
-            bits(&conv2d(&x, &w, 0).unwrap()),
-            bits(&x.conv2d(&w, 0, 1, 1, 1).unwrap())
-        );
+        let (ours, dims) = conv2d(&x, &w, &padded(0)).unwrap();
+        let candle = x.conv2d(&w, 0, 1, 1, 1).unwrap();
+        assert_eq!(dims, candle.dims4().unwrap());
+        let ours: Vec<u32> = ours.iter().map(|v| v.to_bits()).collect();
+        assert_eq!(ours, bits(&candle));
+        // A stride is candle's too.
+        let w = random((2, 3, 3, 3), 7);
+        let strided = Conv2dConfig {
+            stride: 2,
+            ..Default::default()
+        };
+        let (ours, dims) = conv2d(&x, &w, &strided).unwrap();
+        let candle = x.conv2d(&w, 0, 2, 1, 1).unwrap();
+        assert_eq!(dims, candle.dims4().unwrap());
+        let ours: Vec<u32> = ours.iter().map(|v| v.to_bits()).collect();
+        assert_eq!(ours, bits(&candle));
     }
 }
