@@ -115,18 +115,7 @@ impl RegionLayout {
     }
 }
 
-/// [`RegionLayout::sensible`] from a region's [`RegionLayout::move_times`]: a move is
-/// sensible where its time at `factor` is finite and at most `max_move_s` (an infinite
-/// time never is, whatever the factor); staying always is.
-pub fn sensible_at(times: &[f32; ACTIONS], factor: f32, max_move_s: f32) -> [bool; ACTIONS] {
-    let mut out = [false; ACTIONS];
-    for (ok, t) in out.iter_mut().zip(times) {
-        let s = t * factor;
-        *ok = s.is_finite() && s <= max_move_s;
-    }
-    out[ACTIONS / 2] = true;
-    out
-}
+pub use super::sensible::sensible_at;
 
 /// The five main features' raw counts per region of `regions`: forecast requests, vehicles
 /// available now, in 15 and in 30 minutes (by where they will be free), and idle vehicles.

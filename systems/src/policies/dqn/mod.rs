@@ -36,6 +36,7 @@ pub mod features;
 pub mod network;
 pub mod resume;
 pub mod reward;
+pub mod sensible;
 pub mod train;
 
 use crate::placement::MismatchMap;
@@ -51,6 +52,7 @@ use movi_models::qnet::{ACTIONS, AUX_PLANES, MAIN_SIDE, QModel, STAY, WindowNet}
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use resume::PolicySnapshot;
+use sensible::MaskEdges;
 use std::sync::{Arc, Mutex};
 use train::Trainer;
 
@@ -81,16 +83,21 @@ struct RegionMoves {
     sensible: [bool; ACTIONS],
     /// The sensible moves, in action order.
     legal: Vec<usize>,
+    /// The congestion factor they were found at, and the others they hold at.
+    factor: f32,
+    edges: MaskEdges,
 }
 
-/// Each region's sensible moves at one congestion factor, which changes every tick (it is
-/// interpolated between hour midpoints: session 17 assumed by the hour), and the moves'
-/// free-flow times they are found from: 225 travel-table lookups per region and tick
-/// were a quarter of the per-region work.
+/// Each region's sensible moves at the last congestion factor it decided at, and the
+/// moves' free-flow times they are found from: 225 travel-table lookups per region and
+/// tick were a quarter of the per-region work. The factor is interpolated between hour
+/// midpoints (session 17 assumed by the hour), so it changes every tick; a region's moves
+/// are found anew only where [`MaskEdges`] cannot say they hold (their 225 comparisons and
+/// list were most of a region's work at each tick).
 #[derive(Default)]
 struct SensibleMoves {
-    /// The factor's bits and those of the longest sensible move (s).
-    key: Option<(u32, u32)>,
+    /// The bits of the longest sensible move (s) they were found for.
+    key: Option<u32>,
     regions: Vec<Option<Arc<RegionMoves>>>,
     /// Each region's moves' free-flow times ([`RegionLayout::move_times`]), kept for the
     /// whole run: the factor changes every tick.
@@ -466,7 +473,7 @@ impl Dqn {
         let mut maps = RegionMaps::new(self.raw_maps(obs), &self.reachable, self.scaling);
         let mut canvas = Canvas::build(&maps, layout.rows, layout.cols);
         let factor = self.congestion.factor(obs.calendar.hour);
-        let key = (factor.to_bits(), self.max_move_s.to_bits());
+        let key = self.max_move_s.to_bits();
         if self.sensible_moves.key != Some(key) {
             let moves = &mut self.sensible_moves;
             moves.key = Some(key);
@@ -566,17 +573,23 @@ impl Dqn {
             let (row, col) = layout.row_col(region);
             let here = per_region[region].get_or_insert_with(|| {
                 let SensibleMoves { regions, times, .. } = &mut self.sensible_moves;
-                let moves = regions[region]
-                    .get_or_insert_with(|| {
-                        let times = times[region]
-                            .get_or_insert_with(|| Box::new(layout.move_times(region)));
-                        let sensible = features::sensible_at(times, factor, self.max_move_s);
-                        Arc::new(RegionMoves {
-                            legal: (0..ACTIONS).filter(|&a| sensible[a]).collect(),
-                            sensible,
-                        })
-                    })
-                    .clone();
+                let max_s = self.max_move_s;
+                let kept = &mut regions[region];
+                let holds = |m: &Arc<RegionMoves>| {
+                    m.factor.to_bits() == factor.to_bits() || m.edges.hold_at(factor, max_s)
+                };
+                if !kept.as_ref().is_some_and(holds) {
+                    let times =
+                        times[region].get_or_insert_with(|| Box::new(layout.move_times(region)));
+                    let sensible = features::sensible_at(times, factor, max_s);
+                    *kept = Some(Arc::new(RegionMoves {
+                        legal: (0..ACTIONS).filter(|&a| sensible[a]).collect(),
+                        factor,
+                        edges: MaskEdges::new(times, &sensible),
+                        sensible,
+                    }));
+                }
+                let moves = kept.clone().expect("found above");
                 let values = AuxValues::new(layout, region, calendar);
                 Box::new(RegionTick {
                     // Only sensible moves are ever read (every pick is among them).
