@@ -374,8 +374,9 @@ fn resolve_config(args: &RunArgs) -> Result<SimConfig> {
         }
         config.sim.duration_min = days * 1440;
     }
+    // Validated once, below: fields checked against each other in any order.
     for o in &args.overrides {
-        config.apply_override(o)?;
+        config.set_override(o)?;
     }
     if let Some(k) = args.demand_scale {
         config.demand.scale = Some(k);

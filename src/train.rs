@@ -87,7 +87,7 @@ fn config_of(data: &DataArgs) -> Result<SimConfig> {
     };
     config.demand.history_days = data.history_days;
     for o in &data.overrides {
-        config.apply_override(o)?;
+        config.set_override(o)?;
     }
     config.validate()?;
     Ok(config)
@@ -380,8 +380,9 @@ pub fn dqn(args: DqnArgs) -> Result<()> {
         Some(p) => SimConfig::from_file(p)?,
         None => SimConfig::default(),
     };
+    // Validated once, below (with the steps and λ).
     for o in &args.overrides {
-        config.apply_override(o)?;
+        config.set_override(o)?;
     }
     if let Some(s) = args.steps {
         config.dqn.train_steps = s;

@@ -155,6 +155,31 @@ fn out_of_range_values_and_unknown_policies_are_errors() {
     assert!(String::from_utf8_lossy(&out.stderr).contains("/nonexistent/movi.toml"));
 }
 
+/// Regression: each `--set` was validated on its own, so a run shorter than the default
+/// 30-minute warm-up failed when its duration came before its warm-up.
+#[test]
+fn overrides_are_validated_together_whatever_their_order() {
+    let dir = temp_dir("cli_override_order");
+    let out = movi()
+        .args(["run", "-q", "--set", "sim.duration_min=20"])
+        .args(["--set", "sim.warmup_min=0", "--out"])
+        .arg(&dir)
+        .output()
+        .unwrap();
+    assert_ran(&out);
+    let manifest = std::fs::read_to_string(dir.join("manifest.json")).unwrap();
+    assert!(manifest.contains("warmup_min"), "{manifest}");
+    // Values that disagree at the end are still an error naming the field.
+    let out = movi()
+        .args(["run", "-q", "--set", "sim.duration_min=20", "--out"])
+        .arg(&dir)
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("sim.warmup_min") && err.contains("20"), "{err}");
+}
+
 #[test]
 fn printed_default_config_is_the_default() {
     let out = movi().arg("config").output().unwrap();

@@ -50,6 +50,15 @@ pub enum SweepError {
         /// The configuration's error.
         source: EngineError,
     },
+    /// A point whose values, together, the configuration rejects (each axis's value is
+    /// of the right type, but fields checked against each other disagree).
+    #[error("sweep point {point}: {source}")]
+    PointValue {
+        /// The point's directory, naming its values.
+        point: String,
+        /// The configuration's error.
+        source: EngineError,
+    },
     /// A policy name `movi policies` does not list.
     #[error("unknown policy `{0}`; known policies: {names}", names = POLICY_NAMES.join(", "))]
     UnknownPolicy(String),
@@ -189,10 +198,13 @@ pub fn points(
                 config.dispatch.policy = policy.clone();
                 config.seed = seed;
                 let mut rel = PathBuf::from(format!("policy={policy}"));
+                // Each axis's value is set, then the point validated once: fields checked
+                // against each other are judged on the point's final values, whatever the
+                // order of the axes.
                 for &(a, v) in combo {
                     let axis = &axes[a];
                     config
-                        .apply_override(&format!("{}={}", axis.key, axis.values[v]))
+                        .set_override(&format!("{}={}", axis.key, axis.values[v]))
                         .map_err(|source| SweepError::AxisValue {
                             axis: axis.name.clone(),
                             source,
@@ -206,6 +218,26 @@ pub fn points(
                     ));
                 }
                 rel.push(format!("seed={seed}"));
+                config.validate().map_err(|source| {
+                    // The failing field's own axis, if it has one; else the point.
+                    let field = match &source {
+                        EngineError::ConfigValue { field, .. } => Some(field.as_str()),
+                        _ => None,
+                    };
+                    match combo
+                        .iter()
+                        .find(|&&(a, _)| Some(axes[a].key.as_str()) == field)
+                    {
+                        Some(&(a, _)) => SweepError::AxisValue {
+                            axis: axes[a].name.clone(),
+                            source,
+                        },
+                        None => SweepError::PointValue {
+                            point: rel.display().to_string(),
+                            source,
+                        },
+                    }
+                })?;
                 out.push(Point {
                     index: out.len(),
                     config,
@@ -448,6 +480,41 @@ mod tests {
             points(&base, &["none".into()], &[], 0),
             Err(SweepError::Seeds(0))
         ));
+    }
+
+    /// Regression: each axis's value was validated on its own, so a sweep of short runs
+    /// without warm-up failed at its first point whatever its values.
+    #[test]
+    fn a_point_is_validated_on_all_its_values() {
+        let axes = [
+            parse_axis("sim.duration_min=30,60").unwrap(),
+            parse_axis("sim.warmup_min=0,10").unwrap(),
+        ];
+        let pts = points(&SimConfig::default(), &["none".into()], &axes, 1).unwrap();
+        let got: Vec<(u32, u32)> = pts
+            .iter()
+            .map(|p| (p.config.sim.duration_min, p.config.sim.warmup_min))
+            .collect();
+        assert_eq!(got, [(30, 0), (30, 10), (60, 0), (60, 10)]);
+        // A failing field with an axis of its own names the axis; another, the point.
+        // The default warm-up (30 min) is as long as these runs: the point is named.
+        let clash = [parse_axis("sim.duration_min=30").unwrap()];
+        let e = points(&SimConfig::default(), &["none".into()], &clash, 1).unwrap_err();
+        assert!(matches!(e, SweepError::PointValue { .. }), "{e}");
+        assert!(
+            e.to_string().contains("sim_duration_min=30")
+                && e.to_string().contains("sim.warmup_min"),
+            "{e}"
+        );
+        let neg = [
+            parse_axis("lambda=-5").unwrap(),
+            parse_axis("sim.warmup_min=0").unwrap(),
+        ];
+        let e = points(&SimConfig::default(), &["none".into()], &neg, 1).unwrap_err();
+        assert!(
+            matches!(&e, SweepError::AxisValue { axis, .. } if axis == "lambda"),
+            "{e}"
+        );
     }
 
     #[test]

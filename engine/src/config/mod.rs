@@ -578,6 +578,26 @@ impl SimConfig {
     /// Applies a `section.key=value` override, the value in TOML syntax (bare words are
     /// taken as strings), and validates the result.
     pub fn apply_override(&mut self, assignment: &str) -> Result<()> {
+        self.set_override(assignment)?;
+        self.validate()
+    }
+
+    /// Applies overrides in order, then validates once: fields checked against each other
+    /// (`sim.warmup_min` below `sim.duration_min`) are judged on the final values, so the
+    /// order of `--set sim.duration_min=60 --set sim.warmup_min=0` does not matter (each
+    /// override was validated on its own until 2026-12-25, and that order failed).
+    pub fn apply_overrides<S: AsRef<str>>(&mut self, assignments: &[S]) -> Result<()> {
+        for a in assignments {
+            self.set_override(a.as_ref())?;
+        }
+        self.validate()
+    }
+
+    /// [`SimConfig::apply_override`] without the validation: the key must exist and the
+    /// value must have the field's type (both checked here, naming the override), but
+    /// ranges and fields checked against each other are left to [`SimConfig::validate`],
+    /// which the caller runs once every override is in.
+    pub fn set_override(&mut self, assignment: &str) -> Result<()> {
         let (key, raw) = assignment
             .split_once('=')
             .ok_or_else(|| EngineError::ConfigValue {
@@ -615,7 +635,10 @@ impl SimConfig {
                 .or_insert_with(|| toml::Value::Table(Default::default()));
         }
         let text = toml::to_string(&doc).expect("a toml::Value table serialises");
-        *self = Self::from_toml_str(&text, &format!("override `{assignment}`"))?;
+        *self = toml::from_str(&text).map_err(|e| EngineError::ConfigParse {
+            origin: format!("override `{assignment}`"),
+            message: e.to_string(),
+        })?;
         Ok(())
     }
 
@@ -653,6 +676,36 @@ mod tests {
         let err = c.apply_override("fleet.size=0").unwrap_err().to_string();
         assert!(err.contains("fleet.size"), "{err}");
         assert!(c.apply_override("fleet.nope=1").is_err());
+    }
+
+    /// Regression: each `--set` was validated on its own, so making a run shorter than the
+    /// default warm-up failed when the duration came first, though the final values agree.
+    #[test]
+    fn overrides_are_validated_together_in_any_order() {
+        for order in [
+            ["sim.duration_min=60", "sim.warmup_min=0"],
+            ["sim.warmup_min=0", "sim.duration_min=60"],
+        ] {
+            let mut c = SimConfig::default();
+            c.apply_overrides(&order)
+                .unwrap_or_else(|e| panic!("{order:?}: {e}"));
+            assert_eq!((c.sim.duration_min, c.sim.warmup_min), (60, 0));
+        }
+        // The final values are still validated, naming the field...
+        let err = SimConfig::default()
+            .apply_overrides(&["sim.duration_min=20"])
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("sim.warmup_min") && err.contains("20"),
+            "{err}"
+        );
+        // ...and a key or type error still names its override.
+        let err = SimConfig::default()
+            .apply_overrides(&["sim.warmup_min=0", "fleet.size=\"many\""])
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("fleet.size"), "{err}");
     }
 
     #[test]

@@ -44,7 +44,14 @@ impl SimConfig {
             );
         }
         if s.warmup_min >= s.duration_min {
-            return bad("sim.warmup_min", s.warmup_min, "less than sim.duration_min");
+            return bad(
+                "sim.warmup_min",
+                s.warmup_min,
+                &format!(
+                    "a warm-up shorter than the run (sim.duration_min = {})",
+                    s.duration_min
+                ),
+            );
         }
         if self.fleet.size == 0 {
             return bad("fleet.size", 0, "at least one vehicle");
