@@ -291,7 +291,10 @@ struct RunArgs {
 
 /// mimalloc instead of glibc's allocator: a day allocates and frees millions of small
 /// route and trajectory vectors across the pool's threads, where glibc's arena locks and
-/// frees were about a tenth of the samples.
+/// frees were about a tenth of the samples. Built without its transparent-huge-page advice
+/// (`no_thp`, root Cargo.toml): with it, the kernel zeroed a whole 2 MiB page at the first
+/// touch of any of it, 0.5-0.7 s of system time in a paper-scale day against 0.13-0.15 s
+/// without (docs/speed-log.md, session 20).
 #[global_allocator]
 static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
