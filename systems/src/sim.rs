@@ -176,12 +176,12 @@ impl<'a> SimulationBuilder<'a> {
         };
         let grid = scenario.grid;
         let regions = RegionGrid::new(grid, config.dispatch.region_cells);
-        let trips: Vec<_> = scenario
-            .trips
-            .iter()
-            .filter(|t| t.request_s >= 0 && t.request_s < end)
-            .copied()
-            .collect();
+        // Counted first, so that the copy is one allocation: collected from the filter, the
+        // vector grew by doubling, and at ten times the paper's city (4 M trips, 160 MB)
+        // its reallocations and their page faults were 87 samples of 3 800 (2 of 335 at 1×).
+        let in_run = |t: &&movi_engine::trips::Trip| t.request_s >= 0 && t.request_s < end;
+        let mut trips = Vec::with_capacity(scenario.trips.iter().filter(in_run).count());
+        trips.extend(scenario.trips.iter().filter(in_run).copied());
         if let Some(w) = trips
             .windows(2)
             .find(|w| (w[0].request_s, w[0].id) > (w[1].request_s, w[1].id))
