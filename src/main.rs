@@ -272,7 +272,8 @@ struct RunArgs {
     /// Simulated days (each 1440 minutes from `sim.start`); overrides `sim.duration_min`.
     #[arg(long, value_name = "D")]
     days: Option<u32>,
-    /// Override any config field: `--set section.key=value` (repeatable; TOML values).
+    /// Override any config field: `--set section.key=value` (repeatable; TOML values;
+    /// validated together, in any order). A field that a flag above also sets is an error.
     #[arg(long = "set", value_name = "KEY=VALUE")]
     overrides: Vec<String>,
     /// Output directory (created if missing; existing result files are replaced).
@@ -343,7 +344,40 @@ fn main() -> Result<()> {
     }
 }
 
+/// Fails when a flag and a `--set` both give one field (`flags`: the flag's name, whether
+/// it was given, and the field it sets): which of the two should win is not obvious, and
+/// until 2026-12-25 `--set` silently won over all of them but `--demand-scale`, which won
+/// over `--set`.
+fn flags_against_overrides(flags: &[(&str, bool, &str)], overrides: &[String]) -> Result<()> {
+    for o in overrides {
+        let key = o.split_once('=').map_or(o.as_str(), |(k, _)| k).trim();
+        if let Some((flag, _, _)) = flags
+            .iter()
+            .find(|(_, given, field)| *given && *field == key)
+        {
+            bail!("{flag} and --set {o} both set `{key}`: give one of them");
+        }
+    }
+    Ok(())
+}
+
 fn resolve_config(args: &RunArgs) -> Result<SimConfig> {
+    flags_against_overrides(
+        &[
+            ("--seed", args.seed.is_some(), "seed"),
+            ("--policy", args.policy.is_some(), "dispatch.policy"),
+            ("--fleet/--vehicles", args.fleet.is_some(), "fleet.size"),
+            ("--lambda", args.lambda.is_some(), "dispatch.lambda"),
+            ("--horizon", args.horizon.is_some(), "dispatch.horizon"),
+            ("--days", args.days.is_some(), "sim.duration_min"),
+            (
+                "--demand-scale",
+                args.demand_scale.is_some(),
+                "demand.scale",
+            ),
+        ],
+        &args.overrides,
+    )?;
     let mut config = match &args.config {
         Some(path) => SimConfig::from_file(path)?,
         None => SimConfig::default(),

@@ -380,6 +380,13 @@ pub fn dqn(args: DqnArgs) -> Result<()> {
         Some(p) => SimConfig::from_file(p)?,
         None => SimConfig::default(),
     };
+    crate::flags_against_overrides(
+        &[
+            ("--steps", args.steps.is_some(), "dqn.train_steps"),
+            ("--lambda", args.lambda.is_some(), "dispatch.lambda"),
+        ],
+        &args.overrides,
+    )?;
     // Validated once, below (with the steps and λ).
     for o in &args.overrides {
         config.set_override(o)?;

@@ -177,7 +177,37 @@ fn overrides_are_validated_together_whatever_their_order() {
         .unwrap();
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
-    assert!(err.contains("sim.warmup_min") && err.contains("20"), "{err}");
+    assert!(
+        err.contains("sim.warmup_min") && err.contains("20"),
+        "{err}"
+    );
+}
+
+/// Regression: `--vehicles 20 --set fleet.size=10` ran 10 vehicles without a word (and
+/// `--demand-scale` won over `--set demand.scale`, the other way round).
+#[test]
+fn a_flag_and_a_set_of_the_same_field_are_an_error() {
+    let dir = temp_dir("cli_flag_and_set");
+    for args in [
+        ["--vehicles", "20", "--set", "fleet.size=10"],
+        ["--demand-scale", "2", "--set", "demand.scale=3"],
+        ["--seed", "4", "--set", " seed = 5"],
+    ] {
+        let out = movi()
+            .args(["run", "-q"])
+            .args(args)
+            .arg("--out")
+            .arg(&dir)
+            .output()
+            .unwrap();
+        assert!(!out.status.success(), "{args:?} ran");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(err.contains(args[0]) && err.contains("give one"), "{err}");
+        assert!(
+            !dir.join("summary.parquet").exists(),
+            "{args:?} wrote results"
+        );
+    }
 }
 
 #[test]
