@@ -350,12 +350,14 @@ fn main() -> Result<()> {
 /// over `--set`.
 fn flags_against_overrides(flags: &[(&str, bool, &str)], overrides: &[String]) -> Result<()> {
     for o in overrides {
-        let key = o.split_once('=').map_or(o.as_str(), |(k, _)| k).trim();
-        if let Some((flag, _, _)) = flags
-            .iter()
-            .find(|(_, given, field)| *given && *field == key)
-        {
-            bail!("{flag} and --set {o} both set `{key}`: give one of them");
+        let (key, value) = o.split_once('=').unwrap_or((o, ""));
+        let (key, value) = (key.trim(), value.trim());
+        // A section's inline table (`--set 'fleet={size=10}'`) sets its fields too.
+        let sets = |field: &str| {
+            field == key || field.strip_prefix(key).is_some_and(|r| r.starts_with('.'))
+        };
+        if let Some((flag, _, field)) = flags.iter().find(|(_, given, f)| *given && sets(f)) {
+            bail!("{flag} and --set {key}={value} both set `{field}`: give one of them");
         }
     }
     Ok(())

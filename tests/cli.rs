@@ -192,6 +192,7 @@ fn a_flag_and_a_set_of_the_same_field_are_an_error() {
         ["--vehicles", "20", "--set", "fleet.size=10"],
         ["--demand-scale", "2", "--set", "demand.scale=3"],
         ["--seed", "4", "--set", " seed = 5"],
+        ["--vehicles", "20", "--set", "fleet={size=10}"],
     ] {
         let out = movi()
             .args(["run", "-q"])

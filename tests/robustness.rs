@@ -430,10 +430,14 @@ fn bad_cleaning_rules_and_absurd_sizes_are_refused_before_allocating() {
 #[test]
 fn errors_name_the_field_the_user_gave() {
     let dir = temp_dir("robust_names");
-    assert_refused(
-        &synthetic_run(&dir.join("r"), &["--days", "100000"]),
-        "--days",
-    );
+    // Without `synthetic_run`'s `--set sim.duration_min`: with it, the flag and the override
+    // of one field would be refused before the day count is read.
+    let days = movi()
+        .args(["run", "-q", "--days", "100000", "--out"])
+        .arg(dir.join("r"))
+        .output()
+        .unwrap();
+    assert_refused(&days, "--days 100000: expected a number of days");
     assert_refused(
         &synthetic_run(&dir.join("r"), &["--set", "synthetic.streets=1"]),
         "synthetic.streets",

@@ -273,8 +273,14 @@ fn foreign_truncated_and_other_runs_snapshots_are_refused() {
     let good = std::fs::read(&snap).unwrap();
 
     // Another configuration: the differing field is named.
+    // (The fleet flag changed: a flag and a --set of one field are an error.)
     let mut other = args.clone();
-    other.extend(["--set".into(), "fleet.size=61".into()]);
+    let fleet = other
+        .iter()
+        .position(|a| a == "--fleet")
+        .expect("a fleet flag")
+        + 1;
+    other[fleet] = "61".into();
     refused(
         &resume(&other, &dir),
         "fleet.size is 60 in the snapshot, 61 here",
