@@ -17,6 +17,9 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
 /// Where training data comes from, shared by `train eta` and `train demand`.
+/// Days of synthetic history `movi train eta|demand` draws unless told otherwise.
+const TRAINING_HISTORY_DAYS: u32 = 28;
+
 #[derive(clap::Args, Debug)]
 pub struct DataArgs {
     /// TLC trip files (CSV or Parquet) to train on, cleaned with --rules (ETA only).
@@ -26,9 +29,9 @@ pub struct DataArgs {
     /// city, with --history-days of generated history).
     #[arg(long)]
     scenario: Option<PathBuf>,
-    /// Days of synthetic history to train on (synthetic city only).
-    #[arg(long, default_value_t = 28)]
-    history_days: u32,
+    /// Days of synthetic history to train on (synthetic city only; default 28).
+    #[arg(long, value_name = "DAYS")]
+    history_days: Option<u32>,
     /// TOML configuration (the synthetic city's parameters, seed).
     #[arg(long, short)]
     config: Option<PathBuf>,
@@ -85,7 +88,15 @@ fn config_of(data: &DataArgs) -> Result<SimConfig> {
         Some(p) => SimConfig::from_file(p)?,
         None => SimConfig::default(),
     };
-    config.demand.history_days = data.history_days;
+    crate::flags_against_overrides(
+        &[(
+            "--history-days",
+            data.history_days.is_some(),
+            "demand.history_days",
+        )],
+        &data.overrides,
+    )?;
+    config.demand.history_days = data.history_days.unwrap_or(TRAINING_HISTORY_DAYS);
     for o in &data.overrides {
         config.set_override(o)?;
     }

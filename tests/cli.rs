@@ -209,6 +209,25 @@ fn a_flag_and_a_set_of_the_same_field_are_an_error() {
             "{args:?} wrote results"
         );
     }
+    // Training likewise (`--history-days` has a default: only a given one conflicts).
+    let model = dir.join("eta.safetensors");
+    for (flag, set) in [
+        (["--history-days", "3"], "demand.history_days=2"),
+        (["--steps", "5"], "dqn.train_steps=7"),
+    ] {
+        let what = if flag[0] == "--steps" { "dqn" } else { "eta" };
+        let out = movi()
+            .args(["train", what, "-q"])
+            .args(flag)
+            .args(["--set", set, "--out"])
+            .arg(&model)
+            .output()
+            .unwrap();
+        assert!(!out.status.success(), "{flag:?} with --set {set} ran");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(err.contains(flag[0]) && err.contains("give one"), "{err}");
+        assert!(!model.exists());
+    }
 }
 
 #[test]
