@@ -27,6 +27,7 @@ use std::io::IsTerminal;
 
 mod compare;
 mod network;
+mod overrides;
 mod resume;
 mod slurm;
 mod sweep;
@@ -344,27 +345,8 @@ fn main() -> Result<()> {
     }
 }
 
-/// Fails when a flag and a `--set` both give one field (`flags`: the flag's name, whether
-/// it was given, and the field it sets): which of the two should win is not obvious, and
-/// until 2026-12-25 `--set` silently won over all of them but `--demand-scale`, which won
-/// over `--set`.
-fn flags_against_overrides(flags: &[(&str, bool, &str)], overrides: &[String]) -> Result<()> {
-    for o in overrides {
-        let (key, value) = o.split_once('=').unwrap_or((o, ""));
-        let (key, value) = (key.trim(), value.trim());
-        // A section's inline table (`--set 'fleet={size=10}'`) sets its fields too.
-        let sets = |field: &str| {
-            field == key || field.strip_prefix(key).is_some_and(|r| r.starts_with('.'))
-        };
-        if let Some((flag, _, field)) = flags.iter().find(|(_, given, f)| *given && sets(f)) {
-            bail!("{flag} and --set {key}={value} both set `{field}`: give one of them");
-        }
-    }
-    Ok(())
-}
-
 fn resolve_config(args: &RunArgs) -> Result<SimConfig> {
-    flags_against_overrides(
+    overrides::flags_against_overrides(
         &[
             ("--seed", args.seed.is_some(), "seed"),
             ("--policy", args.policy.is_some(), "dispatch.policy"),

@@ -88,7 +88,7 @@ fn config_of(data: &DataArgs) -> Result<SimConfig> {
         Some(p) => SimConfig::from_file(p)?,
         None => SimConfig::default(),
     };
-    crate::flags_against_overrides(
+    crate::overrides::flags_against_overrides(
         &[(
             "--history-days",
             data.history_days.is_some(),
@@ -391,7 +391,7 @@ pub fn dqn(args: DqnArgs) -> Result<()> {
         Some(p) => SimConfig::from_file(p)?,
         None => SimConfig::default(),
     };
-    crate::flags_against_overrides(
+    crate::overrides::flags_against_overrides(
         &[
             ("--steps", args.steps.is_some(), "dqn.train_steps"),
             ("--lambda", args.lambda.is_some(), "dispatch.lambda"),
