@@ -16,10 +16,10 @@ use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
-/// Where training data comes from, shared by `train eta` and `train demand`.
 /// Days of synthetic history `movi train eta|demand` draws unless told otherwise.
 const TRAINING_HISTORY_DAYS: u32 = 28;
 
+/// Where training data comes from, shared by `train eta` and `train demand`.
 #[derive(clap::Args, Debug)]
 pub struct DataArgs {
     /// TLC trip files (CSV or Parquet) to train on, cleaned with --rules (ETA only).

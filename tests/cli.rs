@@ -188,45 +188,52 @@ fn overrides_are_validated_together_whatever_their_order() {
 #[test]
 fn a_flag_and_a_set_of_the_same_field_are_an_error() {
     let dir = temp_dir("cli_flag_and_set");
-    for args in [
-        ["--vehicles", "20", "--set", "fleet.size=10"],
-        ["--demand-scale", "2", "--set", "demand.scale=3"],
-        ["--seed", "4", "--set", " seed = 5"],
-        ["--vehicles", "20", "--set", "fleet={size=10}"],
-    ] {
-        let out = movi()
-            .args(["run", "-q"])
-            .args(args)
-            .arg("--out")
-            .arg(&dir)
-            .output()
-            .unwrap();
-        assert!(!out.status.success(), "{args:?} ran");
-        let err = String::from_utf8_lossy(&out.stderr);
-        assert!(err.contains(args[0]) && err.contains("give one"), "{err}");
-        assert!(
-            !dir.join("summary.parquet").exists(),
-            "{args:?} wrote results"
-        );
-    }
+    let model = dir.join("model.safetensors");
     // Training likewise (`--history-days` has a default: only a given one conflicts).
-    let model = dir.join("eta.safetensors");
-    for (flag, set) in [
-        (["--history-days", "3"], "demand.history_days=2"),
-        (["--steps", "5"], "dqn.train_steps=7"),
+    for (command, out) in [
+        (
+            &["run", "--vehicles", "20", "--set", "fleet.size=10"][..],
+            &dir,
+        ),
+        (
+            &["run", "--demand-scale", "2", "--set", "demand.scale=3"],
+            &dir,
+        ),
+        (&["run", "--seed", "4", "--set", " seed = 5"], &dir),
+        (
+            &["run", "--vehicles", "20", "--set", "fleet={size=10}"],
+            &dir,
+        ),
+        (
+            &[
+                "train",
+                "eta",
+                "--history-days",
+                "3",
+                "--set",
+                "demand.history_days=2",
+            ],
+            &model,
+        ),
+        (
+            &["train", "dqn", "--steps", "5", "--set", "dqn.train_steps=7"],
+            &model,
+        ),
     ] {
-        let what = if flag[0] == "--steps" { "dqn" } else { "eta" };
         let out = movi()
-            .args(["train", what, "-q"])
-            .args(flag)
-            .args(["--set", set, "--out"])
-            .arg(&model)
+            .args(command)
+            .args(["-q", "--out"])
+            .arg(out)
             .output()
             .unwrap();
-        assert!(!out.status.success(), "{flag:?} with --set {set} ran");
+        assert!(!out.status.success(), "{command:?} ran");
         let err = String::from_utf8_lossy(&out.stderr);
-        assert!(err.contains(flag[0]) && err.contains("give one"), "{err}");
-        assert!(!model.exists());
+        let flag = command.iter().find(|a| a.starts_with("--")).unwrap();
+        assert!(err.contains(flag) && err.contains("give one"), "{err}");
+        assert!(
+            !dir.join("summary.parquet").exists() && !model.exists(),
+            "{command:?} wrote"
+        );
     }
 }
 

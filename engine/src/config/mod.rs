@@ -582,21 +582,12 @@ impl SimConfig {
         self.validate()
     }
 
-    /// Applies overrides in order, then validates once: fields checked against each other
-    /// (`sim.warmup_min` below `sim.duration_min`) are judged on the final values, so the
-    /// order of `--set sim.duration_min=60 --set sim.warmup_min=0` does not matter (each
-    /// override was validated on its own until 2026-12-25, and that order failed).
-    pub fn apply_overrides<S: AsRef<str>>(&mut self, assignments: &[S]) -> Result<()> {
-        for a in assignments {
-            self.set_override(a.as_ref())?;
-        }
-        self.validate()
-    }
-
     /// [`SimConfig::apply_override`] without the validation: the key must exist and the
     /// value must have the field's type (both checked here, naming the override), but
     /// ranges and fields checked against each other are left to [`SimConfig::validate`],
-    /// which the caller runs once every override is in.
+    /// which the caller runs once every override is in, so that their order does not
+    /// matter (`--set sim.duration_min=60 --set sim.warmup_min=0` failed until 2026-12-25,
+    /// when each override was validated on its own).
     pub fn set_override(&mut self, assignment: &str) -> Result<()> {
         let (key, raw) = assignment
             .split_once('=')
@@ -682,27 +673,29 @@ mod tests {
     /// default warm-up failed when the duration came first, though the final values agree.
     #[test]
     fn overrides_are_validated_together_in_any_order() {
+        let with = |overrides: &[&str]| -> Result<SimConfig> {
+            let mut c = SimConfig::default();
+            for o in overrides {
+                c.set_override(o)?;
+            }
+            c.validate()?;
+            Ok(c)
+        };
         for order in [
             ["sim.duration_min=60", "sim.warmup_min=0"],
             ["sim.warmup_min=0", "sim.duration_min=60"],
         ] {
-            let mut c = SimConfig::default();
-            c.apply_overrides(&order)
-                .unwrap_or_else(|e| panic!("{order:?}: {e}"));
+            let c = with(&order).unwrap_or_else(|e| panic!("{order:?}: {e}"));
             assert_eq!((c.sim.duration_min, c.sim.warmup_min), (60, 0));
         }
         // The final values are still validated, naming the field...
-        let err = SimConfig::default()
-            .apply_overrides(&["sim.duration_min=20"])
-            .unwrap_err()
-            .to_string();
+        let err = with(&["sim.duration_min=20"]).unwrap_err().to_string();
         assert!(
             err.contains("sim.warmup_min") && err.contains("20"),
             "{err}"
         );
         // ...and a key or type error still names its override.
-        let err = SimConfig::default()
-            .apply_overrides(&["sim.warmup_min=0", "fleet.size=\"many\""])
+        let err = with(&["sim.warmup_min=0", "fleet.size=\"many\""])
             .unwrap_err()
             .to_string();
         assert!(err.contains("fleet.size"), "{err}");

@@ -326,16 +326,12 @@ impl Tracker {
         bounds.resize(ACTIONS, (0.0, 0.0));
         // Only the move with the highest lower bound can be settled as the best.
         let mut best: Option<(usize, f64)> = None;
-        // The highest lower bound as `can_be_best` takes it (NaN-free; found in the same
-        // loop rather than in a second pass over the bounds).
-        let mut floor = f64::NEG_INFINITY;
         for &a in legal {
             let t = layout
                 .target(region, a)
                 .expect("sensible moves stay on the map");
             let (l, h) = self.interval(cert, t, aux[a]);
             bounds[a] = (l, h);
-            floor = floor.max(l);
             if best.is_none_or(|(_, v)| l > v) {
                 best = Some((a, l));
             }
@@ -344,7 +340,7 @@ impl Tracker {
             Some((b, _)) if legal.iter().all(|&a| a == b || bounds[a].1 < bounds[b].0) => {
                 Verdict::Settled(b)
             }
-            _ => Verdict::Contenders(can_be_best(legal, &bounds, floor)),
+            _ => Verdict::Contenders(can_be_best(legal, &bounds)),
         };
         self.bounds = bounds;
         verdict
@@ -430,18 +426,15 @@ impl Tracker {
     }
 }
 
-/// The actions among `legal` whose value can be the highest, given each one's `(lo, hi)`
-/// and `floor`, the highest of their lower bounds (`f64::max` over them from minus
-/// infinity): those whose upper bound reaches it.
-fn can_be_best(legal: &[usize], bounds: &[(f64, f64)], floor: f64) -> Vec<usize> {
-    debug_assert_eq!(
-        floor.to_bits(),
-        legal
-            .iter()
-            .map(|&a| bounds[a].0)
-            .fold(f64::NEG_INFINITY, f64::max)
-            .to_bits()
-    );
+/// The actions among `legal` whose value can be the highest, given each one's `(lo, hi)`:
+/// those whose upper bound reaches the highest lower bound. (Its second pass over the
+/// bounds runs only for the decisions they do not settle; finding the floor in
+/// `certify`'s loop put it on every decision's path.)
+fn can_be_best(legal: &[usize], bounds: &[(f64, f64)]) -> Vec<usize> {
+    let floor = legal
+        .iter()
+        .map(|&a| bounds[a].0)
+        .fold(f64::NEG_INFINITY, f64::max);
     legal
         .iter()
         .copied()
@@ -483,11 +476,7 @@ mod tests {
                     (mid + rng.random_range(-r..=r)).clamp(mid - r, mid + r)
                 };
             }
-            let floor = legal
-                .iter()
-                .map(|&a| bounds[a].0)
-                .fold(f64::NEG_INFINITY, f64::max);
-            let c = can_be_best(&legal, &bounds, floor);
+            let c = can_be_best(&legal, &bounds);
             let best = values.iter().copied().fold(f64::NEG_INFINITY, f64::max);
             // Every action attaining the highest value (so the reference's tie-break among
             // them) is a contender.

@@ -24,9 +24,7 @@ pub fn sensible_at(times: &[f32; ACTIONS], factor: f32, max_move_s: f32) -> [boo
 
 /// What decides whether the sensible moves [`sensible_at`] found at one congestion factor
 /// are the same at another: the longest time of a sensible move and the shortest finite
-/// time of a move left out (staying excepted: it always is sensible). The factor is
-/// interpolated between hour midpoints, so it changes every tick, but a region's mask
-/// rarely does; checking two products spares its 225 (and a new list of moves).
+/// time of a move left out (staying excepted: it always is sensible).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct MaskEdges {
     longest_in: Option<f32>,
