@@ -76,12 +76,20 @@ pub fn match_requests(
         for e in changes.read() {
             follow(&mut index, e.vehicle, e.to, e.position);
         }
-        for i in 0..index.moving().len() {
-            let id = index.moving()[i];
-            let (_, pos, _, _) = vehicles
-                .get(ids.0[id as usize])
-                .expect("vehicle entities are never despawned");
-            index.set(id, Some(pos.0));
+        // Their positions read in a loop of their own (the cache misses of reading each
+        // vehicle at a random place among the fleet's overlap), then moved in the index.
+        let moved: Vec<(u32, Vec2)> = index
+            .moving()
+            .iter()
+            .map(|&id| {
+                let (_, pos, _, _) = vehicles
+                    .get(ids.0[id as usize])
+                    .expect("vehicle entities are never despawned");
+                (id, pos.0)
+            })
+            .collect();
+        for (id, at) in moved {
+            index.set(id, Some(at));
         }
     }
     #[cfg(debug_assertions)]
