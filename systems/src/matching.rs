@@ -76,8 +76,9 @@ pub fn match_requests(
         for e in changes.read() {
             follow(&mut index, e.vehicle, e.to, e.position);
         }
-        // Their positions read in a loop of their own (the cache misses of reading each
-        // vehicle at a random place among the fleet's overlap), then moved in the index.
+        // The moving matchable vehicles' positions read in a loop of their own (the cache
+        // misses of reading each at a random place among the fleet's overlap), then moved
+        // in the index.
         let moved: Vec<(u32, Vec2)> = index
             .moving()
             .iter()
