@@ -79,6 +79,74 @@ pub struct DemandPool {
     pub od: Vec<Trip>,
 }
 
+/// Runs `run` on this thread while the synthetic history from `from_s` to 0 (whole days
+/// before the run's start, ids from 2⁴⁰) is drawn from `rng` on rayon's pool, day by day;
+/// then sorts and hashes the days as they come. Returns `run`'s result, the history in
+/// replay order and its checksum: the same trips, in the same order and with the same
+/// checksum, as drawing the span in one call and sorting and hashing it after (the days
+/// are drawn one after another from the one stream, each minute's draws the same, and no
+/// request of a day sorts before one of the day before). Hashing a week of history after
+/// drawing it was a seventh of the drawing thread's start-up, while the other waited.
+fn drawn_with_history<R: Send>(
+    city: &SyntheticCity,
+    start: chrono::NaiveDateTime,
+    from_s: SimSeconds,
+    rng: &mut rand_chacha::ChaCha8Rng,
+    run: impl FnOnce() -> R + Send,
+) -> (R, (Vec<Trip>, String)) {
+    use std::sync::atomic::{AtomicBool, Ordering};
+    use std::sync::mpsc::{TryRecvError, channel};
+    let (tx, rx) = channel::<Vec<Trip>>();
+    let drawing = &AtomicBool::new(false);
+    let days = (-from_s as usize).div_ceil(86_400).max(1);
+    rayon::scope(move |s| {
+        s.spawn(move |_| {
+            drawing.store(true, Ordering::Release);
+            let mut id = 1u64 << 40;
+            let mut day_s = from_s;
+            while day_s < 0 {
+                let to_s = (day_s + 86_400).min(0);
+                let day = city.generate_trips(start, day_s, to_s, id, rng);
+                id += day.len() as u64;
+                day_s = to_s;
+                if tx.send(day).is_err() {
+                    return;
+                }
+            }
+        });
+        let result = run();
+        let mut history: Vec<Trip> = Vec::new();
+        let mut sha = trips::Checksum::default();
+        let mut take = |mut day: Vec<Trip>| {
+            trips::sort_for_replay(&mut day);
+            sha.update(&day);
+            if history.is_empty() {
+                // Days differ by little: a first guess at the whole, grown if short.
+                history.reserve_exact(day.len() * days + day.len() / 4 + 64);
+            }
+            history.extend_from_slice(&day);
+        };
+        loop {
+            match rx.try_recv() {
+                Ok(day) => take(day),
+                Err(TryRecvError::Disconnected) => break,
+                // Waiting is safe once the drawing runs (on another thread, or done);
+                // until then this thread may have to run it itself (a pool of one).
+                Err(TryRecvError::Empty) if drawing.load(Ordering::Acquire) => match rx.recv() {
+                    Ok(day) => take(day),
+                    Err(_) => break,
+                },
+                Err(TryRecvError::Empty) => {
+                    if rayon::yield_now().is_none() {
+                        std::thread::yield_now();
+                    }
+                }
+            }
+        }
+        (result, (history, sha.finish()))
+    })
+}
+
 impl Scenario {
     /// The scenario a run of `config` uses: the prepared one in `dir`, else the synthetic
     /// city, with `demand.scale` applied — what `movi run`, `movi sweep` and the Python
@@ -120,16 +188,18 @@ impl Scenario {
         let history_s = config.demand.history_days as SimSeconds * 86_400;
         // The run's requests and the history come from streams of their own, so they are
         // drawn side by side (the history, seven days by default, is most of the work).
-        let generate = |from_s, to_s, first_id, stream: &str| {
-            let mut t =
-                city.generate_trips(start, from_s, to_s, first_id, &mut root.stream(stream));
-            trips::sort_for_replay(&mut t);
-            let sha256 = trips::checksum(&t);
-            (t, sha256)
-        };
-        let ((trips, trips_sha256), (history, history_sha256)) = rayon::join(
-            || generate(0, end, 0, "synthetic.demand"),
-            || generate(-history_s, 0, 1 << 40, "synthetic.history"),
+        let ((trips, trips_sha256), (history, history_sha256)) = drawn_with_history(
+            &city,
+            start,
+            -history_s,
+            &mut root.stream("synthetic.history"),
+            || {
+                let mut t =
+                    city.generate_trips(start, 0, end, 0, &mut root.stream("synthetic.demand"));
+                trips::sort_for_replay(&mut t);
+                let sha256 = trips::checksum(&t);
+                (t, sha256)
+            },
         );
         let inputs = vec![
             InputChecksum {
@@ -319,5 +389,56 @@ mod tests {
         let scaled = Scenario::for_run(&c, None).unwrap();
         let ratio = scaled.trips.len() as f64 / plain.trips.len() as f64;
         assert!((1.7..2.3).contains(&ratio), "{ratio}");
+    }
+
+    /// The history drawn day by day on the pool and hashed as its days come is the history
+    /// drawn in one call and hashed after: the same trips, ids and checksum, on a pool of
+    /// one thread (where the drawing runs on the waiting thread itself) and of two.
+    #[test]
+    fn a_history_drawn_day_by_day_is_the_history_drawn_at_once() {
+        let c = SimConfig {
+            synthetic: crate::config::SyntheticConfig {
+                weekday_requests: 6_000.0,
+                ..Default::default()
+            },
+            ..Default::default()
+        };
+        let city = SyntheticCity::new(&c.synthetic);
+        let start = c.start_time().unwrap();
+        let root = SimRng::new(7);
+        // Two and a half days: a partial first day too.
+        let from_s = -(2 * 86_400 + 43_200);
+        let mut whole = city.generate_trips(
+            start,
+            from_s,
+            0,
+            1 << 40,
+            &mut root.stream("synthetic.history"),
+        );
+        trips::sort_for_replay(&mut whole);
+        let want = (whole.clone(), trips::checksum(&whole));
+        assert!(whole.len() > 10_000);
+        for threads in [1, 2] {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap();
+            let (ran, got) = pool.install(|| {
+                let mut rng = root.stream("synthetic.history");
+                drawn_with_history(&city, start, from_s, &mut rng, || 42)
+            });
+            assert_eq!(ran, 42);
+            assert!(got == want, "{threads} threads: another history");
+        }
+        // No history: nothing drawn, the checksum of nothing.
+        let (_, (none, sha)) = drawn_with_history(
+            &city,
+            start,
+            0,
+            &mut root.stream("synthetic.history"),
+            || (),
+        );
+        assert!(none.is_empty());
+        assert_eq!(sha, trips::checksum(&[]));
     }
 }
