@@ -97,6 +97,10 @@ fn drawn_with_history<R: Send>(
     use std::sync::atomic::{AtomicBool, Ordering};
     use std::sync::mpsc::{TryRecvError, channel};
     let (tx, rx) = channel::<Vec<Trip>>();
+    // The days' vectors go back to be drawn into again: two or three allocations for the
+    // span, not one a day (at ten times the paper's city a day is 160 MB, whose fresh pages
+    // the drawing thread would fault in).
+    let (back_tx, back_rx) = channel::<Vec<Trip>>();
     let drawing = &AtomicBool::new(false);
     let days = (-from_s as usize).div_ceil(86_400).max(1);
     rayon::scope(move |s| {
@@ -106,7 +110,8 @@ fn drawn_with_history<R: Send>(
             let mut day_s = from_s;
             while day_s < 0 {
                 let to_s = (day_s + 86_400).min(0);
-                let day = city.generate_trips(start, day_s, to_s, id, rng);
+                let mut day = back_rx.try_recv().unwrap_or_default();
+                city.generate_trips_into(start, (day_s, to_s), id, rng, &mut day);
                 id += day.len() as u64;
                 day_s = to_s;
                 if tx.send(day).is_err() {
@@ -125,6 +130,8 @@ fn drawn_with_history<R: Send>(
                 history.reserve_exact(day.len() * days + day.len() / 4 + 64);
             }
             history.extend_from_slice(&day);
+            // The drawing may have ended: then the vector is simply dropped.
+            let _ = back_tx.send(day);
         };
         loop {
             match rx.try_recv() {

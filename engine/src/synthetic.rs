@@ -365,6 +365,20 @@ impl SyntheticCity {
         first_id: u64,
         rng: &mut ChaCha8Rng,
     ) -> Vec<Trip> {
+        let mut trips = Vec::new();
+        self.generate_trips_into(start, (from_s, to_s), first_id, rng, &mut trips);
+        trips
+    }
+
+    /// [`SyntheticCity::generate_trips`] into `trips` (cleared first; its memory reused).
+    pub fn generate_trips_into(
+        &self,
+        start: NaiveDateTime,
+        (from_s, to_s): (SimSeconds, SimSeconds),
+        first_id: u64,
+        rng: &mut ChaCha8Rng,
+        trips: &mut Vec<Trip>,
+    ) {
         // Each minute's mean count first (no random number drawn), so the trips can be
         // reserved once: grown by doubling, a week of history (2.8 M trips at paper scale)
         // touched twice its final memory, and the page faults of that were a tenth of the
@@ -381,7 +395,8 @@ impl SyntheticCity {
             })
             .collect();
         let expected: f64 = minutes.iter().map(|m| m.1).sum();
-        let mut trips = Vec::with_capacity((expected + 4.0 * expected.sqrt()) as usize + 64);
+        trips.clear();
+        trips.reserve((expected + 4.0 * expected.sqrt()) as usize + 64);
         let dist = self.trip_distributions();
         let mut id = first_id;
         for (minute, mean) in minutes {
@@ -401,7 +416,6 @@ impl SyntheticCity {
                 }
             }
         }
-        trips
     }
 }
 
