@@ -79,9 +79,9 @@ pub struct DemandPool {
     pub od: Vec<Trip>,
 }
 
-/// Runs `run` on this thread while the synthetic history from `from_s` to 0 (whole days
-/// before the run's start, ids from 2⁴⁰) is drawn from `rng` on rayon's pool, day by day;
-/// then sorts and hashes the days as they come. Returns `run`'s result, the history in
+/// Runs `run` on this thread while the synthetic history from `from_s` to 0 (seconds
+/// before the run's start, on a minute; ids from 2⁴⁰) is drawn from `rng` on rayon's pool,
+/// a day's span at a time; then sorts and hashes the days as they come. Returns `run`'s result, the history in
 /// replay order and its checksum: the same trips, in the same order and with the same
 /// checksum, as drawing the span in one call and sorting and hashing it after (the days
 /// are drawn one after another from the one stream, each minute's draws the same, and no
@@ -96,6 +96,8 @@ fn drawn_with_history<R: Send>(
 ) -> (R, (Vec<Trip>, String)) {
     use std::sync::atomic::{AtomicBool, Ordering};
     use std::sync::mpsc::{TryRecvError, channel};
+    // Each minute's draws are made once: a day's span must not split a minute.
+    assert_eq!(from_s.rem_euclid(60), 0, "a history starting on a minute");
     let (tx, rx) = channel::<Vec<Trip>>();
     // The days' vectors go back to be drawn into again: two or three allocations for the
     // span, not one a day (at ten times the paper's city a day is 160 MB, whose fresh pages
