@@ -145,8 +145,10 @@ fn drawn_with_history<R: Send>(
                     Ok(day) => take(day),
                     Err(_) => break,
                 },
+                // Nothing of the pool's to run here means another thread took the drawing
+                // and is about to flag it: give way rather than spin.
                 Err(TryRecvError::Empty) => {
-                    if rayon::yield_now().is_none() {
+                    if rayon::yield_now() != Some(rayon::Yield::Executed) {
                         std::thread::yield_now();
                     }
                 }
