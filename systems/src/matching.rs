@@ -55,43 +55,26 @@ pub fn match_requests(
 ) {
     let mut waiting: Vec<Trip> = std::mem::take(&mut new.0);
     // The index follows the vehicles' state changes since the last Match (each says where
-    // the vehicle is), and the matchable vehicles that move (cruising to a dispatch
-    // target) are put where Move left them; a change Match makes itself it applies to the
-    // index as it makes it. Reading the whole fleet every tick (88 bytes of status a
-    // vehicle) was out of cache at ten times the paper's fleet, and looking up only the
-    // vehicles that changed was as slow (a cache miss each). So this runs on a tick
-    // without requests too: the changes before it are read only now.
-    // A vehicle in any state but idle has a trajectory: it moves.
-    let follow = |index: &mut MatchIndex, id, state: VehicleStateKind, at| {
-        let matchable = settings.matchable.contains(&state);
-        index.follow(id, matchable, state != VehicleStateKind::Idle, at);
-    };
+    // the vehicle is), then the matchable vehicles that move (cruising to a dispatch
+    // target) go where Move left them, which it listed as it moved them; a change Match
+    // makes itself it applies to the index as it makes it. Reading the whole fleet every
+    // tick (88 bytes of status a vehicle) was out of cache at ten times the paper's fleet,
+    // and looking up only the vehicles that changed, or that move, was as slow (a cache
+    // miss each). So this runs on a tick without requests too: the changes before it are
+    // read only now.
     if !index.synced() {
         changes.clear();
         for (v, pos, status, _) in vehicles.iter() {
-            follow(&mut index, v.id, status.state, pos.0);
+            let matchable = settings.matchable.contains(&status.state);
+            index.set(v.id, matchable.then_some(pos.0));
         }
         index.mark_synced();
     } else {
         for e in changes.read() {
-            follow(&mut index, e.vehicle, e.to, e.position);
+            let matchable = settings.matchable.contains(&e.to);
+            index.set(e.vehicle, matchable.then_some(e.position));
         }
-        // The moving matchable vehicles' positions read in a loop of their own (the cache
-        // misses of reading each at a random place among the fleet's overlap), then moved
-        // in the index.
-        let moved: Vec<(u32, Vec2)> = index
-            .moving()
-            .iter()
-            .map(|&id| {
-                let (_, pos, _, _) = vehicles
-                    .get(ids.0[id as usize])
-                    .expect("vehicle entities are never despawned");
-                (id, pos.0)
-            })
-            .collect();
-        for (id, at) in moved {
-            index.set(id, Some(at));
-        }
+        index.follow_moved();
     }
     #[cfg(debug_assertions)]
     for (v, pos, status, _) in vehicles.iter() {

@@ -19,7 +19,7 @@
 //! fleet.
 
 use crate::dispatch::decision_due;
-use crate::resources::{RideRoutes, Routing, Settings};
+use crate::resources::{MatchIndex, RideRoutes, Routing, Settings};
 use bevy_ecs::prelude::*;
 use glam::Vec2;
 use movi_engine::clock::SimClock;
@@ -86,6 +86,7 @@ pub fn move_vehicles(
     policy: Res<Policy>,
     mut readers: ResMut<PositionReaders>,
     mut ride_routes: ResMut<RideRoutes>,
+    mut index: ResMut<MatchIndex>,
     mut vehicles: Query<(&Vehicle, &mut Position, &mut VehicleStatus, &mut Motion)>,
     mut picked_up: MessageWriter<PassengerPickedUp>,
     mut dropped_off: MessageWriter<PassengerDroppedOff>,
@@ -102,9 +103,15 @@ pub fn move_vehicles(
         // vehicle per tick, and most vehicles neither arrive nor are read.
         while let Some((at, here)) = motion.0.as_ref().map(|t| (t.arrive_s(), t.end())) {
             if at > t_end {
-                if all_read || settings.matchable.contains(&status.state) {
+                let matchable = settings.matchable.contains(&status.state);
+                if all_read || matchable {
                     let traj = motion.0.as_mut().expect("a trajectory");
                     pos.0 = traj.position_at(t_end);
+                }
+                if matchable {
+                    // Match puts it there in its index (listed in this loop's order, the
+                    // fleet's: reading them from the world there was a miss each).
+                    index.moved_to(vehicle.id, pos.0);
                 }
                 break;
             }

@@ -74,12 +74,13 @@ pub struct TripFeed {
 
 /// The matching stage's nearest-vehicle index, kept between ticks: each tick Match
 /// moves in it only the vehicles whose state changed (from the [`VehicleStateChanged`]
-/// messages, which say where the vehicle is) and the matchable vehicles that move (an idle
-/// vehicle waits where it is, so most vehicles do not). Rebuilding it every tick had grown
-/// faster than the fleet (a random bucket write per vehicle: 14.5× from 1× to 10× the
-/// paper's New York). Its answers do not depend on what order points went in (ties go to
-/// the smaller id), so the kept index answers as a rebuilt one would; a snapshot does not
-/// store it (a restored simulation's first Match puts the fleet in).
+/// messages, which say where the vehicle is) and the matchable vehicles that moved (an
+/// idle vehicle waits where it is, so most vehicles do not), which Move lists as it moves
+/// them ([`MatchIndex::moved_to`]). Rebuilding it every tick had grown faster than the
+/// fleet (a random bucket write per vehicle: 14.5× from 1× to 10× the paper's New York).
+/// Its answers do not depend on what order points went in (ties go to the smaller id), so
+/// the kept index answers as a rebuilt one would; a snapshot does not store it (a restored
+/// simulation's first Match puts the fleet in).
 ///
 /// [`VehicleStateChanged`]: movi_engine::events::VehicleStateChanged
 #[derive(Resource, Debug, Clone)]
@@ -87,19 +88,13 @@ pub struct MatchIndex {
     index: BucketIndex,
     /// Where each vehicle (by id) is in the index, if it is.
     held: Vec<Option<Vec2>>,
-    /// The matchable vehicles that move (cruising to a dispatch target), which Match puts
-    /// where they are every tick, in no particular order (the index's answers do not
-    /// depend on the order points went in).
-    moving: Vec<u32>,
-    /// Each vehicle's place in `moving`, or [`NOT_MOVING`].
-    moving_slot: Vec<u32>,
+    /// Where Move left the matchable vehicles it moved without their stopping (cruising to
+    /// a dispatch target), in its order, since the last Match.
+    moved: Vec<(u32, Vec2)>,
     /// Whether the fleet has been put in (by the first Match of a built or restored
     /// simulation); after that Match follows the vehicles' state changes.
     synced: bool,
 }
-
-/// A [`MatchIndex::moving_slot`] entry for a vehicle not in `moving`.
-const NOT_MOVING: u32 = u32::MAX;
 
 impl MatchIndex {
     /// An index holding none of a fleet of `fleet` vehicles (ids `0..fleet`).
@@ -108,46 +103,43 @@ impl MatchIndex {
         Self {
             index,
             held: vec![None; fleet],
-            moving: Vec::new(),
-            moving_slot: vec![NOT_MOVING; fleet],
+            moved: Vec::new(),
             synced: false,
         }
     }
 
-    /// Whether the fleet has been put in ([`MatchIndex::follow`] for every vehicle, then
+    /// Whether the fleet has been put in ([`MatchIndex::set`] for every vehicle, then
     /// [`MatchIndex::mark_synced`]).
     pub fn synced(&self) -> bool {
         self.synced
     }
 
-    /// Marks the fleet put in.
+    /// Marks the fleet put in, forgetting what Move listed before (the fleet as it is now
+    /// holds it).
     pub fn mark_synced(&mut self) {
         self.synced = true;
+        self.moved.clear();
     }
 
-    /// Follows vehicle `id` into a state: held at `at` if the state is `matchable`, and
-    /// among [`MatchIndex::moving`] if it is also `moving` (the vehicle has a trajectory).
-    pub fn follow(&mut self, id: u32, matchable: bool, moving: bool, at: Vec2) {
-        self.set(id, matchable.then_some(at));
-        let i = id as usize;
-        let slot = self.moving_slot[i];
-        if matchable && moving {
-            if slot == NOT_MOVING {
-                self.moving_slot[i] = self.moving.len() as u32;
-                self.moving.push(id);
+    /// Move left matchable vehicle `id`, still moving, at `at`.
+    pub fn moved_to(&mut self, id: u32, at: Vec2) {
+        self.moved.push((id, at));
+    }
+
+    /// Puts the vehicles Move listed where it left them — those the index still holds:
+    /// after Move, a vehicle can only have changed state by an order, whose message Match
+    /// follows first (one that was no longer matchable stays out) — and forgets the list.
+    /// The moving matchable vehicles are all in it: every other matchable vehicle waits
+    /// where its last state change put it.
+    pub fn follow_moved(&mut self) {
+        let mut moved = std::mem::take(&mut self.moved);
+        for &(id, at) in &moved {
+            if self.held[id as usize].is_some() {
+                self.set(id, Some(at));
             }
-        } else if slot != NOT_MOVING {
-            self.moving.swap_remove(slot as usize);
-            if let Some(&other) = self.moving.get(slot as usize) {
-                self.moving_slot[other as usize] = slot;
-            }
-            self.moving_slot[i] = NOT_MOVING;
         }
-    }
-
-    /// The matchable vehicles that move, whose places Match updates every tick.
-    pub fn moving(&self) -> &[u32] {
-        &self.moving
+        moved.clear();
+        self.moved = moved;
     }
 
     /// Puts vehicle `id` at `at` in the index, or takes it out (`None`: not matchable).
@@ -370,32 +362,34 @@ mod tests {
         }
     }
 
-    /// Following vehicles through states keeps the moving list exactly the matchable
-    /// vehicles that move, whatever order they join and leave it in (a removal from the
-    /// middle moves the last one into its place).
+    /// The vehicles Move listed go where it left them if the index still holds them, and
+    /// nowhere if not; syncing forgets the list.
     #[test]
-    fn following_states_keeps_the_moving_list_exact() {
-        use rand::{Rng, SeedableRng};
+    fn moved_vehicles_go_where_move_left_them_if_still_held() {
         let (min, max) = (Vec2::ZERO, Vec2::splat(3_000.0));
-        let mut index = MatchIndex::new(BucketIndex::new(min, max, 250.0), 50);
-        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(9);
-        let mut want: Vec<(bool, bool)> = vec![(false, false); 50];
-        for _ in 0..2_000 {
-            let id = rng.random_range(0..50u32);
-            let (matchable, moving) = (rng.random::<bool>(), rng.random::<bool>());
-            let at = Vec2::new(rng.random_range(0.0..3_000.0), 1_500.0);
-            index.follow(id, matchable, moving, at);
-            want[id as usize] = (matchable, moving);
-            assert_eq!(index.held(id), matchable.then_some(at));
-            let mut got = index.moving().to_vec();
-            got.sort_unstable();
-            let expected: Vec<u32> = (0..50u32)
-                .filter(|&v| want[v as usize] == (true, true))
-                .collect();
-            assert_eq!(got, expected);
-        }
+        let mut index = MatchIndex::new(BucketIndex::new(min, max, 250.0), 4);
+        let (a, b) = (Vec2::new(100.0, 100.0), Vec2::new(2_000.0, 900.0));
+        index.set(0, Some(a));
+        index.set(1, Some(a));
+        index.moved_to(0, b);
+        index.moved_to(2, b);
+        // Vehicle 1 moved too but left the index (an order made it unmatchable) first.
+        index.moved_to(1, b);
+        index.set(1, None);
+        index.follow_moved();
+        assert_eq!(index.held(0), Some(b));
+        assert_eq!((index.held(1), index.held(2)), (None, None));
+        assert_eq!(index.index().len(), 1);
+        assert_eq!(index.index().nearest_within(b, 10.0), Some((0, 0.0)));
+        // The list was forgotten: following it again changes nothing.
+        index.set(0, Some(a));
+        index.follow_moved();
+        assert_eq!(index.held(0), Some(a));
+        index.moved_to(0, b);
         assert!(!index.synced());
         index.mark_synced();
         assert!(index.synced());
+        index.follow_moved();
+        assert_eq!(index.held(0), Some(a), "syncing forgets what Move listed");
     }
 }

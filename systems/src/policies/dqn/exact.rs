@@ -165,7 +165,8 @@ pub struct Tracker {
     pub passes: u64,
     /// Their memory, reused from pass to pass.
     buffers: PassBuffers,
-    /// [`Tracker::certify`]'s bounds by action, reused from decision to decision.
+    /// [`Tracker::certify`]'s bounds in the order of its moves, reused from decision to
+    /// decision.
     bounds: Vec<(f64, f64)>,
 }
 
@@ -306,39 +307,36 @@ impl Tracker {
         (l - slack(l), h + slack(h))
     }
 
-    /// What the bounds say about the `legal` moves from `region` (`aux` holds each action's
-    /// auxiliary term): the best one, if they settle it; else the contenders, every move
-    /// whose upper bound reaches the highest lower bound. The others are below the
-    /// reference's value of the move holding that lower bound, so the pick among the
-    /// contenders is the pick among all (ties included: those left out are strictly lower),
-    /// and an exact pass needs only their targets.
+    /// What the bounds say about the `legal` moves (into `targets`, one each; `aux` holds
+    /// each action's auxiliary term): the best one, if they settle it; else the
+    /// contenders, every move whose upper bound reaches the highest lower bound. The
+    /// others are below the reference's value of the move holding that lower bound, so the
+    /// pick among the contenders is the pick among all (ties included: those left out are
+    /// strictly lower), and an exact pass needs only their targets.
     pub fn certify(
         &mut self,
         cert: &Certifier,
-        layout: &RegionLayout,
-        region: usize,
         legal: &[usize],
+        targets: &[usize],
         aux: &[f32; ACTIONS],
     ) -> Verdict {
-        // By action; only the legal ones are written and read (a fresh array per decision
-        // was a 3.6 kB memset each).
+        debug_assert_eq!(legal.len(), targets.len(), "a target per move");
+        // In the order of `legal` (memory reused from decision to decision).
         let mut bounds = std::mem::take(&mut self.bounds);
-        bounds.resize(ACTIONS, (0.0, 0.0));
-        // Only the move with the highest lower bound can be settled as the best.
+        bounds.clear();
+        // Only the move with the highest lower bound (the first of equal ones) can be
+        // settled as the best.
         let mut best: Option<(usize, f64)> = None;
-        for &a in legal {
-            let t = layout
-                .target(region, a)
-                .expect("sensible moves stay on the map");
+        for (i, (&a, &t)) in legal.iter().zip(targets).enumerate() {
             let (l, h) = self.interval(cert, t, aux[a]);
-            bounds[a] = (l, h);
+            bounds.push((l, h));
             if best.is_none_or(|(_, v)| l > v) {
-                best = Some((a, l));
+                best = Some((i, l));
             }
         }
         let verdict = match best {
-            Some((b, _)) if legal.iter().all(|&a| a == b || bounds[a].1 < bounds[b].0) => {
-                Verdict::Settled(b)
+            Some((b, l)) if bounds.iter().enumerate().all(|(i, x)| i == b || x.1 < l) => {
+                Verdict::Settled(legal[b])
             }
             _ => Verdict::Contenders(can_be_best(legal, &bounds)),
         };
@@ -426,19 +424,17 @@ impl Tracker {
     }
 }
 
-/// The actions among `legal` whose value can be the highest, given each one's `(lo, hi)`:
-/// those whose upper bound reaches the highest lower bound. (Its second pass over the
-/// bounds runs only for the decisions they do not settle; finding the floor in
-/// `certify`'s loop put it on every decision's path.)
+/// The actions among `legal` whose value can be the highest, given each one's `(lo, hi)`
+/// (`bounds`, in the order of `legal`): those whose upper bound reaches the highest lower
+/// bound. (Its second pass over the bounds runs only for the decisions they do not settle;
+/// finding the floor in `certify`'s loop put it on every decision's path.)
 fn can_be_best(legal: &[usize], bounds: &[(f64, f64)]) -> Vec<usize> {
-    let floor = legal
-        .iter()
-        .map(|&a| bounds[a].0)
-        .fold(f64::NEG_INFINITY, f64::max);
+    let floor = bounds.iter().map(|b| b.0).fold(f64::NEG_INFINITY, f64::max);
     legal
         .iter()
-        .copied()
-        .filter(|&a| bounds[a].1 >= floor)
+        .zip(bounds)
+        .filter(|(_, b)| b.1 >= floor)
+        .map(|(&a, _)| a)
         .collect()
 }
 
@@ -476,7 +472,8 @@ mod tests {
                     (mid + rng.random_range(-r..=r)).clamp(mid - r, mid + r)
                 };
             }
-            let c = can_be_best(&legal, &bounds);
+            let in_order: Vec<(f64, f64)> = legal.iter().map(|&a| bounds[a]).collect();
+            let c = can_be_best(&legal, &in_order);
             let best = values.iter().copied().fold(f64::NEG_INFINITY, f64::max);
             // Every action attaining the highest value (so the reference's tie-break among
             // them) is a contender.

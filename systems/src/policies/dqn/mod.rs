@@ -83,6 +83,9 @@ struct RegionMoves {
     sensible: [bool; ACTIONS],
     /// The sensible moves, in action order.
     legal: Vec<usize>,
+    /// The target region of each of `legal` (the exact mode's bounds are by target: found
+    /// once here, not at every decision).
+    targets: Vec<usize>,
     /// The congestion factor they were found at, and the others they hold at.
     factor: f32,
     edges: MaskEdges,
@@ -582,8 +585,18 @@ impl Dqn {
                     let times =
                         times[region].get_or_insert_with(|| Box::new(layout.move_times(region)));
                     let sensible = features::sensible_at(times, factor, max_s);
+                    let legal: Vec<usize> = (0..ACTIONS).filter(|&a| sensible[a]).collect();
+                    let targets = legal
+                        .iter()
+                        .map(|&a| {
+                            layout
+                                .target(region, a)
+                                .expect("sensible moves stay on the map")
+                        })
+                        .collect();
                     *kept = Some(Arc::new(RegionMoves {
-                        legal: (0..ACTIONS).filter(|&a| sensible[a]).collect(),
+                        legal,
+                        targets,
                         factor,
                         edges: MaskEdges::new(times, &sensible),
                         sensible,
@@ -631,7 +644,7 @@ impl Dqn {
                 pick = if epsilon > 0.0 && rng.random::<f64>() < epsilon {
                     Some(legal[rng.random_range(0..legal.len())])
                 } else {
-                    match tr.certify(cert, layout, region, legal, aux_q) {
+                    match tr.certify(cert, legal, &here.moves.targets, aux_q) {
                         exact::Verdict::Settled(a) => Some(a),
                         // Only the moves the bounds cannot rule out need exact values.
                         exact::Verdict::Contenders(contenders) => {
