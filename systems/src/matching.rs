@@ -62,17 +62,18 @@ pub fn match_requests(
     // and looking up only the vehicles that changed, or that move, was as slow (a cache
     // miss each). So this runs on a tick without requests too: the changes before it are
     // read only now.
+    let put = |index: &mut MatchIndex, id, state: VehicleStateKind, at: Vec2| {
+        index.set(id, settings.matchable.contains(&state).then_some(at));
+    };
     if !index.synced() {
         changes.clear();
         for (v, pos, status, _) in vehicles.iter() {
-            let matchable = settings.matchable.contains(&status.state);
-            index.set(v.id, matchable.then_some(pos.0));
+            put(&mut index, v.id, status.state, pos.0);
         }
         index.mark_synced();
     } else {
         for e in changes.read() {
-            let matchable = settings.matchable.contains(&e.to);
-            index.set(e.vehicle, matchable.then_some(e.position));
+            put(&mut index, e.vehicle, e.to, e.position);
         }
         index.follow_moved();
     }

@@ -103,14 +103,13 @@ pub fn move_vehicles(
         // vehicle per tick, and most vehicles neither arrive nor are read.
         while let Some((at, here)) = motion.0.as_ref().map(|t| (t.arrive_s(), t.end())) {
             if at > t_end {
-                let matchable = settings.matchable.contains(&status.state);
-                if all_read || matchable {
+                if all_read || settings.matchable.contains(&status.state) {
                     let traj = motion.0.as_mut().expect("a trajectory");
                     pos.0 = traj.position_at(t_end);
-                }
-                if matchable {
-                    // Match puts it there in its index (listed in this loop's order, the
-                    // fleet's: reading them from the world there was a miss each).
+                    // Match puts the matchable ones there in its index (listed in this
+                    // loop's order, the fleet's: reading them from the world there was a
+                    // miss each). When every position is read the others are listed too,
+                    // unread state and all: the index holds none of them, and skips them.
                     index.moved_to(vehicle.id, pos.0);
                 }
                 break;

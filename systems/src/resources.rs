@@ -88,8 +88,9 @@ pub struct MatchIndex {
     index: BucketIndex,
     /// Where each vehicle (by id) is in the index, if it is.
     held: Vec<Option<Vec2>>,
-    /// Where Move left the matchable vehicles it moved without their stopping (cruising to
-    /// a dispatch target), in its order, since the last Match.
+    /// Where Move left the vehicles it moved without their stopping, in its order, since
+    /// the last Match: every matchable one (cruising to a dispatch target), and the others
+    /// too when it moved them all.
     moved: Vec<(u32, Vec2)>,
     /// Whether the fleet has been put in (by the first Match of a built or restored
     /// simulation); after that Match follows the vehicles' state changes.
@@ -121,16 +122,18 @@ impl MatchIndex {
         self.moved.clear();
     }
 
-    /// Move left matchable vehicle `id`, still moving, at `at`.
+    /// Move left vehicle `id`, still moving, at `at` (every matchable vehicle that moves
+    /// is listed; others may be, and are skipped: the index does not hold them).
     pub fn moved_to(&mut self, id: u32, at: Vec2) {
         self.moved.push((id, at));
     }
 
-    /// Puts the vehicles Move listed where it left them — those the index still holds:
-    /// after Move, a vehicle can only have changed state by an order, whose message Match
-    /// follows first (one that was no longer matchable stays out) — and forgets the list.
-    /// The moving matchable vehicles are all in it: every other matchable vehicle waits
-    /// where its last state change put it.
+    /// Puts the vehicles Move listed where it left them — those the index holds: after
+    /// Move, a vehicle can only have changed state by an order, whose message Match follows
+    /// first, and one not matchable (no longer, or never: Move lists them all when every
+    /// position is read) stays out — and forgets the list. The moving matchable vehicles
+    /// are all in it: every other matchable vehicle waits where its last state change put
+    /// it.
     pub fn follow_moved(&mut self) {
         let mut moved = std::mem::take(&mut self.moved);
         for &(id, at) in &moved {
