@@ -27,10 +27,16 @@
 //! Translation equivariance makes all of this per target region, not per deciding vehicle:
 //! the main-branch value of a move into region T is the same output element of the
 //! whole-map pass whichever region the move starts from.
+//!
+//! The exact passes of one tick keep their first layer's sums over the planes a move
+//! changes only at the regions it changes (the crops) or not at all (the forecast's
+//! 15 × 15 average), told of each move's regions (`FirstLayerPrefix`): where a pass's
+//! blocks of outputs saw no such change since an earlier pass, they add only the other
+//! nine planes.
 
-use super::features::{Canvas, PAD, REACH, RegionLayout};
+use super::features::{Canvas, DEMAND, MAIN_FEATURES, PAD, REACH, RegionLayout};
 use movi_models::qnet::{ACTIONS, MAIN_PLANES, QNetwork, WindowNet};
-use movi_models::qwindow::{PassBuffers, RECEPTIVE};
+use movi_models::qwindow::{FirstLayerPrefix, PassBuffers, RECEPTIVE};
 use response::{GROUPS, Responses, Tables};
 
 mod response;
@@ -42,6 +48,11 @@ const RSIDE: usize = 2 * REACH_OUT as usize + 1;
 /// Canvas offset of a target region's output element (the whole-map output of region
 /// (r, c) is at (r + 7, c + 7): moves of up to 7 regions each way).
 const OFF: usize = REACH as usize;
+/// The canvas planes whose first-layer sums the exact passes keep (`FirstLayerPrefix`):
+/// the five crop planes (planes `0..5` by feature), which a move changes at the regions
+/// it changes, and the forecast's 15 × 15 average (plane 5), which no move changes. The
+/// next plane is the first that a move changes over a box.
+const KEPT_PLANES: usize = MAIN_FEATURES + 1;
 
 /// What one network gives the certificate: its plain-loop pass, the response of every
 /// output to a unit change of each feature map (and of each group of maps a move changes
@@ -89,25 +100,47 @@ impl Certifier {
 /// The absolute network's output at every target region of a `rows × cols` map on
 /// `canvas` (an upper bound: with slack for the f32 kernel's own rounding).
 fn abs_outputs(cert: &Certifier, canvas: &Canvas, rows: usize, cols: usize) -> Vec<f64> {
+    pulp::Arch::new().dispatch(|| abs_outputs_by_row(cert, canvas, rows, cols))
+}
+
+/// [`abs_outputs`] a row of targets at a time: each target's sum in the order of the
+/// plain loop over one target (the bias, then per plane and kernel row that row's
+/// products summed on their own, in column order), with the loops over the row's targets
+/// innermost, which the compiler vectorises (inside `pulp`'s dispatch: AVX2 where there
+/// is). One target at a time, the sums ran one product after another: as much of a
+/// tick's first bounds as the network's pass itself.
+#[inline(always)]
+fn abs_outputs_by_row(cert: &Certifier, canvas: &Canvas, rows: usize, cols: usize) -> Vec<f64> {
     let plane = canvas.h * canvas.w;
     let rf = RECEPTIVE * RECEPTIVE;
     let mut out = vec![0f64; rows * cols];
+    let (mut sums, mut part) = (vec![0f64; cols], vec![0f64; cols]);
     for r in 0..rows {
-        for c in 0..cols {
-            let mut s = cert.abs_bias;
-            for p in 0..MAIN_PLANES.len() {
-                for ky in 0..RECEPTIVE {
-                    let row = &canvas.data[p * plane + (r + OFF + ky) * canvas.w + c + OFF..]
-                        [..RECEPTIVE];
-                    let g = &cert.kernel[p * rf + ky * RECEPTIVE..][..RECEPTIVE];
-                    s += g
-                        .iter()
-                        .zip(row)
-                        .map(|(g, v)| f64::from(*g) * f64::from(v.abs()))
-                        .sum::<f64>();
+        sums.fill(cert.abs_bias);
+        for p in 0..MAIN_PLANES.len() {
+            for ky in 0..RECEPTIVE {
+                let row = &canvas.data[p * plane + (r + OFF + ky) * canvas.w + OFF..]
+                    [..cols + RECEPTIVE - 1];
+                let g = &cert.kernel[p * rf + ky * RECEPTIVE..][..RECEPTIVE];
+                // A sum of non-negative products starts at its first (adding it to the
+                // empty sum's zero gives it back, bit for bit).
+                let g0 = f64::from(g[0]);
+                for (t, v) in part.iter_mut().zip(&row[..cols]) {
+                    *t = g0 * f64::from(v.abs());
+                }
+                for (kx, g) in g.iter().enumerate().skip(1) {
+                    let g = f64::from(*g);
+                    for (t, v) in part.iter_mut().zip(&row[kx..kx + cols]) {
+                        *t += g * f64::from(v.abs());
+                    }
+                }
+                for (s, t) in sums.iter_mut().zip(&part) {
+                    *s += t;
                 }
             }
-            out[r * cols + c] = s * (1.0 + 1e-5);
+        }
+        for (o, s) in out[r * cols..][..cols].iter_mut().zip(&sums) {
+            *o = s * (1.0 + 1e-5);
         }
     }
     out
@@ -165,6 +198,9 @@ pub struct Tracker {
     pub passes: u64,
     /// Their memory, reused from pass to pass.
     buffers: PassBuffers,
+    /// Their first layer's sums over the [`KEPT_PLANES`], kept from pass to pass (made at
+    /// the first).
+    prefix: Option<FirstLayerPrefix>,
     /// [`Tracker::certify`]'s bounds in the order of its moves, reused from decision to
     /// decision.
     bounds: Vec<(f64, f64)>,
@@ -214,6 +250,7 @@ impl Tracker {
             err0,
             passes: 0,
             buffers: PassBuffers::default(),
+            prefix: None,
             bounds: Vec::new(),
         }
     }
@@ -232,6 +269,14 @@ impl Tracker {
     /// each other (they differ by the maps' f32 rounding) are added through the group's
     /// table, widened by their differences; the others one by one.
     pub fn moved(&mut self, cert: &Certifier, changes: &[(usize, usize, f64)]) {
+        if let Some(prefix) = &mut self.prefix {
+            // Feature `f`'s crop plane is plane `f`, its value at a region on the canvas
+            // at the region's row and column plus the padding.
+            for &(f, region, _) in changes {
+                debug_assert!(f != DEMAND, "moves never change the forecast");
+                prefix.changed_at(region / self.cols + PAD, region % self.cols + PAD);
+            }
+        }
         let mut rest = changes;
         while let Some(&(_, region, c)) = rest.first() {
             let here = rest.iter().take_while(|x| x.1 == region).count();
@@ -383,12 +428,17 @@ impl Tracker {
     pub fn refresh(&mut self, cert: &Certifier, canvas: &Canvas, targets: Targets) {
         let ((r0, r1), (c0, c1)) = (targets.rows, targets.cols);
         self.passes += 1;
-        let q = cert.net.patch_with(
+        let dims = (canvas.h, canvas.w);
+        let prefix = self
+            .prefix
+            .get_or_insert_with(|| FirstLayerPrefix::new(&cert.net, KEPT_PLANES, dims));
+        let q = cert.net.patch_with_prefix(
             &canvas.data,
-            (canvas.h, canvas.w),
+            dims,
             (r0 + OFF, r1 + OFF),
             (c0 + OFF, c1 + OFF),
             &mut self.buffers,
+            prefix,
         );
         let pw = c1 - c0;
         for r in r0..r1 {
@@ -706,6 +756,67 @@ mod tests {
                 width(&apart)
             );
         }
+    }
+
+    /// The absolute network's outputs a row of targets at a time are those of the plain
+    /// loop over one target at a time, bit for bit, on a narrow and a wide map.
+    #[test]
+    fn absolute_outputs_by_row_equal_the_plain_loop_bit_for_bit() {
+        let model = QModel::new(&Config::default(), 7, "test").unwrap();
+        for (rows, cols) in [(9usize, 6usize), (5, 17)] {
+            let cert = Certifier::new(&model.net, cols, true).unwrap();
+            // Counts of many magnitudes: the products' sums round (in any order alike
+            // they would not tell the orders apart).
+            let raw: [Vec<f32>; MAIN_FEATURES] = std::array::from_fn(|f| {
+                (0..rows * cols)
+                    .map(|i| ((i * 7 + f * 3) % 11) as f32 * [1e-3, 0.37, 1e3][i % 3])
+                    .collect()
+            });
+            let maps = RegionMaps::new(raw, &vec![true; rows * cols], Scaling::Fixed(3.0));
+            let canvas = Canvas::build(&maps, rows, cols);
+            let plane = canvas.h * canvas.w;
+            let rf = RECEPTIVE * RECEPTIVE;
+            let mut plain = Vec::new();
+            for r in 0..rows {
+                for c in 0..cols {
+                    let mut s = cert.abs_bias;
+                    for p in 0..MAIN_PLANES.len() {
+                        for ky in 0..RECEPTIVE {
+                            let row = &canvas.data
+                                [p * plane + (r + OFF + ky) * canvas.w + c + OFF..][..RECEPTIVE];
+                            let g = &cert.kernel[p * rf + ky * RECEPTIVE..][..RECEPTIVE];
+                            s += g
+                                .iter()
+                                .zip(row)
+                                .map(|(g, v)| f64::from(*g) * f64::from(v.abs()))
+                                .sum::<f64>();
+                        }
+                    }
+                    plain.push(s * (1.0 + 1e-5));
+                }
+            }
+            let by_row = abs_outputs(&cert, &canvas, rows, cols);
+            assert_eq!(by_row.len(), plain.len());
+            for (i, (a, b)) in by_row.iter().zip(&plain).enumerate() {
+                assert_eq!(a.to_bits(), b.to_bits(), "target {i}: {a} vs {b}");
+            }
+        }
+    }
+
+    /// The planes whose first-layer sums the passes keep are those a move changes at a
+    /// point or not at all.
+    #[test]
+    fn the_kept_planes_are_the_crops_and_the_forecasts_average() {
+        let kept = [
+            "demand_crop",
+            "supply_0_crop",
+            "supply_15_crop",
+            "supply_30_crop",
+            "idle_crop",
+            "demand_avg15",
+        ];
+        assert_eq!(MAIN_PLANES[..KEPT_PLANES], kept);
+        assert_eq!(MAIN_PLANES[MAIN_FEATURES + DEMAND], "demand_avg15");
     }
 
     /// A narrow map's tables laid out by source column give the bounds the tables by

@@ -308,9 +308,8 @@ impl Sat {
     /// computed once: the canvas is mostly padding around a small map (the synthetic city
     /// is 6 regions wide on a canvas of 28 columns), where whole runs of columns, and whole
     /// rows, clamp to the same box. Every distinct box's sum is taken first and all of
-    /// them divided in one loop, which the compiler vectorises: the same f64 divisions,
-    /// two to an SSE2 instruction on the baseline target (one at a time they were most of
-    /// a refill).
+    /// them divided in one loop ([`divide_all`]: the same f64 divisions, four to an AVX2
+    /// instruction where the CPU has it; one at a time they were most of a refill).
     fn fill_averages(
         &self,
         plane: &mut [f32],
@@ -346,9 +345,7 @@ impl Sat {
                 }
             }
         }
-        for q in quotients.iter_mut() {
-            *q /= area;
-        }
+        divide_all(quotients, area);
         let mut next = quotients.iter();
         for k in 0..rows.len() {
             let i0 = start + k * stride;
@@ -364,6 +361,28 @@ impl Sat {
             }
         }
     }
+}
+
+/// `v / d` for every `v` of `values`, in the widest f64 lanes the CPU has (four with AVX2,
+/// against the baseline target's two): the same divisions, correctly rounded lane by lane.
+fn divide_all(values: &mut [f64], d: f64) {
+    struct Divide<'a>(&'a mut [f64], f64);
+    impl pulp::WithSimd for Divide<'_> {
+        type Output = ();
+        #[inline(always)]
+        fn with_simd<S: pulp::Simd>(self, simd: S) {
+            let Divide(values, d) = self;
+            let (head, tail) = S::as_mut_simd_f64s(values);
+            let by = simd.splat_f64s(d);
+            for v in head {
+                *v = simd.div_f64s(*v, by);
+            }
+            for v in tail {
+                *v /= d;
+            }
+        }
+    }
+    pulp::Arch::new().dispatch(Divide(values, d));
 }
 
 /// Consecutive positions `start..end` whose boxes clamp to the same `span`.
