@@ -100,47 +100,25 @@ impl Certifier {
 /// The absolute network's output at every target region of a `rows × cols` map on
 /// `canvas` (an upper bound: with slack for the f32 kernel's own rounding).
 fn abs_outputs(cert: &Certifier, canvas: &Canvas, rows: usize, cols: usize) -> Vec<f64> {
-    pulp::Arch::new().dispatch(|| abs_outputs_by_row(cert, canvas, rows, cols))
-}
-
-/// [`abs_outputs`] a row of targets at a time: each target's sum in the order of the
-/// plain loop over one target (the bias, then per plane and kernel row that row's
-/// products summed on their own, in column order), with the loops over the row's targets
-/// innermost, which the compiler vectorises (inside `pulp`'s dispatch: AVX2 where there
-/// is). One target at a time, the sums ran one product after another: as much of a
-/// tick's first bounds as the network's pass itself.
-#[inline(always)]
-fn abs_outputs_by_row(cert: &Certifier, canvas: &Canvas, rows: usize, cols: usize) -> Vec<f64> {
     let plane = canvas.h * canvas.w;
     let rf = RECEPTIVE * RECEPTIVE;
     let mut out = vec![0f64; rows * cols];
-    let (mut sums, mut part) = (vec![0f64; cols], vec![0f64; cols]);
     for r in 0..rows {
-        sums.fill(cert.abs_bias);
-        for p in 0..MAIN_PLANES.len() {
-            for ky in 0..RECEPTIVE {
-                let row = &canvas.data[p * plane + (r + OFF + ky) * canvas.w + OFF..]
-                    [..cols + RECEPTIVE - 1];
-                let g = &cert.kernel[p * rf + ky * RECEPTIVE..][..RECEPTIVE];
-                // A sum of non-negative products starts at its first (adding it to the
-                // empty sum's zero gives it back, bit for bit).
-                let g0 = f64::from(g[0]);
-                for (t, v) in part.iter_mut().zip(&row[..cols]) {
-                    *t = g0 * f64::from(v.abs());
-                }
-                for (kx, g) in g.iter().enumerate().skip(1) {
-                    let g = f64::from(*g);
-                    for (t, v) in part.iter_mut().zip(&row[kx..kx + cols]) {
-                        *t += g * f64::from(v.abs());
-                    }
-                }
-                for (s, t) in sums.iter_mut().zip(&part) {
-                    *s += t;
+        for c in 0..cols {
+            let mut s = cert.abs_bias;
+            for p in 0..MAIN_PLANES.len() {
+                for ky in 0..RECEPTIVE {
+                    let row = &canvas.data[p * plane + (r + OFF + ky) * canvas.w + c + OFF..]
+                        [..RECEPTIVE];
+                    let g = &cert.kernel[p * rf + ky * RECEPTIVE..][..RECEPTIVE];
+                    s += g
+                        .iter()
+                        .zip(row)
+                        .map(|(g, v)| f64::from(*g) * f64::from(v.abs()))
+                        .sum::<f64>();
                 }
             }
-        }
-        for (o, s) in out[r * cols..][..cols].iter_mut().zip(&sums) {
-            *o = s * (1.0 + 1e-5);
+            out[r * cols + c] = s * (1.0 + 1e-5);
         }
     }
     out
@@ -755,51 +733,6 @@ mod tests {
                 width(&joint),
                 width(&apart)
             );
-        }
-    }
-
-    /// The absolute network's outputs a row of targets at a time are those of the plain
-    /// loop over one target at a time, bit for bit, on a narrow and a wide map.
-    #[test]
-    fn absolute_outputs_by_row_equal_the_plain_loop_bit_for_bit() {
-        let model = QModel::new(&Config::default(), 7, "test").unwrap();
-        for (rows, cols) in [(9usize, 6usize), (5, 17)] {
-            let cert = Certifier::new(&model.net, cols, true).unwrap();
-            // Counts of many magnitudes: the products' sums round (in any order alike
-            // they would not tell the orders apart).
-            let raw: [Vec<f32>; MAIN_FEATURES] = std::array::from_fn(|f| {
-                (0..rows * cols)
-                    .map(|i| ((i * 7 + f * 3) % 11) as f32 * [1e-3, 0.37, 1e3][i % 3])
-                    .collect()
-            });
-            let maps = RegionMaps::new(raw, &vec![true; rows * cols], Scaling::Fixed(3.0));
-            let canvas = Canvas::build(&maps, rows, cols);
-            let plane = canvas.h * canvas.w;
-            let rf = RECEPTIVE * RECEPTIVE;
-            let mut plain = Vec::new();
-            for r in 0..rows {
-                for c in 0..cols {
-                    let mut s = cert.abs_bias;
-                    for p in 0..MAIN_PLANES.len() {
-                        for ky in 0..RECEPTIVE {
-                            let row = &canvas.data
-                                [p * plane + (r + OFF + ky) * canvas.w + c + OFF..][..RECEPTIVE];
-                            let g = &cert.kernel[p * rf + ky * RECEPTIVE..][..RECEPTIVE];
-                            s += g
-                                .iter()
-                                .zip(row)
-                                .map(|(g, v)| f64::from(*g) * f64::from(v.abs()))
-                                .sum::<f64>();
-                        }
-                    }
-                    plain.push(s * (1.0 + 1e-5));
-                }
-            }
-            let by_row = abs_outputs(&cert, &canvas, rows, cols);
-            assert_eq!(by_row.len(), plain.len());
-            for (i, (a, b)) in by_row.iter().zip(&plain).enumerate() {
-                assert_eq!(a.to_bits(), b.to_bits(), "target {i}: {a} vs {b}");
-            }
         }
     }
 
