@@ -111,28 +111,6 @@ fn qnet(c: &mut Criterion) {
             })
         });
     }
-    // The same narrow passes with the first layer's sums over the six leading planes kept,
-    // after a move changed one of them at a point in the middle of the patch (as the exact
-    // DQN's passes after a move: most blocks start from their kept sums).
-    for (rows, cols) in [(2usize, 2usize), (5, 3), (8, 6)] {
-        let mut prefix = movi_models::qwindow::FirstLayerPrefix::new(&window, 6, (sh, sw));
-        let (y, x) = (14 + 4 + rows / 2, 7 + 4 + cols / 2);
-        g.bench_function(format!("patch_{rows}x{cols}_targets_kept_sums"), |b| {
-            b.iter(|| {
-                prefix.changed_at(y, x);
-                window
-                    .patch_with_prefix(
-                        black_box(&small),
-                        (sh, sw),
-                        (14, 14 + rows),
-                        (7, 7 + cols),
-                        &mut buffers,
-                        &mut prefix,
-                    )
-                    .len()
-            })
-        });
-    }
     g.bench_function("patch_15x6_targets_reused_buffers", |b| {
         b.iter(|| {
             window

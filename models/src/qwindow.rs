@@ -9,11 +9,7 @@
 //! whole-map output: every valid convolution here sums each output element in the same
 //! order (bias, then input planes, kernel rows, kernel columns) whatever rectangle it is
 //! computed over, and no padding is involved, so an element depends only on the inputs
-//! under it, not on the window it was computed in. For the same reason the first layer's
-//! sum at an output, stopped after its leading planes, is the same number at every pass
-//! whose inputs there are the same: [`FirstLayerPrefix`] keeps those sums between passes
-//! over one canvas, and [`WindowNet::patch_with_prefix`] starts from them where the
-//! caller reports no change.
+//! under it, not on the window it was computed in.
 //!
 //! Bounds for skipping passes ([`WindowNet::abs_kernel`], [`WindowNet::abs_bias`],
 //! [`WindowNet::rounding`]): ReLU is 1-Lipschitz element by element, so a change `Δx` of
@@ -24,9 +20,7 @@
 //! (the standard `γ_n` bound of a dot product, carried through the layers).
 
 use crate::qnet::{MAIN_PLANES, MAIN_SIDE, QNetwork};
-use kernel::{
-    CHANNELS, DirectConv, Planes, PrefixView, conv_layer, conv_layer_with, conv_plain, patch_view,
-};
+use kernel::{CHANNELS, DirectConv, Planes, conv_layer, conv_plain, patch_view};
 
 mod kernel;
 
@@ -53,54 +47,6 @@ pub struct PassBuffers {
     a: Vec<f32>,
     b: Vec<f32>,
     q: Vec<f32>,
-}
-
-/// The first layer's sums over its leading input planes at every position of one canvas,
-/// kept between passes over it ([`WindowNet::patch_with_prefix`]): where the caller knows
-/// those planes change at few points between passes (the exact DQN's moves change the
-/// crop planes at two regions and the forecast's planes not at all), an output whose
-/// patch none of them touched starts from its kept sum — the same additions in the same
-/// order on the same inputs, so the same bits — and adds only the other planes.
-#[derive(Debug, Clone)]
-pub struct FirstLayerPrefix {
-    planes: usize,
-    k: usize,
-    dims: (usize, usize),
-    /// `(channel blocks, h · w, CHANNELS)`: an output's sums at its patch's corner.
-    sums: Vec<f32>,
-    /// `(channel blocks, h · w)`: whether the sums there are those of the inputs now.
-    valid: Vec<bool>,
-}
-
-impl FirstLayerPrefix {
-    /// Nothing kept yet, for passes of `net` over canvases of `h × w` whose leading
-    /// `planes` input planes the caller follows.
-    pub fn new(net: &WindowNet, planes: usize, (h, w): (usize, usize)) -> Self {
-        let first = net
-            .layers
-            .first()
-            .expect("the main branch has hidden layers");
-        let blocks = first.out.div_ceil(CHANNELS);
-        FirstLayerPrefix {
-            planes,
-            k: first.k,
-            dims: (h, w),
-            sums: vec![0.0; blocks * h * w * CHANNELS],
-            valid: vec![false; blocks * h * w],
-        }
-    }
-
-    /// A value of one of the leading planes changed at canvas row `y`, column `x`: every
-    /// output whose patch holds it adds those planes afresh at its next pass.
-    pub fn changed_at(&mut self, y: usize, x: usize) {
-        let (h, w) = self.dims;
-        debug_assert!(y < h && x < w, "a position on the canvas");
-        for block in self.valid.chunks_exact_mut(h * w) {
-            for r in y.saturating_sub(self.k - 1)..=y {
-                block[r * w + x.saturating_sub(self.k - 1)..=r * w + x].fill(false);
-            }
-        }
-    }
 }
 
 impl WindowNet {
@@ -211,21 +157,19 @@ impl WindowNet {
         }
     }
 
-    /// The hidden layers and the output over `x` (`ih × iw` planes), in `buf`; the first
-    /// layer with `prefix`, if any.
+    /// The hidden layers and the output over `x` (`ih × iw` planes), in `buf`.
     fn forward_planes<'b>(
         &self,
         x: Planes<'_>,
         (ih, iw): (usize, usize),
         buf: &'b mut PassBuffers,
-        prefix: Option<PrefixView<'_>>,
     ) -> &'b [f32] {
         let (first, rest) = self
             .layers
             .split_first()
             .expect("the main branch has hidden layers");
         let (mut input, mut output) = (std::mem::take(&mut buf.a), std::mem::take(&mut buf.b));
-        let mut size = conv_layer_with(x, (ih, iw), first, &mut output, prefix);
+        let mut size = conv_layer(x, (ih, iw), first, &mut output);
         for l in rest {
             std::mem::swap(&mut input, &mut output);
             size = conv_layer(Planes::dense(&input, size), size, l, &mut output);
@@ -240,7 +184,7 @@ impl WindowNet {
     pub fn forward_rect(&self, input: &[f32], ih: usize, iw: usize) -> Vec<f32> {
         assert_eq!(input.len(), MAIN_PLANES.len() * ih * iw, "input size");
         let mut buf = PassBuffers::default();
-        self.forward_planes(Planes::dense(input, (ih, iw)), (ih, iw), &mut buf, None);
+        self.forward_planes(Planes::dense(input, (ih, iw)), (ih, iw), &mut buf);
         buf.q
     }
 
@@ -315,31 +259,7 @@ impl WindowNet {
         buf: &'b mut PassBuffers,
     ) -> &'b [f32] {
         let (x, size) = patch_view(canvas, dims, ys, xs);
-        self.forward_planes(x, size, buf, None)
-    }
-
-    /// [`WindowNet::patch_with`] taking the first layer's sums over the leading planes
-    /// from `prefix` where they hold, and keeping them there: the same bits, provided every
-    /// change of those planes on `canvas` since `prefix` was made was reported to it
-    /// ([`FirstLayerPrefix::changed_at`]).
-    pub fn patch_with_prefix<'b>(
-        &self,
-        canvas: &[f32],
-        dims: (usize, usize),
-        ys: (usize, usize),
-        xs: (usize, usize),
-        buf: &'b mut PassBuffers,
-        prefix: &mut FirstLayerPrefix,
-    ) -> &'b [f32] {
-        assert_eq!(prefix.dims, dims, "a prefix of this canvas's size");
-        let (x, size) = patch_view(canvas, dims, ys, xs);
-        let view = PrefixView {
-            planes: prefix.planes,
-            positions: dims.0 * dims.1,
-            sums: &mut prefix.sums,
-            valid: &mut prefix.valid,
-        };
-        self.forward_planes(x, size, buf, Some(view))
+        self.forward_planes(x, size, buf)
     }
 
     /// [`WindowNet::patch`] with [`WindowNet::forward_rect_bounded`]'s error bounds.
@@ -507,72 +427,6 @@ mod tests {
                     .zip(&fresh)
                     .all(|(a, b)| a.to_bits() == b.to_bits())
             );
-        }
-    }
-
-    /// Passes that keep the first layer's sums over the leading planes give every patch's
-    /// values bit for bit while those planes change at reported points and the others
-    /// anywhere, for the default network and for one whose first layer is two blocks wide
-    /// with another kernel.
-    #[test]
-    fn passes_with_kept_first_layer_sums_equal_fresh_ones_bit_for_bit() {
-        let wide = Config {
-            filters: [16, 8, 8],
-            kernels: [5, 3, 3],
-        };
-        for (config, seed) in [(Config::default(), 5u64), (wide, 6)] {
-            let model = QModel::new(&config, seed, "test").unwrap();
-            let net = WindowNet::new(&model.net).unwrap();
-            let (h, w) = (33usize, 28usize);
-            let mut canvas = random_planes(15 * h * w, seed);
-            let planes = 6;
-            let mut prefix = FirstLayerPrefix::new(&net, planes, (h, w));
-            let mut buffers = PassBuffers::default();
-            let mut rng = ChaCha8Rng::seed_from_u64(seed + 100);
-            for step in 0..60 {
-                let (y0, x0) = (rng.random_range(0..h - 9), rng.random_range(0..w - 9));
-                let (y1, x1) = (
-                    rng.random_range(y0 + 1..=h - 8),
-                    rng.random_range(x0 + 1..=w - 8),
-                );
-                let kept = net
-                    .patch_with_prefix(
-                        &canvas,
-                        (h, w),
-                        (y0, y1),
-                        (x0, x1),
-                        &mut buffers,
-                        &mut prefix,
-                    )
-                    .to_vec();
-                let fresh = net.patch(&canvas, (h, w), (y0, y1), (x0, x1));
-                assert_eq!(kept.len(), fresh.len());
-                assert!(
-                    kept.iter()
-                        .zip(&fresh)
-                        .all(|(a, b)| a.to_bits() == b.to_bits()),
-                    "step {step}: patch {:?}",
-                    ((y0, y1), (x0, x1))
-                );
-                // A leading plane changes at a point (reported), the others over a box.
-                let (p, y, x) = (
-                    rng.random_range(0..planes),
-                    rng.random_range(0..h),
-                    rng.random_range(0..w),
-                );
-                canvas[p * h * w + y * w + x] += 0.25;
-                prefix.changed_at(y, x);
-                let (q, by, bx) = (
-                    rng.random_range(planes..15),
-                    rng.random_range(0..h - 6),
-                    rng.random_range(0..w - 6),
-                );
-                for r in by..by + 6 {
-                    for v in &mut canvas[q * h * w + r * w + bx..][..6] {
-                        *v *= 0.5;
-                    }
-                }
-            }
         }
     }
 

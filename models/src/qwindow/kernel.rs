@@ -2,9 +2,7 @@
 //! rectangle, blocks of eight output channels by up to eight positions kept in vector
 //! registers, each output summed in one fixed order (bias, input planes, kernel rows,
 //! kernel columns) whatever block or rectangle it is computed in — which is what makes a
-//! patch of the whole-map output equal a window pass bit for bit. The same fixed order
-//! lets the first layer keep a block's sums part-way (after its leading planes) and go on
-//! from them at a later pass over unchanged inputs.
+//! patch of the whole-map output equal a window pass bit for bit.
 
 use super::RECEPTIVE;
 use crate::qnet::MAIN_PLANES;
@@ -109,39 +107,31 @@ impl<'a> Planes<'a> {
     }
 }
 
-/// The first layer's running sums after its leading `planes` input planes, per input
-/// position (`(blocks, positions, CHANNELS)`; a position is an output's index into an
-/// input plane of the view, its patch's corner), and which of them hold the sums of the
-/// inputs there now (`(blocks, positions)`). See [`super::FirstLayerPrefix`].
-pub(super) struct PrefixView<'a> {
-    pub(super) planes: usize,
-    pub(super) positions: usize,
-    pub(super) sums: &'a mut [f32],
-    pub(super) valid: &'a mut [bool],
-}
-
-/// Adds input planes `planes` of the kernel rows and columns under `P` consecutive
-/// outputs (row `r`, from column `x0`) to their accumulators, in the order of the
-/// reference: plane by plane, kernel row by row, column by column.
+/// `P` consecutive outputs (one row, from column `x0`) of channels `o0..o0 + 8`: the
+/// bias, then every input plane, kernel row and kernel column in turn, then ReLU — the
+/// order every output element is summed in whatever the block, so that values do not
+/// depend on the rectangle they are computed over. Returns `P`.
 #[inline(always)]
-fn add_planes<const P: usize, F: Lanes>(
+#[allow(clippy::too_many_arguments)]
+fn conv_block<const P: usize, F: Lanes>(
     f: F,
     k: usize,
     x: Planes<'_>,
-    block: &[f32],
-    planes: std::ops::Range<usize>,
+    l: &DirectConv,
+    o0: usize,
     (r, x0): (usize, usize),
-    acc: &mut [F::V; P],
-) {
+    y: &mut [f32],
+    (oh, ow): (usize, usize),
+) -> usize {
+    debug_assert_eq!(k, l.k, "the kernel size the caller specialised for");
+    let bias: [f32; CHANNELS] = l.b[o0..o0 + CHANNELS].try_into().expect("a channel block");
+    let mut acc = [f.load(bias); P];
     // The slices are cut to their lengths first, so that the kernel loops below need no
     // bounds checks (they were a third of the instructions of the innermost loop).
     let taps = CHANNELS * k * k;
-    let first = planes.start;
-    for (i, wc) in block[first * taps..planes.end * taps]
-        .chunks_exact(taps)
-        .enumerate()
-    {
-        let xc = &x.data[x.start + (first + i) * x.plane..];
+    let block = &l.wt[o0 * l.inp * k * k..][..l.inp * taps];
+    for (c, wc) in block.chunks_exact(taps).enumerate() {
+        let xc = &x.data[x.start + c * x.plane..];
         for ky in 0..k {
             let row = &xc[(r + ky) * x.row + x0..][..k - 1 + P];
             let wk = &wc[ky * k * CHANNELS..][..k * CHANNELS];
@@ -156,56 +146,6 @@ fn add_planes<const P: usize, F: Lanes>(
                 }
             }
         }
-    }
-}
-
-/// `P` consecutive outputs (one row, from column `x0`) of channels `o0..o0 + 8`: the
-/// bias, then every input plane, kernel row and kernel column in turn, then ReLU — the
-/// order every output element is summed in whatever the block, so that values do not
-/// depend on the rectangle they are computed over. With a `prefix`, the sums after its
-/// leading planes are taken from it where all `P` hold (they are what the same additions
-/// in the same order gave on the same inputs), else kept there. Returns `P`.
-#[inline(always)]
-#[allow(clippy::too_many_arguments)]
-fn conv_block<const P: usize, const KEEP: bool, F: Lanes>(
-    f: F,
-    k: usize,
-    x: Planes<'_>,
-    l: &DirectConv,
-    o0: usize,
-    (r, x0): (usize, usize),
-    y: &mut [f32],
-    (oh, ow): (usize, usize),
-    prefix: Option<&mut PrefixView<'_>>,
-) -> usize {
-    debug_assert_eq!(k, l.k, "the kernel size the caller specialised for");
-    let bias: [f32; CHANNELS] = l.b[o0..o0 + CHANNELS].try_into().expect("a channel block");
-    let mut acc = [f.load(bias); P];
-    let block = &l.wt[o0 * l.inp * k * k..][..l.inp * CHANNELS * k * k];
-    let at = (r, x0);
-    // `KEEP` is false for the layers without a prefix: their blocks compile as before.
-    match prefix {
-        Some(pf) if KEEP => {
-            let split = pf.planes.min(l.inp);
-            let i = (o0 / CHANNELS) * pf.positions + x.start + r * x.row + x0;
-            let (sums, valid) = (
-                &mut pf.sums[i * CHANNELS..][..P * CHANNELS],
-                &mut pf.valid[i..][..P],
-            );
-            if valid.iter().all(|v| *v) {
-                for (a, s) in acc.iter_mut().zip(sums.chunks_exact(CHANNELS)) {
-                    *a = f.load(s.try_into().expect("a channel block"));
-                }
-            } else {
-                add_planes(f, k, x, block, 0..split, at, &mut acc);
-                for (a, s) in acc.iter().zip(sums.chunks_exact_mut(CHANNELS)) {
-                    s.copy_from_slice(&f.store(*a));
-                }
-                valid.fill(true);
-            }
-            add_planes(f, k, x, block, split..l.inp, at, &mut acc);
-        }
-        _ => add_planes(f, k, x, block, 0..l.inp, at, &mut acc),
     }
     for (p, a) in acc.iter().enumerate() {
         for (i, v) in f.store(*a).iter().enumerate() {
@@ -249,7 +189,7 @@ pub(super) fn patch_view(
 /// kernel columns in registers).
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
-fn row_block<const KEEP: bool, F: Lanes>(
+fn row_block<F: Lanes>(
     f: F,
     k: usize,
     x: Planes<'_>,
@@ -258,18 +198,17 @@ fn row_block<const KEEP: bool, F: Lanes>(
     at: (usize, usize),
     y: &mut [f32],
     out: (usize, usize),
-    pf: Option<&mut PrefixView<'_>>,
 ) -> usize {
     let rest = out.1 - at.1;
     match rest.div_ceil(rest.div_ceil(POSITIONS)) {
-        8.. => conv_block::<8, KEEP, F>(f, k, x, l, o0, at, y, out, pf),
-        7 => conv_block::<7, KEEP, F>(f, k, x, l, o0, at, y, out, pf),
-        6 => conv_block::<6, KEEP, F>(f, k, x, l, o0, at, y, out, pf),
-        5 => conv_block::<5, KEEP, F>(f, k, x, l, o0, at, y, out, pf),
-        4 => conv_block::<4, KEEP, F>(f, k, x, l, o0, at, y, out, pf),
-        3 => conv_block::<3, KEEP, F>(f, k, x, l, o0, at, y, out, pf),
-        2 => conv_block::<2, KEEP, F>(f, k, x, l, o0, at, y, out, pf),
-        _ => conv_block::<1, KEEP, F>(f, k, x, l, o0, at, y, out, pf),
+        8.. => conv_block::<8, F>(f, k, x, l, o0, at, y, out),
+        7 => conv_block::<7, F>(f, k, x, l, o0, at, y, out),
+        6 => conv_block::<6, F>(f, k, x, l, o0, at, y, out),
+        5 => conv_block::<5, F>(f, k, x, l, o0, at, y, out),
+        4 => conv_block::<4, F>(f, k, x, l, o0, at, y, out),
+        3 => conv_block::<3, F>(f, k, x, l, o0, at, y, out),
+        2 => conv_block::<2, F>(f, k, x, l, o0, at, y, out),
+        _ => conv_block::<1, F>(f, k, x, l, o0, at, y, out),
     }
 }
 
@@ -281,7 +220,6 @@ struct Blocks<'a, F> {
     l: &'a DirectConv,
     y: &'a mut [f32],
     out: (usize, usize),
-    prefix: Option<PrefixView<'a>>,
 }
 
 impl<F: Lanes> pulp::WithSimd for Blocks<'_, F> {
@@ -295,27 +233,7 @@ impl<F: Lanes> pulp::WithSimd for Blocks<'_, F> {
     /// that fit (12, 8, 6, 4, 2, 1) left narrow blocks that waited on the adder.
     #[inline(always)]
     fn with_simd<S: pulp::Simd>(self, _: S) {
-        if self.prefix.is_some() {
-            self.rows::<true>();
-        } else {
-            self.rows::<false>();
-        }
-    }
-}
-
-impl<F: Lanes> Blocks<'_, F> {
-    /// The layer's rows, with the prefix where `KEEP` (the first layer of a pass that
-    /// keeps one), else without it.
-    #[inline(always)]
-    fn rows<const KEEP: bool>(self) {
-        let Blocks {
-            f,
-            x,
-            l,
-            y,
-            out,
-            mut prefix,
-        } = self;
+        let Blocks { f, x, l, y, out } = self;
         let (oh, ow) = out;
         for o0 in (0..l.out).step_by(CHANNELS) {
             for r in 0..oh {
@@ -324,11 +242,10 @@ impl<F: Lanes> Blocks<'_, F> {
                     let at = (r, x0);
                     // Constant kernel sizes (the default's 3 and 5) let the compiler
                     // unroll the kernel loops; any other size runs the same code.
-                    let pf = prefix.as_mut();
                     x0 += match l.k {
-                        3 => row_block::<KEEP, F>(f, 3, x, l, o0, at, y, out, pf),
-                        5 => row_block::<KEEP, F>(f, 5, x, l, o0, at, y, out, pf),
-                        k => row_block::<KEEP, F>(f, k, x, l, o0, at, y, out, pf),
+                        3 => row_block(f, 3, x, l, o0, at, y, out),
+                        5 => row_block(f, 5, x, l, o0, at, y, out),
+                        k => row_block(f, k, x, l, o0, at, y, out),
                     };
                 }
             }
@@ -340,22 +257,9 @@ impl<F: Lanes> Blocks<'_, F> {
 /// old contents are overwritten: every output is written once). Returns the output size.
 pub(super) fn conv_layer(
     x: Planes<'_>,
-    size: (usize, usize),
-    l: &DirectConv,
-    y: &mut Vec<f32>,
-) -> (usize, usize) {
-    conv_layer_with(x, size, l, y, None)
-}
-
-/// [`conv_layer`] taking the sums over the leading planes from `prefix` where it holds
-/// them, and keeping them there where it does not. Channel counts the blocks do not
-/// divide run the reference loops and leave `prefix` alone.
-pub(super) fn conv_layer_with(
-    x: Planes<'_>,
     (sh, sw): (usize, usize),
     l: &DirectConv,
     y: &mut Vec<f32>,
-    prefix: Option<PrefixView<'_>>,
 ) -> (usize, usize) {
     assert!(x.holds(l.inp, (sh, sw)), "layer input size");
     let (oh, ow) = (sh + 1 - l.k, sw + 1 - l.k);
@@ -383,7 +287,6 @@ pub(super) fn conv_layer_with(
                 l,
                 y,
                 out,
-                prefix,
             },
         );
         return out;
@@ -394,7 +297,6 @@ pub(super) fn conv_layer_with(
         l,
         y,
         out,
-        prefix,
     });
     out
 }

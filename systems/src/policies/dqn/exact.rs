@@ -27,16 +27,10 @@
 //! Translation equivariance makes all of this per target region, not per deciding vehicle:
 //! the main-branch value of a move into region T is the same output element of the
 //! whole-map pass whichever region the move starts from.
-//!
-//! The exact passes of one tick keep their first layer's sums over the planes a move
-//! changes only at the regions it changes (the crops) or not at all (the forecast's
-//! 15 × 15 average), told of each move's regions (`FirstLayerPrefix`): where a pass's
-//! blocks of outputs saw no such change since an earlier pass, they add only the other
-//! nine planes.
 
-use super::features::{Canvas, DEMAND, MAIN_FEATURES, PAD, REACH, RegionLayout};
+use super::features::{Canvas, PAD, REACH, RegionLayout};
 use movi_models::qnet::{ACTIONS, MAIN_PLANES, QNetwork, WindowNet};
-use movi_models::qwindow::{FirstLayerPrefix, PassBuffers, RECEPTIVE};
+use movi_models::qwindow::{PassBuffers, RECEPTIVE};
 use response::{GROUPS, Responses, Tables};
 
 mod response;
@@ -48,11 +42,6 @@ const RSIDE: usize = 2 * REACH_OUT as usize + 1;
 /// Canvas offset of a target region's output element (the whole-map output of region
 /// (r, c) is at (r + 7, c + 7): moves of up to 7 regions each way).
 const OFF: usize = REACH as usize;
-/// The canvas planes whose first-layer sums the exact passes keep (`FirstLayerPrefix`):
-/// the five crop planes (planes `0..5` by feature), which a move changes at the regions
-/// it changes, and the forecast's 15 × 15 average (plane 5), which no move changes. The
-/// next plane is the first that a move changes over a box.
-const KEPT_PLANES: usize = MAIN_FEATURES + 1;
 
 /// What one network gives the certificate: its plain-loop pass, the response of every
 /// output to a unit change of each feature map (and of each group of maps a move changes
@@ -176,9 +165,6 @@ pub struct Tracker {
     pub passes: u64,
     /// Their memory, reused from pass to pass.
     buffers: PassBuffers,
-    /// Their first layer's sums over the [`KEPT_PLANES`], kept from pass to pass (made at
-    /// the first).
-    prefix: Option<FirstLayerPrefix>,
     /// [`Tracker::certify`]'s bounds in the order of its moves, reused from decision to
     /// decision.
     bounds: Vec<(f64, f64)>,
@@ -228,7 +214,6 @@ impl Tracker {
             err0,
             passes: 0,
             buffers: PassBuffers::default(),
-            prefix: None,
             bounds: Vec::new(),
         }
     }
@@ -247,14 +232,6 @@ impl Tracker {
     /// each other (they differ by the maps' f32 rounding) are added through the group's
     /// table, widened by their differences; the others one by one.
     pub fn moved(&mut self, cert: &Certifier, changes: &[(usize, usize, f64)]) {
-        if let Some(prefix) = &mut self.prefix {
-            // Feature `f`'s crop plane is plane `f`, its value at a region on the canvas
-            // at the region's row and column plus the padding.
-            for &(f, region, _) in changes {
-                debug_assert!(f != DEMAND, "moves never change the forecast");
-                prefix.changed_at(region / self.cols + PAD, region % self.cols + PAD);
-            }
-        }
         let mut rest = changes;
         while let Some(&(_, region, c)) = rest.first() {
             let here = rest.iter().take_while(|x| x.1 == region).count();
@@ -406,17 +383,12 @@ impl Tracker {
     pub fn refresh(&mut self, cert: &Certifier, canvas: &Canvas, targets: Targets) {
         let ((r0, r1), (c0, c1)) = (targets.rows, targets.cols);
         self.passes += 1;
-        let dims = (canvas.h, canvas.w);
-        let prefix = self
-            .prefix
-            .get_or_insert_with(|| FirstLayerPrefix::new(&cert.net, KEPT_PLANES, dims));
-        let q = cert.net.patch_with_prefix(
+        let q = cert.net.patch_with(
             &canvas.data,
-            dims,
+            (canvas.h, canvas.w),
             (r0 + OFF, r1 + OFF),
             (c0 + OFF, c1 + OFF),
             &mut self.buffers,
-            prefix,
         );
         let pw = c1 - c0;
         for r in r0..r1 {
@@ -734,22 +706,6 @@ mod tests {
                 width(&apart)
             );
         }
-    }
-
-    /// The planes whose first-layer sums the passes keep are those a move changes at a
-    /// point or not at all.
-    #[test]
-    fn the_kept_planes_are_the_crops_and_the_forecasts_average() {
-        let kept = [
-            "demand_crop",
-            "supply_0_crop",
-            "supply_15_crop",
-            "supply_30_crop",
-            "idle_crop",
-            "demand_avg15",
-        ];
-        assert_eq!(MAIN_PLANES[..KEPT_PLANES], kept);
-        assert_eq!(MAIN_PLANES[MAIN_FEATURES + DEMAND], "demand_avg15");
     }
 
     /// A narrow map's tables laid out by source column give the bounds the tables by
