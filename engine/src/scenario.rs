@@ -82,11 +82,12 @@ pub struct DemandPool {
 /// Runs `run` on this thread while the synthetic history from `from_s` to 0 (seconds
 /// before the run's start, on a minute; ids from 2⁴⁰) is drawn from `rng` on rayon's pool,
 /// a day's span at a time; then sorts and hashes the days as they come. Returns `run`'s
-/// result, the history in replay order and its checksum: the same trips, in the same order and with the same
-/// checksum, as drawing the span in one call and sorting and hashing it after (the days
-/// are drawn one after another from the one stream, each minute's draws the same, and no
-/// request of a day sorts before one of the day before). Hashing a week of history after
-/// drawing it was a seventh of the drawing thread's start-up, while the other waited.
+/// result, the history in replay order and its checksum: the same trips, in the same
+/// order and with the same checksum, as drawing the span in one call and sorting and
+/// hashing it after (the days are drawn one after another from the one stream, each
+/// minute's draws the same, and no request of a day sorts before one of the day before).
+/// Hashing a week of history after drawing it was a seventh of the drawing thread's
+/// start-up, while the other waited.
 fn drawn_with_history<R: Send>(
     city: &SyntheticCity,
     start: chrono::NaiveDateTime,
